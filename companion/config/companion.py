@@ -114,14 +114,20 @@ def _signing(path: Path, sec: Section) -> dict:
     key = None
     if key_file is not None:
         if not isinstance(key_file, str) or not key_file.strip():
-            raise ConfigError(path, "link.signing.key_file", key_file, "must be a file path or null")
+            raise ConfigError(
+                path, "link.signing.key_file", key_file, "must be a file path or null",
+                "null, or a path to a file holding a 32-byte key in hex",
+            )
         kp = Path(key_file)
         if not kp.is_absolute():
             kp = path.parent / kp
         try:
             text = kp.read_text().strip()
         except OSError as exc:
-            raise ConfigError(path, "link.signing.key_file", key_file, f"cannot read the key file: {exc}") from None
+            raise ConfigError(
+                path, "link.signing.key_file", key_file, f"cannot read the key file {str(kp)!r}: {exc.strerror or exc}",
+                "null, or a path (relative to the configuration file's folder) to a readable key file",
+            ) from None
         try:
             key = bytes.fromhex(text)
         except ValueError:

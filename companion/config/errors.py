@@ -31,23 +31,35 @@ class ConfigError(ValueError):
 _MISSING = object()
 
 
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line for a YAML parse error: where (1-based line and column) and what."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if mark is not None and problem:
+        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+    first = str(exc).splitlines()
+    return first[0] if first else "parse error"
+
+
 def load_yaml_mapping(path: str | Path) -> dict:
     """Read a YAML file with ``yaml.safe_load`` and require a mapping at the top."""
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise ConfigError(path, "<file>", str(path), "file not found") from None
+        raise ConfigError(path, "<file>", str(path), "file not found", "an existing, readable YAML file") from None
     except OSError as exc:
-        raise ConfigError(path, "<file>", str(path), f"cannot read: {exc}") from None
+        raise ConfigError(
+            path, "<file>", str(path), f"cannot read: {exc.strerror or exc}", "an existing, readable YAML file"
+        ) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(path, "<file>", str(path), f"not valid YAML: {exc}") from None
+        raise ConfigError(path, "<file>", str(path), f"not valid YAML: {_yaml_problem(exc)}", "YAML (safe_load)") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(path, "<top>", type(data).__name__, "top level must be a mapping")
+        raise ConfigError(path, "<top>", type(data).__name__, "top level must be a mapping", "a mapping of keys")
     return data
 
 
@@ -60,7 +72,7 @@ class Section:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
-            raise ConfigError(self.file, prefix or "<top>", data, "must be a mapping")
+            raise ConfigError(self.file, prefix or "<top>", data, "must be a mapping", "a mapping of keys")
         self.data = dict(data)
         self._used: set[str] = set()
 
@@ -105,10 +117,12 @@ class Section:
 
     def string(self, name: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None) -> str:
         value = self.raw(name, default)
-        if not isinstance(value, str):
-            raise ConfigError(self.file, self.key(name), value, "must be a string")
         if choices is not None:
             choices = list(choices)
+        if not isinstance(value, str):
+            allowed = ", ".join(choices) if choices is not None else "a string"
+            raise ConfigError(self.file, self.key(name), value, "must be a string", allowed)
+        if choices is not None:
             if value not in choices:
                 raise ConfigError(self.file, self.key(name), value, "unknown choice", ", ".join(choices))
         return value
@@ -116,13 +130,15 @@ class Section:
     def vector(self, name: str, length: int, default: Any = _MISSING) -> tuple[float, ...]:
         value = self.raw(name, default)
         if not isinstance(value, (list, tuple)) or len(value) != length:
-            raise ConfigError(self.file, self.key(name), value, f"must be a list of {length} numbers")
+            raise ConfigError(
+                self.file, self.key(name), value, f"must be a list of {length} numbers", f"[x0, ..., x{length - 1}]"
+            )
         return tuple(check_number(self.file, f"{self.key(name)}[{i}]", v) for i, v in enumerate(value))
 
     def items(self, name: str, default: Any = _MISSING) -> list[Any]:
         value = self.raw(name, default)
         if not isinstance(value, list):
-            raise ConfigError(self.file, self.key(name), value, "must be a list")
+            raise ConfigError(self.file, self.key(name), value, "must be a list", "a YAML list")
         return value
 
     def finish(self) -> None:
