@@ -257,10 +257,10 @@ def load_scenario(path: str | Path) -> Scenario:
         c = obstacle_center_at(ob, 0.0)
         d = math.hypot(initial.x_m - c[0], initial.y_m - c[1])
         if d <= ob.radius_m:
-            where = "center_m" if ob.kind == "static" else "motion"
+            where = "center_m" if ob.kind == "static" else "centre at t = 0"
             raise ConfigError(
-                f, f"obstacles[{i}].{where}", [c[0], c[1]],
-                f"the start ({initial.x_m}, {initial.y_m}) lies inside obstacle {ob.id!r} at t = 0 "
+                f, f"obstacles[{i}]", {"id": ob.id, where: [c[0], c[1]], "radius_m": ob.radius_m},
+                f"the start ({initial.x_m}, {initial.y_m}) lies inside the obstacle "
                 f"(distance {d:.3f} m <= radius_m {ob.radius_m} m)",
                 f"a centre farther than radius_m = {ob.radius_m} m from the start",
             )
