@@ -15,6 +15,9 @@ from pathlib import Path
 from sim_vehicle.errors import Section, VehicleConfigError, load_yaml_mapping
 
 INF = math.inf
+DYNAMICS = ("planar", "3d")
+PROFILES = ("px4", "ardupilot")
+GUID_OPTIONS_MAX = 2**24  # an INT32 parameter sent as a float: exact integers up to 2^24
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,43 @@ class AutopilotConfig:
     hold_kd_per_s: float = 4.0
     attitude_gain_per_s: float = 10.0
     max_tilt_rad: float = 0.6
+    profile: str = "px4"  # px4 | ardupilot: the autopilot the vehicle presents itself as
+    ardupilot_guid_options: int = 8  # GUID_OPTIONS (bit 3 = 8: SET_ATTITUDE_TARGET thrust is thrust)
+    ardupilot_guid_timeout_s: float = 3.0  # GUID_TIMEOUT: level after this long without a setpoint
+
+
+@dataclass(frozen=True)
+class PlaneConfig:
+    """Where the scenario's plane lies in NED: +x along u = (cos h, sin h) (north, east), offset along
+    e = (−sin h, cos h) (planar dynamics ignore the offset)."""
+
+    heading_rad: float = 0.0
+    offset_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class GustStepConfig:
+    """A lateral step force along +e during [start_s, start_s + duration_s) of mission time."""
+
+    force_n: float = 0.0
+    start_s: float = 2.0
+    duration_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Dynamics3DConfig:
+    roll_inertia_kg_m2: float = 0.25
+    yaw_inertia_kg_m2: float = 0.45
+    roll_rate_tau_s: float = 0.02
+    yaw_rate_tau_s: float = 0.05
+    roll_moment_max_nm: float = 20.0
+    yaw_moment_max_nm: float = 5.0
+    thrust_curve_factor: float = 0.3
+    lateral_wind_n: float = 0.0
+    gust: GustStepConfig = field(default_factory=GustStepConfig)
+    initial_roll_rad: float = 0.0
+    initial_yaw_error_rad: float = 0.0
+    initial_lateral_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -105,6 +145,9 @@ class VehicleConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     security: SecurityConfig = field(default_factory=SecurityConfig)
+    dynamics: str = "planar"  # planar | 3d
+    plane: PlaneConfig = field(default_factory=PlaneConfig)
+    dynamics_3d: Dynamics3DConfig = field(default_factory=Dynamics3DConfig)
     source: str = field(default="<defaults>", compare=False)
 
 
@@ -127,7 +170,41 @@ def load_vehicle_config(path: str | Path | None) -> VehicleConfig:
         gravity_m_s2=v.number("gravity_m_s2", d.airframe.gravity_m_s2, **pos),
         rate_loop_tau_s=v.number("rate_loop_tau_s", d.airframe.rate_loop_tau_s, lo=0.0, lo_open=True, hi=1.0),
     )
+    dynamics = v.string("dynamics", d.dynamics, choices=DYNAMICS)
     v.finish()
+
+    pl = top.section("plane", {})
+    plane = PlaneConfig(
+        heading_rad=pl.number("heading_rad", 0.0, lo=-math.pi, hi=math.pi),
+        offset_m=pl.number("offset_m", 0.0),
+    )
+    pl.finish()
+
+    d3 = top.section("dynamics_3d", {})
+    dd = d.dynamics_3d
+    tau = dict(lo=0.0, lo_open=True, hi=1.0)
+    gs = d3.section("gust", {})
+    gust = GustStepConfig(
+        force_n=gs.number("force_n", dd.gust.force_n),
+        start_s=gs.number("start_s", dd.gust.start_s, lo=0.0),
+        duration_s=gs.number("duration_s", dd.gust.duration_s, lo=0.0),
+    )
+    gs.finish()
+    dynamics_3d = Dynamics3DConfig(
+        roll_inertia_kg_m2=d3.number("roll_inertia_kg_m2", dd.roll_inertia_kg_m2, **pos),
+        yaw_inertia_kg_m2=d3.number("yaw_inertia_kg_m2", dd.yaw_inertia_kg_m2, **pos),
+        roll_rate_tau_s=d3.number("roll_rate_tau_s", dd.roll_rate_tau_s, **tau),
+        yaw_rate_tau_s=d3.number("yaw_rate_tau_s", dd.yaw_rate_tau_s, **tau),
+        roll_moment_max_nm=d3.number("roll_moment_max_nm", dd.roll_moment_max_nm, **pos),
+        yaw_moment_max_nm=d3.number("yaw_moment_max_nm", dd.yaw_moment_max_nm, **pos),
+        thrust_curve_factor=d3.number("thrust_curve_factor", dd.thrust_curve_factor, lo=0.0, hi=1.0),
+        lateral_wind_n=d3.number("lateral_wind_n", dd.lateral_wind_n),
+        gust=gust,
+        initial_roll_rad=d3.number("initial_roll_rad", 0.0, lo=-1.5, hi=1.5),
+        initial_yaw_error_rad=d3.number("initial_yaw_error_rad", 0.0, lo=-math.pi, hi=math.pi),
+        initial_lateral_m=d3.number("initial_lateral_m", 0.0),
+    )
+    d3.finish()
 
     mm = top.section("mismatch", {})
     scale = dict(lo=0.1, hi=10.0)
@@ -221,6 +298,11 @@ def load_vehicle_config(path: str | Path | None) -> VehicleConfig:
         hold_kd_per_s=a.number("hold_kd_per_s", da.hold_kd_per_s, **pos),
         attitude_gain_per_s=a.number("attitude_gain_per_s", da.attitude_gain_per_s, **pos),
         max_tilt_rad=a.number("max_tilt_rad", da.max_tilt_rad, lo=0.0, lo_open=True, hi=1.5),
+        profile=a.string("profile", da.profile, choices=PROFILES),
+        ardupilot_guid_options=int(a.number("ardupilot_guid_options", da.ardupilot_guid_options, lo=0,
+                                            hi=GUID_OPTIONS_MAX, integer=True)),
+        ardupilot_guid_timeout_s=a.number("ardupilot_guid_timeout_s", da.ardupilot_guid_timeout_s, lo=0.0,
+                                          lo_open=True, hi=60.0),
     )
     a.finish()
     security = _security(path, top.section("security", {}))
@@ -228,8 +310,19 @@ def load_vehicle_config(path: str | Path | None) -> VehicleConfig:
     return VehicleConfig(
         airframe=airframe, mismatch=mismatch, actuator_delay_s=delay_s, wind=wind,
         ground_impact_speed_m_s=impact, timing=timing, sensors=sensors, autopilot=autopilot,
-        security=security, source=f,
+        security=security, dynamics=dynamics, plane=plane, dynamics_3d=dynamics_3d, source=f,
     )
+
+
+def with_overrides(cfg: VehicleConfig, *, dynamics: str | None = None, profile: str | None = None) -> VehicleConfig:
+    """The configuration with the CLI's ``--dynamics`` / ``--autopilot`` applied (None: keep the file's)."""
+    from dataclasses import replace
+
+    if dynamics is not None:
+        cfg = replace(cfg, dynamics=dynamics)
+    if profile is not None:
+        cfg = replace(cfg, autopilot=replace(cfg.autopilot, profile=profile))
+    return cfg
 
 
 def read_signing_key(key_file: str | Path, *, config_file: str | Path, key: str) -> bytes:
