@@ -163,8 +163,8 @@ def check_number(
     integer: bool = False,
 ) -> float:
     """Check that ``value`` is a finite real (or an integer) within the given range."""
-    lo_b = "(" if lo_open else "["
-    hi_b = ")" if hi_open else "]"
+    lo_b = "(" if lo_open or lo is None else "["
+    hi_b = ")" if hi_open or hi is None else "]"
     allowed = f"{lo_b}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{hi_b}"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(file, key, value, "must be an integer" if integer else "must be a number", allowed)
