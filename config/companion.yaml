@@ -15,10 +15,36 @@ control:
   rate_hz: 250.0                     # telemetry / control rate requested from the vehicle
 rate_loop:
   tau_s: 0.02                        # the vehicle's pitch-rate loop time constant (M = J/tau (q_sp - q))
-thrust_map:
-  kind: max_thrust                   # max_thrust: thrust = F / max_thrust_n | hover: thrust = hover_thrust * F / (m g)
+thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
+  kind: max_thrust                   # max_thrust: scale = max_thrust_n | hover: scale = m g / c(hover_thrust)
   max_thrust_n: 40.0                 # (kind max_thrust) the bundled vehicle: F = thrust * F_max
-  hover_thrust: 0.5                  # (kind hover) normalised thrust that holds hover on a real vehicle
+  hover_thrust: 0.5                  # (kind hover) (0, 1): normalised thrust that holds hover (PX4 MPC_THR_HOVER)
+  curve_factor: 0.0                  # [0, 1]: k above (PX4 THR_MDL_FAC); 0: linear
+  estimate_hover: false              # correct the scale in flight from the vertical acceleration (hover_estimator)
+hover_estimator:                     # optional section; a scalar Kalman filter on the thrust scale
+  window_s: 0.1                      # [0.01, 2]: vertical velocity change measured over this much vehicle time
+  initial_sigma_fraction: 0.3        # (0, 1]: 1-sigma prior, as a fraction of the configured scale
+  process_noise_fraction_per_sqrt_s: 0.01  # [0, 1]: random walk of the scale (battery sag)
+  accel_noise_m_s2: 0.5              # (0, 100]: unmodelled vertical acceleration (drag, gusts), 1 sigma
+  gate_chi2: 10.8                    # windows whose innovation exceeds this (1 dof, p ~ 1e-3) are rejected
+autopilot:                           # optional section
+  profile: auto                      # auto | px4 | ardupilot: detected from the HEARTBEAT; a configured one must match
+  ardupilot:
+    guided_mode: GUIDED              # GUIDED | GUIDED_NOGPS: the mode our attitude targets are flown in
+    hold_mode: LOITER                # LOITER | BRAKE: the hold of the end action and of every safe stop
+    require_thrust_option: true      # read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is set
+plane:                               # optional section: where the paper's plane lies in NED
+  heading_rad: 0.0                   # [-pi, pi]: the plane's +x axis is (cos h, sin h) in (north, east)
+  offset_m: 0.0                      # the plane's offset along (-sin h, cos h)
+out_of_plane:                        # optional section: roll, yaw and lateral hold for a 3D vehicle (zero on a planar one)
+  enabled: true
+  lateral_kp_per_s2: 2.25            # roll_des = -(kp * lateral + kd * lateral_rate) / g, clipped to max_roll_rad
+  lateral_kd_per_s: 3.0
+  max_roll_rad: 0.3
+  roll_gain_per_s: 8.0               # roll rate = gain * (roll_des - roll)
+  yaw_gain_per_s: 3.0                # yaw rate = -gain * (yaw - heading)
+  max_rate_rad_s: 3.0                # roll and yaw rate setpoints clipped to this
+  max_tilt_compensation: 1.2         # [1, 2]: thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this
 estimator:                           # tuned for the bundled vehicle's default sensor noise (1 sigma)
   position_sigma_m: 0.01
   velocity_sigma_m_s: 0.02

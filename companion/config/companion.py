@@ -26,18 +26,66 @@ class LinkSettings:
     require_signing: bool
 
 
+def thrust_curve(u: float, curve_factor: float) -> float:
+    """c(u) = (1 - k) u + k u²: the thrust of normalised command u as a fraction of full thrust (PX4 THR_MDL_FAC)."""
+    return (1.0 - curve_factor) * u + curve_factor * u * u
+
+
 @dataclass(frozen=True)
 class ThrustMap:
-    """Newtons → normalised thrust. ``max_thrust``: F / max_thrust_n; ``hover``: hover_thrust · F / (m g)."""
+    """Newtons ↔ normalised thrust u: F = scale_n · c(u) with c(u) = (1 - k) u + k u² (k = ``curve_factor``).
+    ``max_thrust``: scale_n = max_thrust_n; ``hover``: scale_n = m g / c(hover_thrust), so that u = hover_thrust
+    gives F = m g. ``estimate_hover``: the hover-thrust estimator corrects scale_n in flight."""
 
     kind: str
     max_thrust_n: float
     hover_thrust: float
+    curve_factor: float = 0.0
+    estimate_hover: bool = False
+
+    def scale_n(self, mass_kg: float, gravity_m_s2: float) -> float:
+        if self.kind == "max_thrust":
+            return self.max_thrust_n
+        return mass_kg * gravity_m_s2 / thrust_curve(self.hover_thrust, self.curve_factor)
 
     def scale_per_n(self, mass_kg: float, gravity_m_s2: float) -> float:
-        if self.kind == "max_thrust":
-            return 1.0 / self.max_thrust_n
-        return self.hover_thrust / (mass_kg * gravity_m_s2)
+        """1 / scale_n: the linear map's slope (exact when curve_factor is 0)."""
+        return 1.0 / self.scale_n(mass_kg, gravity_m_s2)
+
+
+@dataclass(frozen=True)
+class HoverEstimatorSettings:
+    window_s: float
+    initial_sigma_fraction: float
+    process_noise_fraction_per_sqrt_s: float
+    accel_noise_m_s2: float
+    gate_chi2: float
+
+
+@dataclass(frozen=True)
+class AutopilotSettings:
+    profile: str  # auto | px4 | ardupilot
+    ardupilot_guided_mode: str  # GUIDED | GUIDED_NOGPS
+    ardupilot_hold_mode: str  # LOITER | BRAKE
+    ardupilot_require_thrust_option: bool
+
+
+@dataclass(frozen=True)
+class PlaneSettings:
+    heading_rad: float
+    offset_m: float
+
+
+@dataclass(frozen=True)
+class OutOfPlaneSettings:
+    enabled: bool
+    lateral_kp_per_s2: float
+    lateral_kd_per_s: float
+    max_roll_rad: float
+    roll_gain_per_s: float
+    yaw_gain_per_s: float
+    max_rate_rad_s: float
+    max_tilt_compensation: float
 
 
 @dataclass(frozen=True)
@@ -97,6 +145,10 @@ class CompanionConfig:
     tracker: TrackerSettings
     session: SessionSettings
     watchdog: WatchdogSettings
+    autopilot: AutopilotSettings = AutopilotSettings("auto", "GUIDED", "LOITER", True)
+    plane: PlaneSettings = PlaneSettings(0.0, 0.0)
+    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, 2.25, 3.0, 0.3, 8.0, 3.0, 3.0, 1.2)
+    hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
     source: str = ""
 
     @property
@@ -176,6 +228,50 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         kind=s.string("kind", choices=("max_thrust", "hover")),
         max_thrust_n=s.number("max_thrust_n", 40.0, lo=0.0, lo_open=True),
         hover_thrust=s.number("hover_thrust", 0.5, lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        curve_factor=s.number("curve_factor", 0.0, lo=0.0, hi=1.0),
+        estimate_hover=s.boolean("estimate_hover", False),
+    )
+    s.finish()
+
+    s = top.section("hover_estimator", {})
+    he = HoverEstimatorSettings(
+        window_s=s.number("window_s", 0.1, lo=0.01, hi=2.0),
+        initial_sigma_fraction=s.number("initial_sigma_fraction", 0.3, lo=0.0, lo_open=True, hi=1.0),
+        process_noise_fraction_per_sqrt_s=s.number("process_noise_fraction_per_sqrt_s", 0.01, lo=0.0, hi=1.0),
+        accel_noise_m_s2=s.number("accel_noise_m_s2", 0.5, lo=0.0, lo_open=True, hi=100.0),
+        gate_chi2=s.number("gate_chi2", 10.8, lo=1.0),
+    )
+    s.finish()
+
+    s = top.section("autopilot", {})
+    ap_profile = s.string("profile", "auto", choices=("auto", "px4", "ardupilot"))
+    a = s.section("ardupilot", {})
+    ap = AutopilotSettings(
+        profile=ap_profile,
+        ardupilot_guided_mode=a.string("guided_mode", "GUIDED", choices=("GUIDED", "GUIDED_NOGPS")),
+        ardupilot_hold_mode=a.string("hold_mode", "LOITER", choices=("LOITER", "BRAKE")),
+        ardupilot_require_thrust_option=a.boolean("require_thrust_option", True),
+    )
+    a.finish()
+    s.finish()
+
+    s = top.section("plane", {})
+    plane = PlaneSettings(
+        heading_rad=s.number("heading_rad", 0.0, lo=-3.141592653589793, hi=3.141592653589793),
+        offset_m=s.number("offset_m", 0.0, lo=-1e4, hi=1e4),
+    )
+    s.finish()
+
+    s = top.section("out_of_plane", {})
+    oop = OutOfPlaneSettings(
+        enabled=s.boolean("enabled", True),
+        lateral_kp_per_s2=s.number("lateral_kp_per_s2", 2.25, lo=0.0, hi=100.0),
+        lateral_kd_per_s=s.number("lateral_kd_per_s", 3.0, lo=0.0, hi=100.0),
+        max_roll_rad=s.number("max_roll_rad", 0.3, lo=0.0, lo_open=True, hi=1.0),
+        roll_gain_per_s=s.number("roll_gain_per_s", 8.0, lo=0.0, lo_open=True, hi=100.0),
+        yaw_gain_per_s=s.number("yaw_gain_per_s", 3.0, lo=0.0, lo_open=True, hi=100.0),
+        max_rate_rad_s=s.number("max_rate_rad_s", 3.0, lo=0.0, lo_open=True, hi=30.0),
+        max_tilt_compensation=s.number("max_tilt_compensation", 1.2, lo=1.0, hi=2.0),
     )
     s.finish()
 
@@ -237,5 +333,5 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         )
     return CompanionConfig(
         link=link, rate_hz=rate_hz, tau_s=tau_s, thrust_map=tm, estimator=est, tracker=tr, session=ss,
-        watchdog=wd, source=str(path),
+        watchdog=wd, autopilot=ap, plane=plane, out_of_plane=oop, hover_estimator=he, source=str(path),
     )

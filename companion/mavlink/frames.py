@@ -14,6 +14,7 @@ purpose, so that a sign error is not shared by both sides.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -51,3 +52,83 @@ def attitude_from_frd(pitch_rad: float, pitch_rate_rad_s: float) -> PlanarAttitu
 def body_pitch_rate_from_theta_rate(theta_rate_rad_s: float) -> float:
     """FRD body pitch rate q (nose-up positive) of a planar θ̇."""
     return -theta_rate_rad_s
+
+
+# ---------------------------------------------------------------------------------------------------------
+# A 3D vehicle (PX4, ArduPilot, the bundled vehicle's 3D mode): the plane inside NED, and the planar state
+# read off a full attitude. The plane's +x axis is u = (cos h, sin h) in (north, east) for a heading h; its
+# lateral axis is e = (-sin h, cos h) (right of u), and it lies at ``offset_m`` along e. Euler angles are
+# MAVLink's ZYX (yaw ψ, pitch ϑ, roll φ), body FRD; R = Rz(ψ) Ry(ϑ) Rx(φ) takes body to NED.
+#
+# The thrust axis is t = -R e_z. Its components, with Δ = ψ - h:
+#     up       t_up  =  cos ϑ cos φ
+#     along u  t_u   = -(sin ϑ cos φ cos Δ + sin φ sin Δ)
+#     along e  t_e   =   sin φ cos Δ - sin ϑ cos φ sin Δ
+# θ (the paper's tilt of the thrust from +y toward +x, within the plane) = atan2(t_u, t_up); θ̇ is the body
+# angular velocity about the plane's normal: θ̇ = -(R ω)·e = -(cos ϑ sin Δ p + (sin ϑ sin φ sin Δ + cos φ cos Δ) q
+# + (sin ϑ cos φ sin Δ - sin φ cos Δ) r). With φ = Δ = 0 these are θ = -ϑ and θ̇ = -q, the planar table above.
+
+
+def wrap_angle_rad(a: float) -> float:
+    """a in [-π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class Plane:
+    heading_rad: float = 0.0
+    offset_m: float = 0.0
+
+    @property
+    def axes(self) -> tuple[float, float]:
+        return math.cos(self.heading_rad), math.sin(self.heading_rad)
+
+
+@dataclass(frozen=True)
+class PlaneState3D:
+    """What a 3D sample gives in the plane's terms."""
+
+    x_m: float
+    y_m: float
+    vx_m_s: float
+    vy_m_s: float
+    lateral_m: float
+    lateral_rate_m_s: float
+
+
+def plane_position_from_ned(plane: Plane, north_m: float, east_m: float, down_m: float, vn_m_s: float,
+                            ve_m_s: float, vd_m_s: float) -> PlaneState3D:
+    c, s = plane.axes
+    return PlaneState3D(
+        x_m=north_m * c + east_m * s,
+        y_m=-down_m,
+        vx_m_s=vn_m_s * c + ve_m_s * s,
+        vy_m_s=-vd_m_s,
+        lateral_m=-north_m * s + east_m * c - plane.offset_m,
+        lateral_rate_m_s=-vn_m_s * s + ve_m_s * c,
+    )
+
+
+@dataclass(frozen=True)
+class PlaneAttitude3D:
+    theta_rad: float
+    theta_rate_rad_s: float
+    roll_rad: float
+    yaw_error_rad: float
+    thrust_up: float
+    thrust_along: float
+    thrust_lateral: float
+
+
+def plane_attitude_from_euler(plane: Plane, roll_rad: float, pitch_rad: float, yaw_rad: float,
+                              roll_rate_rad_s: float, pitch_rate_rad_s: float, yaw_rate_rad_s: float) -> PlaneAttitude3D:
+    d = wrap_angle_rad(yaw_rad - plane.heading_rad)
+    sf, cf = math.sin(roll_rad), math.cos(roll_rad)
+    st, ct = math.sin(pitch_rad), math.cos(pitch_rad)
+    sd, cd = math.sin(d), math.cos(d)
+    t_up = ct * cf
+    t_u = -(st * cf * cd + sf * sd)
+    t_e = sf * cd - st * cf * sd
+    theta_rate = -(ct * sd * roll_rate_rad_s + (st * sf * sd + cf * cd) * pitch_rate_rad_s
+                   + (st * cf * sd - sf * cd) * yaw_rate_rad_s)
+    return PlaneAttitude3D(math.atan2(t_u, t_up), theta_rate, roll_rad, d, t_up, t_u, t_e)

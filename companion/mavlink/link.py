@@ -35,6 +35,7 @@ os.environ["MAVLINK20"] = "1"  # before mavutil is imported: MAVLink 2 only
 
 from pymavlink import mavutil  # noqa: E402
 
+from companion.mavlink.frames import Plane, plane_attitude_from_euler, plane_position_from_ned  # noqa: E402
 from companion.mavlink.telemetry import (  # noqa: E402
     AttitudeSample,
     PositionSample,
@@ -84,6 +85,7 @@ class TelemetryHandler(Protocol):
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None: ...
     def on_command_ack(self, command: int, result: int) -> None: ...
     def on_statustext(self, severity: int, text: str) -> None: ...
+    # optional: ``on_param_value(name: str, value: float, param_type: int)`` for PARAM_VALUE from the target
 
 
 @dataclass
@@ -128,6 +130,8 @@ class LinkConfig:
     signing_key: bytes | None = None  # 32-byte MAVLink 2 secret key; None: no signing
     signing_link_id: int = 0
     require_signing: bool = True  # with a key: refuse unsigned frames
+    plane_heading_rad: float = 0.0  # where the paper's plane lies in NED (companion/mavlink/frames.py)
+    plane_offset_m: float = 0.0
 
 
 def _finite(*values: float) -> bool:
@@ -159,6 +163,8 @@ class Link:
         self._signed = False
         self._refused_signed: str | None = None
         self._require_signed = False
+        self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
+        self._on_param_value = getattr(handler, "on_param_value", None)
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -357,15 +363,11 @@ class Link:
         if src == self._target:
             self.heard_target = True
             if mtype == "ATTITUDE":
-                if not _finite(msg.pitch, msg.pitchspeed):
-                    c.rejected_invalid += 1
+                sample = self._attitude(msg)
+                if sample is None:
                     return
                 c.accepted += 1
-                self.handler.on_attitude(
-                    AttitudeSample(int(msg.time_boot_ms), -float(msg.pitch), -float(msg.pitchspeed)),
-                    self.clock(),
-                    arrival_ns,
-                )
+                self.handler.on_attitude(sample, self.clock(), arrival_ns)
             elif mtype == "LOCAL_POSITION_NED":
                 sample = self._position(msg)
                 if sample is None:
@@ -397,6 +399,16 @@ class Link:
                     return
                 c.accepted += 1
                 self.handler.on_command_ack(int(msg.command), int(msg.result))
+            elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
+                name = msg.param_id
+                if isinstance(name, bytes):
+                    name = name.decode("ascii", "replace")
+                value = float(msg.param_value)
+                if not math.isfinite(value):
+                    c.rejected_invalid += 1
+                    return
+                c.accepted += 1
+                self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
             elif mtype == "STATUSTEXT":
                 c.accepted += 1
                 text = msg.text
@@ -419,11 +431,23 @@ class Link:
         c.rejected_source += 1
 
     def _position(self, msg) -> PositionSample | None:
-        x, z, vx, vz = float(msg.x), float(msg.z), float(msg.vx), float(msg.vz)
-        if not _finite(x, z, vx, vz):
+        n, e, d = float(msg.x), float(msg.y), float(msg.z)
+        vn, ve, vd = float(msg.vx), float(msg.vy), float(msg.vz)
+        if not _finite(n, e, d, vn, ve, vd):
             self.counters.rejected_invalid += 1
             return None
-        return PositionSample(int(msg.time_boot_ms), x, -z, vx, -vz)
+        p = plane_position_from_ned(self._plane, n, e, d, vn, ve, vd)
+        return PositionSample(int(msg.time_boot_ms), p.x_m, p.y_m, p.vx_m_s, p.vy_m_s, p.lateral_m, p.lateral_rate_m_s)
+
+    def _attitude(self, msg) -> AttitudeSample | None:
+        roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
+        p, q, r = float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)
+        if not _finite(roll, pitch, yaw, p, q, r):
+            self.counters.rejected_invalid += 1
+            return None
+        a = plane_attitude_from_euler(self._plane, roll, pitch, yaw, p, q, r)
+        return AttitudeSample(int(msg.time_boot_ms), a.theta_rad, a.theta_rate_rad_s, a.roll_rad, a.yaw_error_rad,
+                              p, r, a.thrust_up, a.thrust_lateral)
 
     # -- writing ----------------------------------------------------------------------------------------
     @property
@@ -475,6 +499,12 @@ class Link:
     def command_long(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(self.config.target_system, self.config.target_component, command, 0, *p[:7])
+        self.counters.sent += 1
+
+    def param_request_read(self, name: str) -> None:
+        """PARAM_REQUEST_READ by name (param_index -1)."""
+        self.mav.param_request_read_send(self.config.target_system, self.config.target_component,
+                                         name.encode("ascii"), -1)
         self.counters.sent += 1
 
     def set_message_interval(self, message_id: int, interval_us: float) -> None:

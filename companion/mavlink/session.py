@@ -1,4 +1,9 @@
-"""The offboard session (PX4 rules, mavlink.md): heartbeat, message intervals, arming, mode changes.
+"""The offboard session (mavlink.md): heartbeat, message intervals, parameters, arming, mode changes.
+
+Two autopilot profiles: ``px4`` (OFFBOARD = main mode 6, hold = AUTO.LOITER, land = AUTO.LAND, modes sent as
+DO_SET_MODE(1, main, sub)) and ``ardupilot`` (ArduCopter: GUIDED 4 or GUIDED_NOGPS 20, hold = LOITER 5 or
+BRAKE 17, land = LAND 9, modes sent as DO_SET_MODE(1, number)). The HEARTBEAT's ``autopilot`` field tells
+which one is there; :meth:`OffboardSession.select_profile` checks it against the configuration.
 
 Every change is confirmed from the vehicle's HEARTBEAT received after the command was sent; a COMMAND_ACK
 alone is not enough, and a negative ACK is a refusal. The session never blocks the link: every wait pumps
@@ -15,12 +20,21 @@ from typing import Callable
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MAV, Link
 from companion.mavlink.telemetry import (
+    ARDUCOPTER_LAND,
+    ARDUCOPTER_MODE_NUMBERS,
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
     PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD,
     PX4_SUB_MODE_AUTO_LAND,
     PX4_SUB_MODE_AUTO_LOITER,
     VehicleHeartbeat,
 )
+
+PROFILES = ("px4", "ardupilot")
+_PROFILE_OF_AUTOPILOT = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}
+_AUTOPILOT_NAMES = {MAV_AUTOPILOT_PX4: "PX4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot", 0: "generic",
+                    8: "invalid (not an autopilot)"}
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +67,7 @@ class VehicleView:
     acks: dict[int, int] = field(default_factory=dict)
     statustexts: list[tuple[int, str]] = field(default_factory=list)
     statustext_count: int = 0
+    params: dict[str, tuple[float, int]] = field(default_factory=dict)  # PARAM_VALUE: name -> (value, type)
 
     def last_statustext(self, since: int = 0) -> str:
         """The latest STATUSTEXT, if it is number ``since`` or later (0: any)."""
@@ -69,7 +84,13 @@ class OffboardSession:
         clock: Callable[[], float],
         command_timeout_s: float,
         command_attempts: int,
+        *,
+        ardupilot_guided_mode: str = "GUIDED",
+        ardupilot_hold_mode: str = "LOITER",
     ) -> None:
+        self.profile = "px4"
+        self.ardupilot_guided_mode = ardupilot_guided_mode
+        self.ardupilot_hold_mode = ardupilot_hold_mode
         self.link = link
         self.pump = pump
         self.clock = clock
@@ -88,6 +109,9 @@ class OffboardSession:
 
     def on_command_ack(self, command: int, result: int) -> None:
         self.vehicle.acks[command] = result
+
+    def on_param_value(self, name: str, value: float, param_type: int) -> None:
+        self.vehicle.params[name] = (value, param_type)
 
     def on_statustext(self, severity: int, text: str) -> None:
         self.vehicle.statustexts.append((severity, text))
@@ -116,6 +140,43 @@ class OffboardSession:
             )
         assert self.vehicle.heartbeat is not None
         return self.vehicle.heartbeat
+
+    # -- profile and parameters ----------------------------------------------------------------------------
+    @staticmethod
+    def detect_profile(hb: VehicleHeartbeat) -> str | None:
+        """``px4`` / ``ardupilot`` from the HEARTBEAT's autopilot field; None for anything else."""
+        return _PROFILE_OF_AUTOPILOT.get(hb.autopilot)
+
+    def select_profile(self, configured: str, hb: VehicleHeartbeat) -> str:
+        """The profile to fly with: the detected one, which must match ``configured`` unless that is ``auto``.
+        Raises SessionError(CONFIG) on a mismatch, SessionError(REFUSED) for an autopilot we do not know."""
+        detected = self.detect_profile(hb)
+        name = _AUTOPILOT_NAMES.get(hb.autopilot, f"MAV_AUTOPILOT {hb.autopilot}")
+        if detected is None:
+            raise SessionError(
+                ExitCode.REFUSED,
+                f"vehicle {self.link.config.target_system}/{self.link.config.target_component} reports autopilot "
+                f"{name} in its HEARTBEAT: only PX4 (12) and ArduPilot (3) are supported",
+            )
+        if configured != "auto" and configured != detected:
+            raise SessionError(
+                ExitCode.CONFIG,
+                f"autopilot.profile is {configured!r} but the vehicle's HEARTBEAT says {name} "
+                f"(profile {detected!r}); allowed: auto, px4, ardupilot",
+            )
+        self.profile = detected
+        return detected
+
+    def read_param(self, name: str) -> tuple[float, int] | None:
+        """PARAM_REQUEST_READ until a PARAM_VALUE for ``name`` arrives; None if none does."""
+        v = self.vehicle
+        for attempt in range(1, self.command_attempts + 1):
+            v.params.pop(name, None)
+            self.link.param_request_read(name)
+            log.info("-> PARAM_REQUEST_READ %s (attempt %d)", name, attempt)
+            if self.wait_until(lambda: name in v.params, self.command_timeout_s):
+                return v.params[name]
+        return None
 
     # -- commands ----------------------------------------------------------------------------------------
     def command(
@@ -188,25 +249,32 @@ class OffboardSession:
         self.command("disarming", MAV.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), lambda hb: not hb.armed)
 
     def _set_mode(self, what: str, main: int, sub: int, confirmed: Callable[[VehicleHeartbeat], bool]) -> None:
-        self.command(
-            what,
-            MAV.MAV_CMD_DO_SET_MODE,
-            (float(MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)),
-            confirmed,
-        )
+        """PX4: param2 = main mode, param3 = sub mode. ArduPilot: param2 = the mode number (``main``), no sub."""
+        params = (float(MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)) if self.profile == "px4" \
+            else (float(MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main))
+        self.command(what, MAV.MAV_CMD_DO_SET_MODE, params, confirmed)
 
     def set_offboard(self) -> None:
+        if self.profile == "ardupilot":
+            mode = self.ardupilot_guided_mode
+            n = ARDUCOPTER_MODE_NUMBERS[mode]
+            self._set_mode(f"switch to {mode}", n, 0, lambda hb: hb.custom_mode == n)
+            return
         self._set_mode("switch to OFFBOARD", PX4_MAIN_MODE_OFFBOARD, 0, lambda hb: hb.offboard)
 
     def set_hold(self) -> None:
+        if self.profile == "ardupilot":
+            mode = self.ardupilot_hold_mode
+            n = ARDUCOPTER_MODE_NUMBERS[mode]
+            self._set_mode(f"switch to hold ({mode})", n, 0, lambda hb: hb.custom_mode == n)
+            return
         self._set_mode(
             "switch to hold (AUTO.LOITER)", PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER, lambda hb: hb.hold
         )
 
     def set_land(self) -> None:
-        self._set_mode(
-            "switch to AUTO.LAND",
-            PX4_MAIN_MODE_AUTO,
-            PX4_SUB_MODE_AUTO_LAND,
-            lambda hb: (hb.main_mode == PX4_MAIN_MODE_AUTO and hb.sub_mode == PX4_SUB_MODE_AUTO_LAND) or not hb.armed,
-        )
+        if self.profile == "ardupilot":
+            self._set_mode("switch to LAND", ARDUCOPTER_LAND, 0, lambda hb: hb.landing or not hb.armed)
+            return
+        self._set_mode("switch to AUTO.LAND", PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND,
+                       lambda hb: hb.landing or not hb.armed)

@@ -44,8 +44,10 @@ from companion.config.companion import CompanionConfig
 from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
 from companion.control.controller import SequentialController, StartupError, StepStatus
+from companion.control.outofplane import OutOfPlaneGains, out_of_plane_rates, tilt_compensation
 from companion.control.reference import reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
+from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator, thrust_curve_inverse
 from companion.estimation.tracker import ObstacleTracker, StaleTrackError, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, Link, LinkConfig, now_ns
@@ -53,7 +55,7 @@ from companion.mavlink.session import OffboardSession, SessionError
 from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleHeartbeat
 from companion.metrics import settle_time_s
 from companion.model.params import ModelParams
-from companion.runtime.setpoint import RateLoopInverse, ThrustScale
+from companion.runtime.setpoint import RateLoopInverse, ThrustMapper
 from companion.runtime.steplog import StepLog, percentile, write_summary
 
 log = logging.getLogger(__name__)
@@ -158,13 +160,19 @@ class FlightRunner:
                 signing_key=config.link.signing_key,
                 signing_link_id=config.link.signing_link_id,
                 require_signing=config.link.require_signing,
+                plane_heading_rad=config.plane.heading_rad,
+                plane_offset_m=config.plane.offset_m,
             ),
             self,
             wall_clock,
         )
         self.session = OffboardSession(
-            self.link, self._pump, wall_clock, config.session.command_timeout_s, config.session.command_attempts
+            self.link, self._pump, wall_clock, config.session.command_timeout_s, config.session.command_attempts,
+            ardupilot_guided_mode=config.autopilot.ardupilot_guided_mode,
+            ardupilot_hold_mode=config.autopilot.ardupilot_hold_mode,
         )
+        self.profile: str | None = None
+        self.autopilot_params: dict[str, float] = {}
         e = config.estimator
         self.ekf = PlanarEKF(
             EkfConfig(
@@ -195,7 +203,23 @@ class FlightRunner:
         self.trackers = {int(o.mavlink_sysid): ObstacleTracker(int(o.mavlink_sysid), tcfg) for o in moving}  # type: ignore[arg-type]
         self._period_ms = int(round(1000.0 * config.period_s))
         self.rate_inverse = RateLoopInverse(model.inertia_kg_m2, config.tau_s, config.period_s, model.max_moment_nm)
-        self.thrust_scale = ThrustScale(config.thrust_map.scale_per_n(model.mass_kg, model.gravity_m_s2))
+        tm = config.thrust_map
+        self.thrust = ThrustMapper(tm.scale_n(model.mass_kg, model.gravity_m_s2), tm.curve_factor)
+        he = config.hover_estimator
+        self.hover = HoverThrustEstimator(HoverEstimatorConfig(
+            mass_kg=model.mass_kg, gravity_m_s2=model.gravity_m_s2, curve_factor=tm.curve_factor,
+            initial_scale_n=self.thrust.scale_n, initial_sigma_fraction=he.initial_sigma_fraction,
+            process_noise_fraction_per_sqrt_s=he.process_noise_fraction_per_sqrt_s,
+            velocity_sigma_m_s=e.velocity_sigma_m_s, accel_noise_m_s2=he.accel_noise_m_s2, window_s=he.window_s,
+            gate_chi2=he.gate_chi2,
+        )) if tm.estimate_hover else None
+        self.initial_hover_thrust = self._hover_thrust_of(self.thrust.scale_n)
+        o = config.out_of_plane
+        self.oop = OutOfPlaneGains(o.lateral_kp_per_s2, o.lateral_kd_per_s, o.max_roll_rad, o.roll_gain_per_s,
+                                   o.yaw_gain_per_s, o.max_rate_rad_s, o.max_tilt_compensation,
+                                   model.gravity_m_s2) if o.enabled else None
+        self.max_abs_lateral_m = 0.0
+        self.max_abs_roll_rad = 0.0
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
             ObstacleState(o.id, (float(o.center_m[0]), float(o.center_m[1])), radius_m=float(o.radius_m))
@@ -252,6 +276,9 @@ class FlightRunner:
 
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)
+
+    def on_param_value(self, name: str, value: float, param_type: int) -> None:
+        self.session.on_param_value(name, value, param_type)
 
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
@@ -318,7 +345,7 @@ class FlightRunner:
             self._control_step(T, sample, arrival_ns, ekf_ns, t_override_s=0.0)
             return
         if self.mission_t0_ms is None or not self.ekf.initialised:
-            thrust, _ = self.thrust_scale.normalised(self.model.hover_thrust_n)
+            thrust, _ = self.thrust.normalised(self.model.hover_thrust_n)
             self.link.send_setpoint(T, 0.0, 0.0, 0.0, thrust)
             self.setpoints_sent += 1
             if self.first_setpoint_ms is None:
@@ -386,15 +413,32 @@ class FlightRunner:
             return
         q = -float(x[5])
         q_sp = self.rate_inverse.pitch_rate_setpoint(q, M)
-        thrust, clipped = self.thrust_scale.normalised(F)
+        pos = self._last_pos
+        p_sp = r_sp = 0.0
+        tilt = 1.0
+        if self.oop is not None and pos is not None:
+            cmd = out_of_plane_rates(self.oop, pos.lateral_m, pos.lateral_rate_m_s, sample.roll_rad, sample.yaw_error_rad)
+            p_sp, r_sp = cmd.roll_rate_rad_s, cmd.yaw_rate_rad_s
+            tilt = tilt_compensation(sample.thrust_lateral, self.oop.max_tilt_compensation)
+        thrust, clipped = self.thrust.normalised(F * tilt)
         send_start_ns = now_ns()
-        self.link.send_setpoint(T, 0.0, q_sp, 0.0, thrust)
+        self.link.send_setpoint(T, p_sp, q_sp, r_sp, thrust)
         sent_ns = now_ns()
         # --- after the send: bookkeeping, not in the latency path
         self.setpoints_sent += 1
         self.thrust_clips += int(clipped)
-        # the input the vehicle applies over the coming period: clipped thrust, the loop's mean moment
-        self.ekf.apply_input(t_vehicle_s, thrust / self.thrust_scale.scale_per_n, self.rate_inverse.mean_moment_nm(q, q_sp))
+        # the input the vehicle applies over the coming period: clipped thrust (its in-plane part), the loop's
+        # mean moment
+        self.ekf.apply_input(t_vehicle_s, self.thrust.force_n(thrust) / tilt, self.rate_inverse.mean_moment_nm(q, q_sp))
+        if pos is not None:
+            self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
+        self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
+        if self.hover is not None:
+            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
+                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, thrust)
+                self.thrust.scale_n = self.hover.scale_n
+            else:
+                self.hover.restart()  # before the mission (or a step without its position sample): no window
         latency_us = (sent_ns - arrival_ns) / 1000.0
         queue_us = (self._handler_ns - arrival_ns) / 1000.0
         send_us = (sent_ns - send_start_ns) / 1000.0
@@ -406,12 +450,14 @@ class FlightRunner:
         self.ekf_us.append(ekf_ns / 1000.0)
         var = self.ekf.covariance_diagonal()
         row = [t, T, *map(float, x), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
-               ref.velocity_m_s[1], F, M, thrust, q_sp, 0.0, 0.0, res.status.value, int(res.fallback),
+               ref.velocity_m_s[1], F, M, thrust, q_sp, p_sp, r_sp, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
         for ob, h, g in zip(obstacles, res.h, res.g_hat):
             clr = math.hypot(x[0] - ob.center_m[0], x[1] - ob.center_m[1]) - ob.radius_m
             row += [h, g, ob.center_m[0], ob.center_m[1], clr]
         row += [ctrl_ns / 1000.0, ekf_ns / 1000.0, queue_us, send_us, latency_us, int(late)]
+        row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, self.thrust.scale_n,
+                self._hover_thrust_of(self.thrust.scale_n)]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
         # --- watchdogs on this step
         if res.status is not StepStatus.SOLVED or res.fallback:
@@ -428,6 +474,10 @@ class FlightRunner:
             self.mission_done = True
         # idle time until the next period: predict to it now, out of the next period's latency path
         self.ekf.prepare((T + self._period_ms) / 1000.0)
+
+    def _hover_thrust_of(self, scale_n: float) -> float:
+        return thrust_curve_inverse(min(1.0, self.model.mass_kg * self.model.gravity_m_s2 / scale_n),
+                                    self.thrust.curve_factor)
 
     # ------------------------------------------------------------------------------------ pump, watchdogs
     def _set_abort(self, code: ExitCode, reason: str) -> None:
@@ -465,6 +515,9 @@ class FlightRunner:
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         log.info("vehicle %d/%d heard: %s, %s", self.cfg.link.target_system, self.cfg.link.target_component,
                  hb.mode_name(), "armed" if hb.armed else "disarmed")
+        self.profile = self.session.select_profile(self.cfg.autopilot.profile, hb)
+        log.info("autopilot profile: %s (configured %s)", self.profile, self.cfg.autopilot.profile)
+        self._check_autopilot_params()
         if hb.armed:
             self._take_over(hb)
         for name, mid in (("ATTITUDE", MSG_ID_ATTITUDE), ("LOCAL_POSITION_NED", MSG_ID_LOCAL_POSITION_NED)):
@@ -531,6 +584,43 @@ class FlightRunner:
         # (done here, between two periods, not inside a step).
         gc.collect()
         gc.freeze()
+
+    def _check_autopilot_params(self) -> None:
+        """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate
+        unless GUID_OPTIONS bit 3 (8) is set: refuse to fly without it. The offboard-loss failsafe timing (PX4
+        COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT) is read for the log and the summary (one attempt, optional)."""
+        if self.profile == "ardupilot" and self.cfg.autopilot.ardupilot_require_thrust_option:
+            got = self.session.read_param("GUID_OPTIONS")
+            if got is None:
+                raise SessionError(
+                    ExitCode.REFUSED,
+                    "ArduPilot: no PARAM_VALUE for GUID_OPTIONS: cannot verify that thrust is read as thrust "
+                    "(bit 3, value 8); refusing to fly",
+                )
+            opts = int(round(got[0]))
+            self.autopilot_params["GUID_OPTIONS"] = float(opts)
+            if not opts & 8:
+                raise SessionError(
+                    ExitCode.REFUSED,
+                    f"ArduPilot: GUID_OPTIONS = {opts}: bit 3 (value 8) is not set, so the vehicle would read our "
+                    f"thrust as a climb rate; refusing to fly. Set it on the vehicle (e.g. MAVProxy: param set "
+                    f"GUID_OPTIONS {opts | 8}) and reboot it",
+                )
+            log.info("ArduPilot GUID_OPTIONS = %d: thrust is read as thrust", opts)
+        name = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}.get(self.profile or "")
+        if name:
+            attempts = self.session.command_attempts
+            self.session.command_attempts = 1
+            try:
+                got = self.session.read_param(name)
+            finally:
+                self.session.command_attempts = attempts
+            if got is not None:
+                self.autopilot_params[name] = got[0]
+                log.info("%s offboard-loss failsafe: %s = %g s", self.profile, name, got[0])
+            else:
+                log.warning("%s did not answer PARAM_REQUEST_READ %s: its offboard-loss timing is unknown",
+                            self.profile, name)
 
     def _take_over(self, hb: VehicleHeartbeat) -> None:
         """The vehicle is already armed: a companion restarted mid-flight (or another one left it armed).
@@ -706,6 +796,21 @@ class FlightRunner:
             "exit_reason": message,
             "mission_start_time_boot_ms": self.mission_t0_ms,
             "took_over_armed_vehicle": self.took_over,
+            "autopilot_profile": self.profile,
+            "autopilot_params": dict(self.autopilot_params),
+            "max_abs_lateral_m": self.max_abs_lateral_m,
+            "max_abs_roll_rad": self.max_abs_roll_rad,
+            "thrust_map": {
+                "scale_n_initial": self.hover.cfg.initial_scale_n if self.hover else self.thrust.scale_n,
+                "scale_n_final": self.thrust.scale_n,
+                "hover_thrust_initial": self.initial_hover_thrust,
+                "hover_thrust_final": self._hover_thrust_of(self.thrust.scale_n),
+                "curve_factor": self.thrust.curve_factor,
+                "estimated": self.hover is not None,
+                "estimator_updates": self.hover.updates if self.hover else 0,
+                "estimator_gated": self.hover.gated if self.hover else 0,
+                "estimator_sigma_fraction": self.hover.sigma_fraction if self.hover else None,
+            },
             "duration_s": float(t[sel][-1]) if n else 0.0,
             "control_rate_hz": self.cfg.rate_hz,
             "setpoints_sent": self.setpoints_sent,

@@ -88,3 +88,35 @@ class ThrustScale:
         if u > 1.0:
             return 1.0, True
         return u, False
+
+
+class ThrustMapper:
+    """Newtons ↔ normalised thrust u through F = scale_n · c(u), c(u) = (1 - k) u + k u² (config ``thrust_map``).
+
+    ``scale_n`` is mutable: the hover-thrust estimator corrects it in flight. With k = 0 this is
+    :class:`ThrustScale` with scale_per_n = 1 / scale_n.
+    """
+
+    def __init__(self, scale_n: float, curve_factor: float = 0.0) -> None:
+        if not (scale_n > 0.0 and math.isfinite(scale_n)):
+            raise ValueError(f"thrust scale must be positive and finite, got {scale_n}")
+        if not 0.0 <= curve_factor <= 1.0:
+            raise ValueError(f"thrust curve factor must be in [0, 1], got {curve_factor}")
+        self.scale_n = scale_n
+        self.curve_factor = curve_factor
+
+    def force_n(self, u: float) -> float:
+        k = self.curve_factor
+        return self.scale_n * ((1.0 - k) * u + k * u * u)
+
+    def normalised(self, thrust_n: float) -> tuple[float, bool]:
+        """(u in [0, 1], clipped?)."""
+        c = thrust_n / self.scale_n
+        if c < 0.0:
+            return 0.0, True
+        if c > 1.0:
+            return 1.0, True
+        k = self.curve_factor
+        if k == 0.0:
+            return c, False
+        return 2.0 * c / ((1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * c)), False

@@ -26,6 +26,8 @@ def step_columns(obstacle_ids: Sequence[str]) -> list[str]:
     # the start of its handler (socket wait while earlier messages were processed, recv, decode);
     # send_us: encoding and the sendto call of the setpoint
     cols += ["ctrl_us", "ekf_us", "queue_us", "send_us", "latency_us", "late"]
+    # a 3D vehicle: the measured offset from the plane, roll and yaw error; the thrust map's scale and hover thrust
+    cols += ["lateral_m", "roll_rad", "yaw_error_rad", "thrust_scale_n", "hover_thrust_est"]
     return cols
 
 

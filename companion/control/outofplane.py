@@ -1,0 +1,59 @@
+"""Out-of-plane hold for a 3D vehicle: roll → the roll that brings it back to the plane, yaw → the plane's heading.
+
+The paper's controller flies the vertical plane; on a 3D vehicle the companion also commands the roll and yaw
+body rates. With ``lateral`` the offset from the plane along e (right of the plane's +x axis) and small angles,
+a roll φ tilts the thrust across the plane, so the lateral acceleration is about g·φ (φ > 0, right wing down,
+accelerates toward +e). A PD loop on the offset gives the roll wanted, a proportional loop on the roll gives the
+roll rate, and a proportional loop on the yaw error gives the yaw rate:
+
+    φ_des = clip(-(kp·lateral + kd·lateral_rate) / g, ±φ_max)
+    p_sp  = clip(k_φ (φ_des - φ), ±rate_max),   r_sp = clip(-k_ψ Δψ, ±rate_max)
+
+The part of the thrust across the plane (t_e, companion/mavlink/frames.py) is lost to the plane: the thrust is
+scaled by 1/√(1 - t_e²) (capped) so that the in-plane force is the QP's F. Pure: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class OutOfPlaneGains:
+    lateral_kp_per_s2: float
+    lateral_kd_per_s: float
+    max_roll_rad: float
+    roll_gain_per_s: float
+    yaw_gain_per_s: float
+    max_rate_rad_s: float
+    max_tilt_compensation: float
+    gravity_m_s2: float = 9.81
+
+
+@dataclass(frozen=True)
+class OutOfPlaneCommand:
+    roll_rate_rad_s: float
+    yaw_rate_rad_s: float
+    roll_wanted_rad: float
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+def out_of_plane_rates(g: OutOfPlaneGains, lateral_m: float, lateral_rate_m_s: float, roll_rad: float,
+                       yaw_error_rad: float) -> OutOfPlaneCommand:
+    roll_wanted = _clip(-(g.lateral_kp_per_s2 * lateral_m + g.lateral_kd_per_s * lateral_rate_m_s) / g.gravity_m_s2,
+                        g.max_roll_rad)
+    p = _clip(g.roll_gain_per_s * (roll_wanted - roll_rad), g.max_rate_rad_s)
+    r = _clip(-g.yaw_gain_per_s * yaw_error_rad, g.max_rate_rad_s)
+    return OutOfPlaneCommand(p, r, roll_wanted)
+
+
+def tilt_compensation(thrust_lateral: float, max_factor: float) -> float:
+    """1/√(1 - t_e²), at most ``max_factor``: the thrust factor that keeps the in-plane force."""
+    c2 = 1.0 - thrust_lateral * thrust_lateral
+    if c2 <= 1.0 / (max_factor * max_factor):
+        return max_factor
+    return 1.0 / math.sqrt(c2)
