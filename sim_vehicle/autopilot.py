@@ -1,4 +1,5 @@
-"""The autopilot emulation: PX4 modes and arming, the offboard rules and failsafe, hold and land.
+"""The autopilot emulation: PX4 or ArduCopter modes and arming, the offboard/guided rules and failsafe,
+hold, land and (ArduPilot) the GUIDED levelling and climb-rate thrust.
 
 Pure logic on vehicle time (seconds since boot): no sockets, no clock. The server feeds it commands and
 setpoints and drains its outbox (STATUSTEXT lines) and its ``changed`` flag (send a HEARTBEAT now).
@@ -35,6 +36,17 @@ SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 FORCE_DISARM_MAGIC = 21196.0
 
 
+# ArduCopter mode numbers (custom_mode) and the internal mode each one is flown as
+AP_STABILIZE, AP_GUIDED, AP_LOITER, AP_LAND, AP_BRAKE, AP_GUIDED_NOGPS = 0, 4, 5, 9, 17, 20
+ARDUPILOT_MODES = {AP_STABILIZE: MODE_HOLD, AP_GUIDED: MODE_OFFBOARD, AP_LOITER: MODE_HOLD, AP_LAND: MODE_LAND,
+                   AP_BRAKE: MODE_HOLD, AP_GUIDED_NOGPS: MODE_OFFBOARD}
+ARDUPILOT_MODE_NAMES = {AP_STABILIZE: "STABILIZE", AP_GUIDED: "GUIDED", AP_LOITER: "LOITER", AP_LAND: "LAND",
+                        AP_BRAKE: "BRAKE", AP_GUIDED_NOGPS: "GUIDED_NOGPS"}
+_AP_DEFAULT_NUMBER = {MODE_HOLD: AP_LOITER, MODE_LAND: AP_LAND, MODE_OFFBOARD: AP_GUIDED}
+GUID_OPTIONS_THRUST_IS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate
+AP_CLIMB_RATE_MAX_M_S = 2.5  # thrust 0 / 0.5 / 1 as a climb rate: −2.5 / 0 / +2.5 m/s (PILOT_SPEED_UP/DN)
+
+
 def px4_custom_mode(mode: str) -> int:
     main, sub = MODES[mode]
     return (main << 16) | (sub << 24)
@@ -55,6 +67,8 @@ def mode_from_custom(custom_mode: int) -> str | None:
 class Setpoint:
     thrust: float  # normalised [0, 1]
     pitch_rate_rad_s: float  # FRD body rate (nose-up positive)
+    roll_rate_rad_s: float = 0.0  # FRD (right wing down positive); used by the 3D vehicle only
+    yaw_rate_rad_s: float = 0.0  # FRD (nose to the right positive); used by the 3D vehicle only
 
 
 class Autopilot:
@@ -67,6 +81,11 @@ class Autopilot:
         self.refuse_arm = refuse_arm
         self.refuse_mode = refuse_mode
         self.delay_s = actuator_delay_s
+        self.ardupilot = cfg.profile == "ardupilot"
+        self.ap_mode_number = AP_LOITER  # the ArduCopter mode shown in HEARTBEAT (ardupilot profile)
+        self.guid_options = int(cfg.ardupilot_guid_options)  # GUID_OPTIONS, settable over PARAM_SET
+        self.guid_timeout_s = float(cfg.ardupilot_guid_timeout_s)  # GUID_TIMEOUT
+        self.levelling = False  # ardupilot: GUIDED without a recent setpoint levels the vehicle
         self.mode = MODE_HOLD
         self.armed = False
         self.mission_started = False
@@ -89,7 +108,17 @@ class Autopilot:
         self.outbox.append((severity, text[:50]))
         log.log(logging.WARNING if severity <= SEV_WARNING else logging.INFO, "%s", text)
 
-    def _set_mode(self, mode: str, t_s: float, reason: str) -> None:
+    def _set_mode(self, mode: str, t_s: float, reason: str, ap_number: int | None = None) -> None:
+        if self.ardupilot:
+            number = _AP_DEFAULT_NUMBER[mode] if ap_number is None else ap_number
+            if number != self.ap_mode_number and mode == self.mode:
+                log.info("mode %s -> %s at t_boot %.3f s (%s)", ARDUPILOT_MODE_NAMES[self.ap_mode_number],
+                         ARDUPILOT_MODE_NAMES[number], t_s, reason)
+                self.ap_mode_number = number
+                self.mode_changes += 1
+                self.changed = True
+                return
+            self.ap_mode_number = number
         if mode == self.mode:
             return
         log.info("mode %s -> %s at t_boot %.3f s (%s)", self.mode, mode, t_s, reason)
@@ -133,7 +162,7 @@ class Autopilot:
             return False
         self.accepted_setpoints += 1
         self.last_setpoint_t_s = t_s
-        sp = Setpoint(thrust, pitch_rate)
+        sp = Setpoint(thrust, pitch_rate, roll_rate, yaw_rate)
         if self.delay_s > 0.0:
             self._pending.append((t_s + self.delay_s, sp))
         else:
@@ -183,14 +212,45 @@ class Autopilot:
         self._set_mode(mode, t_s, "command")
         return RESULT_ACCEPTED
 
+    def command_mode_ardupilot(self, number: int, t_s: float) -> int:
+        """ArduCopter: DO_SET_MODE param2 / SET_MODE custom_mode is the mode number. GUIDED needs no setpoint
+        stream (ArduPilot's rule); unknown numbers are refused."""
+        mode = ARDUPILOT_MODES.get(number)
+        if mode is None:
+            self.say(SEV_CRITICAL, f"Mode change to {number} failed: unknown mode")
+            return RESULT_DENIED
+        if mode == MODE_OFFBOARD and self.refuse_mode and self.mode != MODE_OFFBOARD:
+            self.say(SEV_CRITICAL, "Mode change denied: injected fault refuse_mode")
+            return RESULT_DENIED
+        self._set_mode(mode, t_s, "command", ap_number=number)
+        return RESULT_ACCEPTED
+
+    def thrust_is_thrust(self) -> bool:
+        """PX4 always; ArduPilot only with GUID_OPTIONS bit 3 (else the thrust field is a climb rate)."""
+        return not self.ardupilot or bool(self.guid_options & GUID_OPTIONS_THRUST_IS_THRUST)
+
+    def guided_levelling(self, t_s: float) -> bool:
+        """ArduPilot in GUIDED: level (zero rates, level attitude, zero climb) before any setpoint or when none
+        came for GUID_TIMEOUT. Says so once per episode."""
+        if not (self.ardupilot and self.mode == MODE_OFFBOARD):
+            self.levelling = False
+            return False
+        t = self.last_setpoint_t_s
+        lev = t is None or (t_s - t) > self.guid_timeout_s
+        if lev and not self.levelling:
+            self.say(SEV_WARNING, "GUIDED: no attitude target, levelling")
+        self.levelling = lev
+        return lev
+
     def command_land(self, t_s: float) -> int:
         self._set_mode(MODE_LAND, t_s, "NAV_LAND")
         return RESULT_ACCEPTED
 
     # ---------------------------------------------------------------- once per control period
     def update(self, t_s: float, on_ground: bool) -> None:
-        """Offboard-loss failsafe, failsafe hold → land, landing detection and auto-disarm."""
-        if self.mode == MODE_OFFBOARD and not self.signal_present(t_s):
+        """Offboard-loss failsafe, failsafe hold → land, landing detection and auto-disarm. ArduPilot has
+        no offboard-loss failsafe: GUIDED levels after GUID_TIMEOUT instead (:meth:`guided_levelling`)."""
+        if self.mode == MODE_OFFBOARD and not self.ardupilot and not self.signal_present(t_s):
             self.failsafes += 1
             self._set_mode(MODE_HOLD, t_s, "offboard signal lost")
             self._failsafe_land_at_s = t_s + self.cfg.failsafe_hold_s
@@ -236,3 +296,89 @@ class Autopilot:
         lim = c.max_body_rate_rad_s
         q_sp = max(-lim, min(lim, q_sp))
         return Setpoint(thrust, q_sp)
+
+
+# ------------------------------------------------------------------------------------ own controllers
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def climb_rate_demand(thrust: float) -> float:
+    """ArduPilot without GUID_OPTIONS bit 3: thrust 0.5 holds altitude, 0 / 1 are ∓2.5 m/s (up positive)."""
+    return (thrust - 0.5) * 2.0 * AP_CLIMB_RATE_MAX_M_S
+
+
+def vertical_thrust_n(cfg: AutopilotConfig, af: AirframeConfig, vz_sp_up_m_s: float, vy_up_m_s: float,
+                      up_of_thrust: float) -> float:
+    """The vertical velocity loop: F so that the thrust's vertical part gives m (g + k_d (v_sp − v))."""
+    m, g = af.mass_kg, af.gravity_m_s2
+    t_up = max(m * (g + cfg.hold_kd_per_s * (vz_sp_up_m_s - vy_up_m_s)), 0.0)
+    return t_up / max(up_of_thrust, 0.3)
+
+
+def level_planar(cfg: AutopilotConfig, af: AirframeConfig, state: tuple[float, ...]) -> tuple[float, float]:
+    """Planar levelling (ArduPilot GUIDED without setpoints): (thrust in N, body pitch-rate setpoint)."""
+    _, _, th, _, vy, _ = state
+    f = vertical_thrust_n(cfg, af, 0.0, vy, math.cos(th))
+    q_sp = _clip(-cfg.attitude_gain_per_s * _wrap(0.0 - th), cfg.max_body_rate_rad_s)
+    return f, q_sp
+
+
+@dataclass(frozen=True)
+class State3D:
+    """What the 3D controllers need, in the plane's frame: in-plane x, y and their rates, the lateral
+    offset from the plane and its rate, ZYX Euler angles, and the thrust direction (along u, along e, up)."""
+
+    x: float
+    y: float
+    vx: float
+    vy: float
+    lateral: float
+    v_lateral: float
+    roll: float
+    pitch: float
+    yaw: float
+    thrust_dir: tuple[float, float, float]
+
+
+def attitude_rates_3d(cfg: AutopilotConfig, s: State3D, roll_d: float, pitch_d: float, yaw_d: float | None
+                      ) -> tuple[float, float, float]:
+    """(p, q, r) setpoints toward the attitude (roll_d, pitch_d, yaw_d); yaw_d None: no yaw rate."""
+    k, lim = cfg.attitude_gain_per_s, cfg.max_body_rate_rad_s
+    p = _clip(k * _wrap(roll_d - s.roll), lim)
+    q = _clip(k * _wrap(pitch_d - s.pitch), lim)
+    r = 0.0 if yaw_d is None else _clip(k * _wrap(yaw_d - s.yaw), lim)
+    return p, q, r
+
+
+def hold_3d(cfg: AutopilotConfig, af: AirframeConfig, s: State3D, target: tuple[float, float], landing: bool,
+            heading_rad: float) -> tuple[float, tuple[float, float, float]]:
+    """HOLD / LAND in 3D: hold x (and y, or descend), come back to the plane, roll level, yaw at the heading.
+
+    Returns (thrust in N, (p, q, r) setpoints). The desired thrust vector (along u, along e, up) gives the
+    attitude: thrust direction = (−cos φ sin θ, sin φ, cos φ cos θ) in the heading frame (FRD, ZYX)."""
+    m, g = af.mass_kg, af.gravity_m_s2
+    xh, yh = target
+    a_u = cfg.hold_kp_per_s2 * (xh - s.x) - cfg.hold_kd_per_s * s.vx
+    a_e = cfg.hold_kp_per_s2 * (0.0 - s.lateral) - cfg.hold_kd_per_s * s.v_lateral
+    if landing:
+        a_up = cfg.hold_kd_per_s * (-cfg.land_speed_m_s - s.vy)
+    else:
+        a_up = cfg.hold_kp_per_s2 * (yh - s.y) - cfg.hold_kd_per_s * s.vy
+    t_u, t_e, t_up = m * a_u, m * a_e, max(m * (a_up + g), 0.1 * m * g)
+    tilt = cfg.max_tilt_rad
+    pitch_d = max(-tilt, min(tilt, math.atan2(-t_u, t_up)))
+    roll_d = max(-tilt, min(tilt, math.atan2(t_e, math.hypot(t_u, t_up))))
+    du, de, dup = s.thrust_dir
+    f = max(t_u * du + t_e * de + t_up * dup, 0.0)
+    return f, attitude_rates_3d(cfg, s, roll_d, pitch_d, heading_rad)
+
+
+def level_3d(cfg: AutopilotConfig, af: AirframeConfig, s: State3D) -> tuple[float, tuple[float, float, float]]:
+    """ArduPilot GUIDED levelling: zero rates, level attitude (roll = pitch = 0, yaw rate 0), zero climb."""
+    f = vertical_thrust_n(cfg, af, 0.0, s.vy, s.thrust_dir[2])
+    return f, attitude_rates_3d(cfg, s, 0.0, 0.0, None)

@@ -2,7 +2,9 @@
 
     sim-vehicle --scenario PATH --connect URL [--realtime | --speedup N | --lockstep [--speedup N]]
                 --out DIR [--seed N] [--duration S] [--config PATH] [--gcs URL]
-                [--inject KEY[=VALUE] ...]
+                [--dynamics planar|3d] [--autopilot px4|ardupilot] [--inject KEY[=VALUE] ...]
+
+``--connect tcpin:127.0.0.1:5760`` serves TCP like ArduPilot SITL (one client at a time).
 
 MAVLink 2 signing comes from the ``security`` section of the ``--config`` file (key file, require, link id).
 
@@ -18,7 +20,7 @@ import signal
 import sys
 from pathlib import Path
 
-from sim_vehicle.config import load_scenario_world, load_vehicle_config
+from sim_vehicle.config import DYNAMICS, PROFILES, load_scenario_world, load_vehicle_config, with_overrides
 from sim_vehicle.errors import VehicleConfigError
 from sim_vehicle.server import Injections, TimeMode, VehicleServer
 
@@ -86,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds of vehicle time from mission start")
     p.add_argument("--config", default=None, help="vehicle YAML (default: built-in, = config/vehicle.yaml); its security section sets "
                         "MAVLink 2 signing")
+    p.add_argument("--dynamics", choices=DYNAMICS, default=None,
+                   help="planar (the paper's vehicle) or 3d (6-DOF); overrides vehicle.dynamics of --config")
+    p.add_argument("--autopilot", choices=PROFILES, default=None,
+                   help="present the vehicle as PX4 or ArduCopter; overrides autopilot.profile of --config")
     p.add_argument("--inject", action="append", default=[], metavar="KEY[=VALUE]", help="fault injection")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -108,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="%(asctime)s sim-vehicle %(levelname)s %(message)s")
     try:
-        cfg = load_vehicle_config(args.config)
+        cfg = with_overrides(load_vehicle_config(args.config), dynamics=args.dynamics, profile=args.autopilot)
         scenario = load_scenario_world(args.scenario)
     except VehicleConfigError as exc:
         print(f"sim-vehicle: configuration error: {exc}", file=sys.stderr)

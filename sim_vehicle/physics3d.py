@@ -108,9 +108,14 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float
 def euler_from_quat(q: tuple[float, ...]) -> tuple[float, float, float]:
     """(roll, pitch, yaw) ZYX of a body → NED quaternion."""
     w, x, y, z = q
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     sp = 2.0 * (w * y - z * x)
-    pitch = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
+    if abs(sp) >= 1.0 - 1e-12:
+        # gimbal lock (nose straight up or down): only yaw − roll is defined; report roll 0 (not ±π from the
+        # sign of a rounding error in atan2(0, ±0))
+        pitch = math.copysign(0.5 * math.pi, sp)
+        return 0.0, pitch, wrap_pi(2.0 * math.atan2(z, w))
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(sp)
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
 
@@ -281,8 +286,13 @@ class Plant3D:
     def plane_state(self, frame: PlaneFrame) -> tuple[tuple[float, ...], float, tuple[float, float, float]]:
         """((x, y, θ, vx, vy, θ̇) in the plane, lateral offset, (roll, pitch, yaw)).
 
-        θ = −pitch (ZYX Euler) and θ̇ = −q (body pitch rate), what the companion reads from ATTITUDE."""
+        θ is the thrust axis's tilt in the plane, atan2(along u, up) of −R e_z: −pitch (ZYX Euler) exactly
+        when yaw is the plane's heading (and |roll| < 90°), but unlike Euler pitch continuous through
+        ±90° (scenario (a) starts there). θ̇ = −q (body pitch rate), as the companion reads ATTITUDE."""
         x, y, lat = frame.from_ned(self.n, self.e, self.d)
         vx = self.vn * frame.un + self.ve * frame.ue
         roll, pitch, yaw = self.euler()
-        return (x, y, -pitch, vx, -self.vd, -self.wy), lat, (roll, pitch, yaw)
+        w, qx, qy, qz = self.q
+        tn, te, up = -2.0 * (qx * qz + w * qy), -2.0 * (qy * qz - w * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        theta = math.atan2(tn * frame.un + te * frame.ue, up)
+        return (x, y, theta, vx, -self.vd, -self.wy), lat, (roll, pitch, yaw)

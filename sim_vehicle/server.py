@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from sim_vehicle import frames
 from sim_vehicle.autopilot import (
     FORCE_DISARM_MAGIC,
+    MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
     RESULT_ACCEPTED,
@@ -38,9 +39,15 @@ from sim_vehicle.autopilot import (
     RESULT_UNSUPPORTED,
     Autopilot,
     Setpoint,
+    State3D,
+    climb_rate_demand,
+    hold_3d,
+    level_3d,
+    level_planar,
     mode_from_custom,
     mode_from_px4,
     px4_custom_mode,
+    vertical_thrust_n,
 )
 from sim_vehicle.config import ScenarioWorld, VehicleConfig
 from sim_vehicle.fastpack import (
@@ -51,8 +58,17 @@ from sim_vehicle.fastpack import (
     signing_timestamp,
 )
 from sim_vehicle.physics import Plant, PlantParams
-from sim_vehicle.sensors import Sensors
-from sim_vehicle.truth import TruthLog, write_summary
+from sim_vehicle.physics3d import (
+    Plant3D,
+    Plant3DParams,
+    PlaneFrame,
+    command_for_thrust,
+    quat_from_euler,
+    thrust_from_command,
+    wrap_pi,
+)
+from sim_vehicle.sensors import Sensors, Sensors3D
+from sim_vehicle.truth import COLUMNS_3D, TruthLog, write_summary
 from sim_vehicle.world import World
 
 log = logging.getLogger("sim_vehicle")
@@ -61,11 +77,11 @@ VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 OBSTACLE_COMPID = 196  # MAV_COMP_ID_OBSTACLE_AVOIDANCE
 
 MAV_TYPE_GENERIC, MAV_TYPE_QUADROTOR = 0, 2
-MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
+MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 3, 12, 8
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED = 1, 128
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
 MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_LANDING = 1, 2, 4
-MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, angular rate / attitude / xy control, motors, AHRS, pre-arm
 _SENSORS = 1 | 2 | 4 | 8 | 1024 | 2048 | 4096 | 16384 | 32768 | 2097152
@@ -131,6 +147,9 @@ class Endpoint:
         self._datagrams = False
 
     def open(self) -> None:
+        if self.url.startswith("tcpin:"):
+            self.conn = TcpInConnection(self.url[len("tcpin:"):])
+            return
         self.conn = mavutil.mavlink_connection(self.url, source_system=VEHICLE_SYSID,
                                                source_component=VEHICLE_COMPID)
         self._udpin = isinstance(self.conn, mavutil.mavudp) and bool(self.conn.udp_server)
@@ -166,6 +185,9 @@ class Endpoint:
                 break
             if isinstance(data, str):
                 data = data.encode("latin-1")
+            if data is TCP_NEW_PEER:
+                self.reset_parser()  # a new TCP client: no bytes of the last one's stream carry over
+                continue
             parser = self.parser
             try:
                 msgs = parser.parse_buffer(data)
@@ -188,6 +210,10 @@ class Endpoint:
                 out.extend(msgs)
         return out
 
+    def reset_parser(self) -> None:
+        self.parser = mavlink2.MAVLink(None)
+        self.parser.robust_parsing = True
+
     def write(self, data: bytes) -> None:
         try:
             self.conn.write(data)
@@ -200,6 +226,103 @@ class Endpoint:
                 self.conn.close()
             except Exception:
                 pass
+
+
+TCP_NEW_PEER = b"\x00new-peer"  # a sentinel TcpInConnection.recv returns when a client has just connected
+
+
+class TcpInConnection:
+    """``tcpin:HOST:PORT``: a TCP server for one client at a time, as ArduPilot SITL serves 5760.
+
+    pymavlink's mavtcpin is not used: it never notices an orderly close by the client (recv returns b''),
+    so no second client could connect, and a partial non-blocking send would cut a frame in the byte
+    stream. Here a closed or broken client frees the port for the next one, and what is sent is either
+    queued whole or (when the client does not read and more than ``max_queue`` bytes wait) dropped whole.
+    The byte stream is parsed by the endpoint's stream parser (frames may be split or merged by TCP).
+    """
+
+    max_queue = 1 << 20
+
+    def __init__(self, address: str) -> None:
+        import socket
+
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit():
+            raise OSError(f"tcpin:{address}: expected tcpin:HOST:PORT")
+        self._socket = socket
+        self.listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listen.bind((host, int(port)))
+        self.listen.listen(1)
+        self.listen.setblocking(False)
+        self.port: Any = None
+        self.peer: Any = None
+        self._out = bytearray()
+        self.clients_served = 0
+
+    @property
+    def fd(self) -> int:
+        return self.port.fileno() if self.port is not None else self.listen.fileno()
+
+    def _drop_client(self, why: str) -> None:
+        log.info("tcpin: client %s gone (%s)", self.peer, why)
+        try:
+            self.port.close()
+        except OSError:
+            pass
+        self.port = None
+        self.peer = None
+        self._out.clear()
+
+    def recv(self, n: int) -> bytes:
+        if self.port is None:
+            try:
+                conn, addr = self.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return b""
+            conn.setblocking(False)
+            conn.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
+            self.port, self.peer = conn, addr
+            self.clients_served += 1
+            log.info("tcpin: client %s connected", addr)
+            return TCP_NEW_PEER
+        try:
+            data = self.port.recv(n)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as exc:
+            self._drop_client(str(exc))
+            return b""
+        if not data:
+            self._drop_client("closed")
+        return data
+
+    def write(self, data: bytes) -> None:
+        if self.port is None:
+            return
+        if self._out:
+            if len(self._out) + len(data) > self.max_queue:
+                return  # the client does not read: drop whole datagrams, never part of a frame
+            self._out += data
+            data = bytes(self._out)
+            self._out.clear()
+        try:
+            sent = self.port.send(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._drop_client(str(exc))
+            return
+        if sent < len(data):
+            self._out += data[sent:]
+
+    def close(self) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except OSError:
+                pass
+        self.listen.close()
 
 
 def _p(v: float, default: float = 0.0) -> float:
@@ -245,16 +368,34 @@ class VehicleServer:
         self.obstacle_every = self.intervals[MSG_LOCAL_POSITION_NED]
 
         self.params = PlantParams.from_config(cfg)
-        self.plant = Plant(self.params, scenario.initial_state, scenario.ground_y_m, cfg.ground_impact_speed_m_s)
+        self.dynamics_3d = cfg.dynamics == "3d"
+        self.ardupilot = cfg.autopilot.profile == "ardupilot"
+        # the plane in NED; the planar vehicle ignores the offset, at heading 0 it keeps its own frames path
+        self.frame = PlaneFrame(cfg.plane, use_offset=self.dynamics_3d)
+        self._planar_heading = not self.dynamics_3d and cfg.plane.heading_rad != 0.0
         self.world = World(scenario)
         seq = np.random.SeedSequence(self.seed)
         self._seed_children = seq.spawn(3)  # sensors before mission start, sensors from mission start, wind
-        self.sensors = Sensors(cfg.sensors, np.random.default_rng(self._seed_children[0]))
+        if self.dynamics_3d:
+            d3 = cfg.dynamics_3d
+            x0, y0, th0, vx0, vy0, w0 = scenario.initial_state
+            self.params3d = Plant3DParams.from_config(cfg)
+            self.plant: Any = Plant3D(
+                self.params3d, self.frame.to_ned(x0, y0, d3.initial_lateral_m), self.frame.velocity_to_ned(vx0, vy0),
+                quat_from_euler(d3.initial_roll_rad, -th0, cfg.plane.heading_rad + d3.initial_yaw_error_rad),
+                (0.0, -w0, 0.0), scenario.ground_y_m, cfg.ground_impact_speed_m_s)
+            self.sensors: Any = Sensors3D(cfg.sensors, np.random.default_rng(self._seed_children[0]),
+                                          self.frame.un, self.frame.ue)
+            self.max_abs_lateral_m = self.max_abs_roll_rad = self.max_abs_heading_error_rad = 0.0
+        else:
+            self.plant = Plant(self.params, scenario.initial_state, scenario.ground_y_m, cfg.ground_impact_speed_m_s)
+            self.sensors = Sensors(cfg.sensors, np.random.default_rng(self._seed_children[0]))
         self.wind_rng = np.random.default_rng(self._seed_children[2])
         self.gust = [0.0, 0.0]
         self.autopilot = Autopilot(cfg.autopilot, cfg.airframe, refuse_arm=inject.refuse_arm,
                                    refuse_mode=inject.refuse_mode, actuator_delay_s=cfg.actuator_delay_s)
         self.thrust_n_per_unit = cfg.airframe.thrust_max_n * cfg.mismatch.thrust_scale
+        self.thrust_curve_k = cfg.dynamics_3d.thrust_curve_factor if self.dynamics_3d else 0.0
 
         self._batch = _Batch()
         self.mav = mavlink2.MAVLink(self._batch, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
@@ -295,16 +436,37 @@ class VehicleServer:
             "HEARTBEAT": self._on_heartbeat,
         }
         a = cfg.airframe
-        self.param_table: list[tuple[str, float]] = [
-            ("COM_OF_LOSS_T", cfg.autopilot.offboard_loss_timeout_s),
-            ("MPC_THR_HOVER", a.mass_kg * a.gravity_m_s2 / a.thrust_max_n),
-            ("MAV_SYS_ID", float(VEHICLE_SYSID)),
+        hover = a.mass_kg * a.gravity_m_s2 / a.thrust_max_n
+        if self.dynamics_3d:  # the command that hovers the nominal airframe under the thrust curve
+            hover = command_for_thrust(a.mass_kg * a.gravity_m_s2, a.thrust_max_n, self.thrust_curve_k)
+        sim_params = [
             ("SIM_MASS_KG", a.mass_kg),
             ("SIM_INERTIA", a.inertia_kg_m2),
             ("SIM_F_MAX_N", a.thrust_max_n),
             ("SIM_M_MAX_NM", a.moment_max_nm),
             ("SIM_RATE_TAU_S", a.rate_loop_tau_s),
         ]
+        # (name, value); INT32 parameters and the writable ones by name. PX4: read-only, all REAL32.
+        self.param_int32: set[str] = set()
+        self.param_writable: set[str] = set()
+        if self.ardupilot:
+            self.param_table: list[tuple[str, float]] = [
+                ("GUID_OPTIONS", float(self.autopilot.guid_options)),
+                ("GUID_TIMEOUT", self.autopilot.guid_timeout_s),
+                ("MOT_THST_HOVER", hover),
+                ("MOT_THST_EXPO", self.thrust_curve_k),
+                ("SYSID_THISMAV", float(VEHICLE_SYSID)),
+                *sim_params,
+            ]
+            self.param_int32 = {"GUID_OPTIONS", "SYSID_THISMAV"}
+            self.param_writable = {"GUID_OPTIONS", "GUID_TIMEOUT"}
+        else:
+            self.param_table = [
+                ("COM_OF_LOSS_T", cfg.autopilot.offboard_loss_timeout_s),
+                ("MPC_THR_HOVER", hover),
+                ("MAV_SYS_ID", float(VEHICLE_SYSID)),
+                *sim_params,
+            ]
 
         # time and bookkeeping
         self.tick = 0
@@ -328,15 +490,16 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- lifecycle
     def open(self) -> None:
-        self.truth = TruthLog(self.out_dir, self.world.ids)
+        self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         for ep in self.endpoints:
             ep.authenticate_peers = self.require_signing
             ep.open()
         self._wall0 = self.wall()
         self._next_deadline = self._wall0
         log.info(
-            "ready: scenario %s, link %s%s, %s, seed %d, control %g Hz, physics %g Hz, signing %s, out %s",
-            self.scenario.name, self.endpoints[0].url,
+            "ready: scenario %s, %s dynamics, %s autopilot, link %s%s, %s, seed %d, control %g Hz, physics %g Hz, "
+            "signing %s, out %s", self.scenario.name, self.cfg.dynamics, self.cfg.autopilot.profile,
+            self.endpoints[0].url,
             "".join(f", gcs {e.url}" for e in self.endpoints[1:]), self.time_mode.describe(), self.seed,
             self.control_rate_hz, self.cfg.timing.physics_rate_hz, self.signing_counters()["signing"],
             self.out_dir,
@@ -426,17 +589,26 @@ class VehicleServer:
 
     def _current_setpoint(self, t_s: float) -> Setpoint:
         ap = self.autopilot
-        if ap.mode == MODE_OFFBOARD:
+        if ap.mode == MODE_OFFBOARD and (not self.ardupilot or (self.dynamics_3d and ap.thrust_is_thrust()
+                                                               and not ap.levelling)):
             return ap.offboard_setpoint_at(t_s)
         return self._last_sp
 
     def _integrate_period(self) -> None:
+        if self.dynamics_3d:
+            self._integrate_period_3d()
+            return
         ap, plant, truth, world = self.autopilot, self.plant, self.truth, self.world
         assert truth is not None
         motors_on = ap.armed
         offboard = ap.mode == MODE_OFFBOARD
+        if offboard and self.ardupilot:
+            # ArduPilot GUIDED: levelling without setpoints, thrust as a climb rate without GUID_OPTIONS bit 3
+            self._last_sp = self._ardupilot_planar_setpoint()
+            offboard = False
         if not offboard:
-            self._last_sp = ap.hold_or_land_command(plant.state, plant.on_ground)
+            if ap.mode != MODE_OFFBOARD:
+                self._last_sp = ap.hold_or_land_command(plant.state, plant.on_ground)
         w = self.cfg.wind
         fx = w.force_n[0] + self.gust[0]
         fy = w.force_n[1] + self.gust[1]
@@ -466,7 +638,115 @@ class VehicleServer:
             self.tick = tick + 1
         self._update_gust()
 
+    def _ardupilot_planar_setpoint(self) -> Setpoint:
+        ap, plant, af = self.autopilot, self.plant, self.cfg.airframe
+        t_s = self.vehicle_time_s()
+        if ap.guided_levelling(t_s):
+            f, q_sp = level_planar(self.cfg.autopilot, af, plant.state)
+            return Setpoint(min(max(f / af.thrust_max_n, 0.0), 1.0), q_sp)
+        sp = ap.offboard_setpoint_at(t_s)
+        if ap.thrust_is_thrust():
+            return sp
+        f = vertical_thrust_n(self.cfg.autopilot, af, climb_rate_demand(sp.thrust), plant.vy, math.cos(plant.theta))
+        return Setpoint(min(max(f / af.thrust_max_n, 0.0), 1.0), sp.pitch_rate_rad_s, sp.roll_rate_rad_s,
+                        sp.yaw_rate_rad_s)
+
+    # ------------------------------------------------------------------------------- 3D dynamics
+    def _state3d(self) -> State3D:
+        pl, fr = self.plant, self.frame
+        x, y, lat = fr.from_ned(pl.n, pl.e, pl.d)
+        roll, pitch, yaw = pl.euler()
+        w, qx, qy, qz = pl.q
+        # thrust direction −R e_z in NED, then along u, along e, up
+        tn, te, td = -2.0 * (qx * qz + w * qy), -2.0 * (qy * qz - w * qx), -(1.0 - 2.0 * (qx * qx + qy * qy))
+        return State3D(x=x, y=y, vx=pl.vn * fr.un + pl.ve * fr.ue, vy=-pl.vd, lateral=lat,
+                       v_lateral=pl.vn * fr.en + pl.ve * fr.ee, roll=roll, pitch=pitch, yaw=yaw,
+                       thrust_dir=(tn * fr.un + te * fr.ue, tn * fr.en + te * fr.ee, -td))
+
+    def _command_for(self, f_n: float) -> float:
+        """The normalised command the autopilot's own controllers send for a thrust (nominal airframe)."""
+        return command_for_thrust(f_n, self.cfg.airframe.thrust_max_n, self.thrust_curve_k)
+
+    def _own_setpoint_3d(self) -> Setpoint:
+        """The setpoint flown in this period when it is not the companion's: HOLD, LAND, or (ArduPilot)
+        GUIDED levelling or the climb-rate reading of the thrust."""
+        ap, plant, c, af = self.autopilot, self.plant, self.cfg.autopilot, self.cfg.airframe
+        s = self._state3d()
+        if ap.mode == MODE_OFFBOARD:
+            t_s = self.vehicle_time_s()
+            if ap.guided_levelling(t_s):
+                f, (p, q, r) = level_3d(c, af, s)
+                return Setpoint(self._command_for(f), q, p, r)
+            sp = ap.offboard_setpoint_at(t_s)
+            f = vertical_thrust_n(c, af, climb_rate_demand(sp.thrust), s.vy, s.thrust_dir[2])
+            return Setpoint(self._command_for(f), sp.pitch_rate_rad_s, sp.roll_rate_rad_s, sp.yaw_rate_rad_s)
+        if ap.mode == MODE_LAND and plant.on_ground:
+            return Setpoint(0.0, 0.0)
+        if ap._hold_target is None:
+            ap._hold_target = (s.x, s.y)
+        f, (p, q, r) = hold_3d(c, af, s, ap._hold_target, ap.mode == MODE_LAND, self.cfg.plane.heading_rad)
+        return Setpoint(self._command_for(f), q, p, r)
+
+    def _integrate_period_3d(self) -> None:
+        ap, plant, truth, world, fr = self.autopilot, self.plant, self.truth, self.world, self.frame
+        assert truth is not None
+        motors_on = ap.armed
+        companion = ap.mode == MODE_OFFBOARD and ap.thrust_is_thrust() and not ap.guided_levelling(
+            self.vehicle_time_s())
+        if not companion:
+            self._last_sp = self._own_setpoint_3d()
+        delayed = companion and self.cfg.actuator_delay_s > 0.0
+        dt = self.dt_s
+        sp = ap.offboard_setpoint_at(self.tick * dt) if companion else self._last_sp
+        mode, armed = ap.mode, ap.armed
+        start = self.mission_start_tick
+        assert start is not None
+        w, d3 = self.cfg.wind, self.cfg.dynamics_3d
+        fx_plane = w.force_n[0] + self.gust[0]
+        fy_plane = w.force_n[1] + self.gust[1]
+        heading = self.cfg.plane.heading_rad
+        fmax, k = self.plant.p.thrust_max_n, self.thrust_curve_k
+        g = d3.gust
+        for _ in range(self.substeps):
+            if delayed:
+                sp = ap.offboard_setpoint_at(self.tick * dt)
+            tick = self.tick
+            t_m = (tick - start) * dt
+            f_lat = d3.lateral_wind_n
+            if g.force_n != 0.0 and g.start_s <= t_m + 1e-12 < g.start_s + g.duration_s:
+                f_lat += g.force_n
+            f_ext = (fx_plane * fr.un + f_lat * fr.en, fx_plane * fr.ue + f_lat * fr.ee, -fy_plane)
+            rates = (sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s)
+            thrust_n = thrust_from_command(sp.thrust, fmax, k) if motors_on else 0.0
+            self._truth_row_3d(t_m, tick, rates, thrust_n, motors_on, mode, armed)
+            plant.step(dt, thrust_n, rates, f_ext, motors_on)
+            self.tick = tick + 1
+        self._update_gust()
+
+    def _truth_row_3d(self, t_m: float, tick: int, rates: tuple[float, float, float], thrust_n: float,
+                      motors_on: bool, mode: str, armed: bool) -> None:
+        plant = self.plant
+        state, lat, (roll, pitch, yaw) = plant.plane_state(self.frame)
+        centers, clear = self.world.clearances(state[0], state[1], t_m)
+        moment = plant.moments_nm(rates, motors_on)[1] if motors_on else 0.0
+        herr = wrap_pi(yaw - self.cfg.plane.heading_rad)
+        if abs(lat) > self.max_abs_lateral_m:
+            self.max_abs_lateral_m = abs(lat)
+        if abs(roll) > self.max_abs_roll_rad:
+            self.max_abs_roll_rad = abs(roll)
+        if abs(herr) > self.max_abs_heading_error_rad:
+            self.max_abs_heading_error_rad = abs(herr)
+        assert self.truth is not None
+        self.truth.row(t_m, tick * self.ms_per_tick, state, thrust_n, moment, mode, armed, centers, clear,
+                       (plant.n, plant.e, plant.d, lat, roll, pitch, yaw, herr))
+
     def _truth_row(self, sp: Setpoint, motors_on: bool) -> None:
+        if self.dynamics_3d:
+            rates = (sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s)
+            f = thrust_from_command(sp.thrust, self.plant.p.thrust_max_n, self.thrust_curve_k) if motors_on else 0.0
+            self._truth_row_3d(self.mission_time_s(), self.tick, rates, f, motors_on, self.autopilot.mode,
+                               self.autopilot.armed)
+            return
         plant = self.plant
         t_m = self.mission_time_s()
         centers, clear = self.world.clearances(plant.x, plant.y, t_m)
@@ -489,7 +769,11 @@ class VehicleServer:
     def _send_heartbeat(self) -> None:
         ap = self.autopilot
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
-        self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, px4_custom_mode(ap.mode),
+        if self.ardupilot:
+            autopilot, custom = MAV_AUTOPILOT_ARDUPILOTMEGA, ap.ap_mode_number
+        else:
+            autopilot, custom = MAV_AUTOPILOT_PX4, px4_custom_mode(ap.mode)
+        self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, autopilot, base, custom,
                                 MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY, 3)
         ap.changed = False
 
@@ -507,7 +791,7 @@ class VehicleServer:
 
     def _send_home(self) -> None:
         x, y = self.scenario.initial_state[0], self.scenario.initial_state[1]
-        n, e, d = frames.position_to_ned(x, y)
+        n, e, d = self.frame.to_ned(x, y) if (self.dynamics_3d or self._planar_heading) else frames.position_to_ned(x, y)
         self.mav.home_position_send(0, 0, 0, n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                     int(self.vehicle_time_s() * 1e6))
 
@@ -527,13 +811,34 @@ class VehicleServer:
         elif msg_id == MSG_AUTOPILOT_VERSION:
             self._send_autopilot_version()
         elif msg_id in (MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED):
-            self._send_vehicle_stream(msg_id, self.time_boot_ms(), self.sensors.measure(self.plant.state))
+            self._send_vehicle_stream(msg_id, self.time_boot_ms(), self._measure())
         else:
             return False
         return True
 
+    def _measure(self) -> tuple[float, ...]:
+        pl = self.plant
+        if not self.dynamics_3d:
+            return self.sensors.measure(pl.state)
+        roll, pitch, yaw = pl.euler()
+        return self.sensors.measure((pl.n, pl.e, pl.d, pl.vn, pl.ve, pl.vd, roll, pitch, yaw, pl.wx, pl.wy, pl.wz))
+
     def _send_vehicle_stream(self, msg_id: int, t_ms: int, meas: tuple[float, ...]) -> None:
+        if self.dynamics_3d:
+            self._send_vehicle_stream_3d(msg_id, t_ms, meas)
+            return
         x, y, vx, vy, th, w = meas
+        if self._planar_heading:  # the plane at a heading: the planar vehicle yawed to it, in the plane
+            fr = self.frame
+            if msg_id == MSG_LOCAL_POSITION_NED:
+                self._fast_lpn.send(t_ms, *fr.to_ned(x, y), *fr.velocity_to_ned(vx, vy))
+                return
+            pitch, q, yaw = frames.theta_to_pitch(th), frames.theta_rate_to_pitchspeed(w), fr.heading_rad
+            if msg_id == MSG_ATTITUDE_QUATERNION:
+                self._fast_aq.send(t_ms, *quat_from_euler(0.0, pitch, yaw), 0.0, q, 0.0, _ZERO_Q)
+            else:
+                self._fast_att.send(t_ms, 0.0, pitch, yaw, 0.0, q, 0.0)
+            return
         if msg_id == MSG_LOCAL_POSITION_NED:
             n, e, d = frames.position_to_ned(x, y)
             vn, ve, vd = frames.velocity_to_ned(vx, vy)
@@ -546,6 +851,17 @@ class VehicleServer:
                 self._fast_aq.send(t_ms, qw, qx, qy, qz, 0.0, q, 0.0, _ZERO_Q)
             else:
                 self._fast_att.send(t_ms, 0.0, pitch, 0.0, 0.0, q, 0.0)
+
+    def _send_vehicle_stream_3d(self, msg_id: int, t_ms: int, meas: tuple[float, ...]) -> None:
+        n, e, d, vn, ve, vd, roll, pitch, yaw, p, q, r = meas
+        if msg_id == MSG_LOCAL_POSITION_NED:
+            self._fast_lpn.send(t_ms, n, e, d, vn, ve, vd)
+            return
+        yaw = wrap_pi(yaw)
+        if msg_id == MSG_ATTITUDE_QUATERNION:  # the quaternion of the (noisy) Euler angles sent in ATTITUDE
+            self._fast_aq.send(t_ms, *quat_from_euler(roll, pitch, yaw), p, q, r, _ZERO_Q)
+        else:
+            self._fast_att.send(t_ms, roll, pitch, yaw, p, q, r)
 
     def _emit_period(self) -> None:
         ap = self.autopilot
@@ -581,11 +897,15 @@ class VehicleServer:
             for o in self.world.moving:
                 cx, cy = self.world.center(o, t_m)
                 vx, vy = self.world.velocity(o, t_m, frozen)
-                n, e, d = frames.position_to_ned(cx, cy)
-                vn, ve, vd = frames.velocity_to_ned(vx, vy)
+                if self.dynamics_3d or self._planar_heading:
+                    n, e, d = self.frame.to_ned(cx, cy)
+                    vn, ve, vd = self.frame.velocity_to_ned(vx, vy)
+                else:
+                    n, e, d = frames.position_to_ned(cx, cy)
+                    vn, ve, vd = frames.velocity_to_ned(vx, vy)
                 self._fast_obstacle_lpn[o.id].send(t_ms, n, e, d, vn, ve, vd)
         if send_pos or send_aq or send_att:
-            meas = self.sensors.measure(self.plant.state)
+            meas = self._measure()
             if send_pos:
                 self._send_vehicle_stream(MSG_LOCAL_POSITION_NED, t_ms, meas)
             if send_aq:
@@ -781,6 +1101,8 @@ class VehicleServer:
             if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 ap.say(2, "Mode change denied: custom mode flag not set")
                 return RESULT_DENIED
+            if self.ardupilot:
+                return ap.command_mode_ardupilot(int(_p(p[1], -1)), t_s)
             return ap.command_mode(mode_from_px4(int(_p(p[1])), int(_p(p[2]))), t_s)
         if command == CMD_NAV_LAND:
             return ap.command_land(t_s)
@@ -822,13 +1144,16 @@ class VehicleServer:
         if not msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self.autopilot.say(2, "Mode change denied: custom mode flag not set")
             result = RESULT_DENIED
+        elif self.ardupilot:
+            result = self.autopilot.command_mode_ardupilot(int(msg.custom_mode), self.vehicle_time_s())
         else:
             result = self.autopilot.command_mode(mode_from_custom(int(msg.custom_mode)), self.vehicle_time_s())
         self._ack(msg, CMD_DO_SET_MODE, result)
 
     def _param_value(self, index: int) -> None:
         name, value = self.param_table[index]
-        self.mav.param_value_send(name.encode(), value, MAV_PARAM_TYPE_REAL32, len(self.param_table), index)
+        ptype = MAV_PARAM_TYPE_INT32 if name in self.param_int32 else MAV_PARAM_TYPE_REAL32
+        self.mav.param_value_send(name.encode(), value, ptype, len(self.param_table), index)
 
     def _on_param_list(self, msg: Any) -> None:
         if self._for_us(msg.target_system):
@@ -858,8 +1183,28 @@ class VehicleServer:
         if self._for_us(msg.target_system):
             i = self._param_index(msg.param_id, -1)
             if i is not None:
-                log.info("PARAM_SET %s refused: parameters are read-only", self.param_table[i][0])
+                name = self.param_table[i][0]
+                if name in self.param_writable:
+                    self._param_set(i, name, float(msg.param_value))
+                else:
+                    log.info("PARAM_SET %s refused: parameter is read-only", name)
                 self._param_value(i)  # the unchanged value tells the sender it did not take
+
+    def _param_set(self, i: int, name: str, value: float) -> None:
+        """ArduPilot's GUID_OPTIONS (an integer bitmask, sent as a float holding it) and GUID_TIMEOUT (s)."""
+        ap = self.autopilot
+        if name == "GUID_OPTIONS":
+            if not (math.isfinite(value) and value == int(value) and 0 <= value <= 2**24):
+                log.warning("PARAM_SET GUID_OPTIONS = %r refused: not an integer in [0, 2^24]", value)
+                return
+            ap.guid_options = int(value)
+        elif name == "GUID_TIMEOUT":
+            if not (math.isfinite(value) and 0.0 < value <= 60.0):
+                log.warning("PARAM_SET GUID_TIMEOUT = %r refused: not in (0, 60] s", value)
+                return
+            ap.guid_timeout_s = value
+        log.info("PARAM_SET %s = %g", name, value)
+        self.param_table[i] = (name, float(value))
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
@@ -919,6 +1264,10 @@ class VehicleServer:
             "final_mode": ap.mode,
             "final_armed": ap.armed,
             "exit_reason": self.exit_reason,
+            "dynamics": self.cfg.dynamics,
+            "autopilot": self.cfg.autopilot.profile,
+            **({"max_abs_lateral_m": self.max_abs_lateral_m, "max_abs_roll_rad": self.max_abs_roll_rad,
+                "max_abs_heading_error_rad": self.max_abs_heading_error_rad} if self.dynamics_3d else {}),
             # MAVLink 2 signing (security.*): inbound frames refused by class, all 0 without a key
             **self.signing_counters(),
         }

@@ -12,33 +12,41 @@ BASE_COLUMNS = ["t_s", "time_boot_ms", "x_m", "y_m", "theta_rad", "vx_m_s", "vy_
                 "thrust_n", "moment_nm", "mode", "armed"]
 
 
-def truth_columns(obstacle_ids: list[str]) -> list[str]:
+# the 3D vehicle's further columns, after clearance_m (the in-plane columns above are its projection)
+COLUMNS_3D = ["north_m", "east_m", "down_m", "lateral_m", "roll_rad", "pitch_rad", "yaw_rad", "heading_error_rad"]
+
+
+def truth_columns(obstacle_ids: list[str], extra: list[str] | tuple[str, ...] = ()) -> list[str]:
     cols = list(BASE_COLUMNS)
     for oid in obstacle_ids:
         cols += [f"obs_{oid}_x_m", f"obs_{oid}_y_m", f"clearance_{oid}_m"]
     cols.append("clearance_m")
+    cols += list(extra)
     return cols
 
 
 class TruthLog:
     """Buffered CSV writer with running minima; ``close()`` flushes (call it on every exit path)."""
 
-    def __init__(self, out_dir: str | Path, obstacle_ids: list[str]) -> None:
+    def __init__(self, out_dir: str | Path, obstacle_ids: list[str], extra_columns: list[str] | tuple[str, ...] = ()
+                 ) -> None:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.path = self.dir / "truth.csv"
         self.ids = list(obstacle_ids)
         self._f = open(self.path, "w", buffering=1 << 20, newline="")
-        self._f.write(",".join(truth_columns(self.ids)) + "\n")
+        self._f.write(",".join(truth_columns(self.ids, extra_columns)) + "\n")
         # one format for the whole row; '%.9g' of inf is 'inf' (no obstacles: clearance_m = inf)
-        self._fmt = "%.6f,%.10g" + ",%.9g" * 8 + ",%s,%d" + ",%.9g,%.9g,%.9g" * len(self.ids) + ",%.9g\n"
+        self._fmt = ("%.6f,%.10g" + ",%.9g" * 8 + ",%s,%d" + ",%.9g,%.9g,%.9g" * len(self.ids) + ",%.9g"
+                     + ",%.9g" * len(extra_columns) + "\n")
         self.rows = 0
         self.min_by_obstacle = [math.inf] * len(self.ids)
         self.min_clearance = math.inf
         self._closed = False
 
     def row(self, t_s: float, time_boot_ms: float, state: tuple[float, ...], thrust_n: float, moment_nm: float,
-            mode: str, armed: bool, centers: list[tuple[float, float]], clearances: list[float]) -> None:
+            mode: str, armed: bool, centers: list[tuple[float, float]], clearances: list[float],
+            extra: tuple[float, ...] = ()) -> None:
         x, y, th, vx, vy, w = state
         values: list = [t_s, time_boot_ms, x, y, th, vx, vy, w, thrust_n, moment_nm, mode, 1 if armed else 0]
         mins = self.min_by_obstacle
@@ -53,6 +61,8 @@ class TruthLog:
         if cmin < self.min_clearance:
             self.min_clearance = cmin
         values.append(cmin)
+        if extra:
+            values += extra
         self._f.write(self._fmt % tuple(values))
         self.rows += 1
 
