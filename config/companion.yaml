@@ -71,8 +71,11 @@ session:
   rate_check_s: 0.5                  # vehicle time over which the received rates are measured
   min_rate_fraction: 0.8             # of the requested rate
   stream_before_offboard_s: 1.0      # vehicle time of setpoint streaming before asking for OFFBOARD (>= 1)
-  end_action: hold                   # hold | land
+  end_action: hold                   # hold | land | hover: hover keeps flying the CBF controller at the reference's
+                                     # final point for hover_s after the mission, then holds (the autopilot's own hold
+                                     # does not know the obstacles: use hover where obstacles move)
   land_timeout_s: 30.0
+  hover_s: 10.0                      # (0, 3600]: vehicle time of the hover end action
 watchdog:
   telemetry_stale_s: 0.5             # wall time without ATTITUDE or LOCAL_POSITION_NED in flight
   heartbeat_lost_s: 3.0              # wall time without a vehicle heartbeat

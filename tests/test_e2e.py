@@ -104,3 +104,41 @@ def test_demo_reports_a_child_that_dies(tmp_path):
             load_scenario(SCEN / "a.yaml"),
         )
     assert "mass_kg" in str(ei.value)  # the child's own error is passed on
+
+
+@pytest.mark.timeout(300)
+def test_scenario_c_hover_end_action_keeps_the_cbf_on_after_the_mission(tmp_path):
+    """After (c) the disk keeps circling. With end_action hold the autopilot's hold (which knows no obstacle) is
+    hit about 5.7 s later; with end_action hover the companion keeps flying the CBF controller at the reference's
+    final point for hover_s, and the truth stays clear over the mission and the whole hover. Ground truth only."""
+    import yaml
+
+    path = SCEN / "c.yaml"
+    sc = load_scenario(path)
+    cfg = yaml.safe_load((ROOT / "config" / "companion.yaml").read_text())
+    cfg["session"]["end_action"] = "hover"
+    cfg["session"]["hover_s"] = 8.0
+    hover_cfg = tmp_path / "companion_hover.yaml"
+    hover_cfg.write_text(yaml.safe_dump(cfg))
+
+    def truth_rows(out):
+        import csv
+
+        with (out / "vehicle" / "truth.csv").open() as fh:
+            return [(float(r["t_s"]), float(r["clearance_m"]), r["mode"]) for r in csv.DictReader(fh)]
+
+    res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "hover", companion_config=hover_cfg,
+                               timeout_s=200, linger_s=1.0), sc)
+    assert res.companion_exit == 0 and res.vehicle_exit == 0
+    rows = truth_rows(tmp_path / "hover")
+    dur = sc.duration_s
+    hover_rows = [c for t, c, _ in rows if dur < t <= dur + 8.0]
+    assert len(hover_rows) > 7000  # the vehicle's 1 kHz truth covers the 8 s hover
+    assert min(c for t, c, _ in rows if t <= dur + 8.0) > 0.0
+    assert res.summary["vehicle"]["collided"] is False
+    assert res.summary["min_clearance_after_mission_m"] is not None  # the companion logged its hover steps
+    # the contrast, with the default hold: the vehicle holds at the end and the disk comes round into it
+    res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "hold", timeout_s=200, linger_s=9.0), sc)
+    rows = truth_rows(tmp_path / "hold")
+    assert min(c for t, c, _ in rows if t <= dur) > 0.0
+    assert min(c for t, c, _ in rows if t > dur) < 0.0

@@ -45,7 +45,7 @@ from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
 from companion.control.controller import SequentialController, StartupError, StepStatus
 from companion.control.outofplane import OutOfPlaneGains, out_of_plane_rates, tilt_compensation
-from companion.control.reference import reference_from_scenario
+from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator, thrust_curve_inverse
 from companion.estimation.tracker import ObstacleTracker, StaleTrackError, TrackerConfig
@@ -241,6 +241,12 @@ class FlightRunner:
         self._offboard_seen = False
         self.mission_t0_ms: int | None = None
         self.mission_done = False
+        self._hover_ref: SetpointRef | None = None
+        self._flight_end_s = scenario.duration_s
+        if config.session.end_action == "hover":
+            end = self.reference.sample(scenario.duration_s)
+            self._hover_ref = SetpointRef(end.position_m[0], end.position_m[1])
+            self._flight_end_s = scenario.duration_s + config.session.hover_s
         self._streams_established = False
         self._consecutive_infeasible = 0
         self._armed_by_us = False
@@ -399,7 +405,10 @@ class FlightRunner:
         except StaleTrackError as exc:
             self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
             return
-        ref = self.reference.sample(t)
+        if t > self.scenario.duration_s and self._hover_ref is not None:
+            ref = self._hover_ref.sample(t)  # the hover end action: the CBF stays on, the reference stops
+        else:
+            ref = self.reference.sample(t)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t, x, ref, obstacles)
@@ -470,7 +479,7 @@ class FlightRunner:
                 )
         else:
             self._consecutive_infeasible = 0
-        if t >= self.scenario.duration_s:
+        if t >= self._flight_end_s:
             self.mission_done = True
         # idle time until the next period: predict to it now, out of the next period's latency path
         self.ekf.prepare((T + self._period_ms) / 1000.0)
@@ -796,6 +805,10 @@ class FlightRunner:
             "exit_reason": message,
             "mission_start_time_boot_ms": self.mission_t0_ms,
             "took_over_armed_vehicle": self.took_over,
+            "end_action": self.cfg.session.end_action,
+            "min_clearance_after_mission_m": (
+                min(float(sl.column(f"clearance_est_{i}_m")[~sel].min()) for i in ids) if ids and (~sel).any() else None
+            ),
             "autopilot_profile": self.profile,
             "autopilot_params": dict(self.autopilot_params),
             "max_abs_lateral_m": self.max_abs_lateral_m,
