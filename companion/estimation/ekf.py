@@ -15,6 +15,15 @@ Model (math.md): m ẍ = F sinθ, m ÿ = F cosθ − m g, J θ̈ = −M.
   backwards). Samples of different types at the same time are fused without a prediction in between.
 - Innovation gating: the squared Mahalanobis distance of the innovation against a χ² threshold per type;
   outliers are counted and rejected, and consecutive rejections are reported (a divergence symptom).
+- Precomputed updates (latency): the gains do not depend on the measurement. :meth:`PlanarEKF.prepare`,
+  run in idle time after a setpoint went out, predicts to the next period and computes for that prior
+  everything of the position and attitude updates that does not depend on z: innovation covariances, their
+  inverses (gains and gates), the gains K and the Joseph-form posterior covariances, for the position
+  update and for both priors the attitude update can meet (position accepted / position gated or absent).
+  An update whose prior covariance equals the one the gains were computed from is then a few mat-vec
+  products; any other (first sample, out of order, a gap, inputs changed, a mutated P) takes filterpy's
+  ``update``. filterpy's filter holds the state either way, and the fast path leaves in it exactly what
+  its ``update`` would (tests/test_ekf_fast.py).
 
 Pure: no clock, no I/O. All noise figures are given in :class:`EkfConfig`.
 """
@@ -136,6 +145,30 @@ def _residual_att(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
     return r
 
 
+# The fast path (precomputed, z-independent update terms) is on by default; ``PlanarEKF(cfg,
+# fast_updates=False)`` or this module default set to False (the benchmark's comparison row) selects
+# filterpy's update for every sample.
+DEFAULT_FAST_UPDATES = True
+
+
+class _Gains:
+    """The z-independent part of one linear update (filterpy's EKF ``update`` with a constant H) for a
+    prior covariance ``P_prior``: S = H P Hᵀ + R, SI = S⁻¹, K = P Hᵀ SI, and the Joseph-form posterior
+    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, with the same numpy operations in the same order as filterpy."""
+
+    __slots__ = ("P_prior", "S", "SI", "K", "P_post", "gate")
+
+    def __init__(self, P: np.ndarray, H: np.ndarray, R: np.ndarray, I6: np.ndarray) -> None:
+        self.P_prior = P.copy()  # a private snapshot: the filter's own P may be edited in place
+        PHT = np.dot(P, H.T)
+        self.S = np.dot(H, PHT) + R
+        self.SI = np.linalg.inv(self.S)
+        self.K = PHT.dot(self.SI)
+        I_KH = I6 - np.dot(self.K, H)
+        self.P_post = np.dot(I_KH, P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
+        self.gate: object = None
+
+
 _FILTER_CLASS = None
 
 
@@ -206,8 +239,13 @@ class EkfCounters:
 class PlanarEKF:
     """The companion's state estimator. Times are vehicle seconds (time_boot_ms / 1000)."""
 
-    def __init__(self, cfg: EkfConfig) -> None:
+    def __init__(self, cfg: EkfConfig, fast_updates: bool | None = None) -> None:
         self.cfg = cfg
+        self.fast_updates = DEFAULT_FAST_UPDATES if fast_updates is None else bool(fast_updates)
+        # updates that took the precomputed path / filterpy's update (diagnostics; not EkfCounters)
+        self.update_paths = {"precomputed": 0, "filterpy": 0}
+        self._gains_pos: _Gains | None = None
+        self._gains_att: tuple[_Gains, ...] = ()
         self.kf = _planar_filter_class()(cfg)
         self.t_s: float | None = None
         self.counters = EkfCounters()
@@ -253,6 +291,7 @@ class PlanarEKF:
         self.kf.P = np.asarray(P0, dtype=float).copy()
         self.t_s = float(t_s)
         self._prepared = None
+        self._gains_pos, self._gains_att = None, ()
 
     def set_held(self, held: bool) -> None:
         """Held: the state is constant (the vehicle is frozen before mission start); False: it moves."""
@@ -295,8 +334,11 @@ class PlanarEKF:
         The loop calls this in its idle time after a setpoint went out; the next update at exactly
         ``t_next_s``, from the same state and with the same inputs recorded, adopts the result instead of
         predicting again. Any other time, an input recorded since, or a state changed since discards it.
-        The filter's own state is left untouched.
+        With ``fast_updates`` it also precomputes, for that predicted covariance, the z-independent terms
+        of the position update and of the attitude update after it (position accepted) or alone
+        (position gated or absent). The filter's own state is left untouched.
         """
+        self._gains_pos, self._gains_att = None, ()
         if self.t_s is None or not t_next_s > self.t_s:
             self._prepared = None
             return
@@ -304,7 +346,24 @@ class PlanarEKF:
         last_input = self._inputs[-1] if self._inputs else None
         self.predict_to(t_next_s)
         self._prepared = (t_next_s, last_input, self.kf.x, self.kf.P, x.copy(), P.copy(), t)
+        P_pred = self.kf.P
         self.kf.x, self.kf.P, self.t_s = x, P, t
+        if self.fast_updates and math.isfinite(float(P_pred.sum())):
+            self._precompute_gains(P_pred)
+
+    def _precompute_gains(self, P_pred: np.ndarray) -> None:
+        gp = _Gains(P_pred, _H_POS, self._R_pos, self._eye6)
+        # the gate exactly as _gate_position computes it (inverse of the innovation covariance)
+        gp.gate = np.linalg.inv(P_pred[_POS_IDX][:, _POS_IDX] + self._R_pos)
+        gains_att = []
+        for P_att in (gp.P_post, P_pred):  # position accepted / position gated or absent
+            ga = _Gains(P_att, _H_ATT, self._R_att, self._eye6)
+            s00 = float(P_att[ITH, ITH]) + self._R_att[0, 0]
+            s11 = float(P_att[IW, IW]) + self._R_att[1, 1]
+            s01 = float(P_att[ITH, IW])
+            ga.gate = (s00, s11, s01, s00 * s11 - s01 * s01)
+            gains_att.append(ga)
+        self._gains_pos, self._gains_att = gp, tuple(gains_att)
 
     def predict_to(self, t_s: float) -> None:
         """Propagate the estimate from the filter time to ``t_s`` (piecewise over recorded inputs)."""
@@ -407,16 +466,43 @@ class PlanarEKF:
             return bad
         self.predict_to(t_s)
         self._last_pos_t = t_s
-        d2 = self._gate_position(z)
-        if not d2 <= self.cfg.gate_chi2_position:
-            self.counters.gated_position += 1
-            self.counters.consecutive_gated += 1
-            return UpdateResult.GATED
-        self.kf.update(z, _hj_pos, _hx_pos, R=self._R_pos)
-        self.kf.x[ITH] = wrap_angle(float(self.kf.x[ITH]))
+        kf = self.kf
+        g = self._gains_pos
+        if g is not None and np.array_equal(kf.P, g.P_prior):
+            # precomputed: the same arithmetic as below, the z-independent terms taken from prepare()
+            y_gate = z - kf.x[_POS_IDX]
+            d2 = float(y_gate @ g.gate @ y_gate)
+            if not d2 <= self.cfg.gate_chi2_position:
+                self.counters.gated_position += 1
+                self.counters.consecutive_gated += 1
+                return UpdateResult.GATED
+            self._adopt(g, z, z - _hx_pos(kf.x), self._R_pos)
+        else:
+            d2 = self._gate_position(z)
+            if not d2 <= self.cfg.gate_chi2_position:
+                self.counters.gated_position += 1
+                self.counters.consecutive_gated += 1
+                return UpdateResult.GATED
+            kf.update(z, _hj_pos, _hx_pos, R=self._R_pos)
+            self.update_paths["filterpy"] += 1
+        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
         self.counters.position_updates += 1
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED
+
+    def _adopt(self, g: _Gains, z: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
+        """Finish an update from precomputed terms, leaving in filterpy's filter what its ``update``
+        leaves: x = x + K y, P = the Joseph-form posterior, and its S, SI, K, y, z, x_post, P_post."""
+        kf = self.kf
+        kf.S, kf.SI, kf.K = g.S, g.SI, g.K
+        kf.y = y
+        kf.x = kf.x + np.dot(g.K, y)
+        kf.P = g.P_post.copy()
+        kf._log_likelihood = kf._likelihood = kf._mahalanobis = None
+        kf.z = z.copy()
+        kf.x_post = kf.x.copy()
+        kf.P_post = kf.P.copy()
+        self.update_paths["precomputed"] += 1
 
     def update_attitude(self, t_s: float, theta_rad: float, theta_rate_rad_s: float) -> UpdateResult:
         z = np.array([theta_rad, theta_rate_rad_s], dtype=float)
@@ -427,13 +513,31 @@ class PlanarEKF:
             return bad
         self.predict_to(t_s)
         self._last_att_t = t_s
-        d2 = self._gate_attitude(theta_rad, theta_rate_rad_s)
+        kf = self.kf
+        g = None
+        for cand in self._gains_att:
+            if np.array_equal(kf.P, cand.P_prior):
+                g = cand
+                break
+        if g is not None:
+            # precomputed: _gate_attitude's arithmetic with its covariance terms taken from prepare()
+            x = kf.x
+            s00, s11, s01, det = g.gate  # type: ignore[misc]
+            y0 = wrap_angle(theta_rad - float(x[ITH]))
+            y1 = theta_rate_rad_s - float(x[IW])
+            d2 = math.inf if not det > 0.0 else (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
+        else:
+            d2 = self._gate_attitude(theta_rad, theta_rate_rad_s)
         if not d2 <= self.cfg.gate_chi2_attitude:
             self.counters.gated_attitude += 1
             self.counters.consecutive_gated += 1
             return UpdateResult.GATED
-        self.kf.update(z, _hj_att, _hx_att, R=self._R_att, residual=_residual_att)
-        self.kf.x[ITH] = wrap_angle(float(self.kf.x[ITH]))
+        if g is not None:
+            self._adopt(g, z, _residual_att(z, _hx_att(kf.x)), self._R_att)
+        else:
+            kf.update(z, _hj_att, _hx_att, R=self._R_att, residual=_residual_att)
+            self.update_paths["filterpy"] += 1
+        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
         self.counters.attitude_updates += 1
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED
