@@ -367,6 +367,11 @@ class PlanarEKF:
 
     def predict_to(self, t_s: float) -> None:
         """Propagate the estimate from the filter time to ``t_s`` (piecewise over recorded inputs)."""
+        self._predict(t_s)
+
+    def _predict(self, t_s: float) -> bool:
+        """:meth:`predict_to`; True when it adopted the prediction :meth:`prepare` made (then the filter's P is
+        the covariance the precomputed update terms were computed from: nobody else held that array)."""
         assert self.t_s is not None
         prep = self._prepared
         if prep is not None:
@@ -380,7 +385,7 @@ class PlanarEKF:
             ):
                 self.kf.x, self.kf.P = prep[2], prep[3]
                 self.t_s = t_s
-                return
+                return True
         cfg = self.cfg
         kf = self.kf
         while self.t_s < t_s - 1e-12:
@@ -406,6 +411,7 @@ class PlanarEKF:
             self.t_s += dt
             self.counters.predictions += 1
         self.t_s = max(self.t_s, t_s)
+        return False
 
     def _process_noise(self, dt: float) -> np.ndarray:
         key = int(round(dt * 1e9))
@@ -464,19 +470,20 @@ class PlanarEKF:
         bad = self._check_time(t_s, self._last_pos_t)
         if bad is not None:
             return bad
-        self.predict_to(t_s)
+        adopted = self._predict(t_s)
         self._last_pos_t = t_s
         kf = self.kf
         g = self._gains_pos
-        if g is not None and np.array_equal(kf.P, g.P_prior):
-            # precomputed: the same arithmetic as below, the z-independent terms taken from prepare()
-            y_gate = z - kf.x[_POS_IDX]
-            d2 = float(y_gate @ g.gate @ y_gate)
+        if g is not None and (adopted or np.array_equal(kf.P, g.P_prior)):
+            # precomputed: the same arithmetic as below, the z-independent terms taken from prepare().
+            # y = z − H x (filterpy's innovation) equals _gate_position's z − x[(x, y, ẋ, ẏ)] exactly (H selects)
+            y = z - _hx_pos(kf.x)
+            d2 = float(y @ g.gate @ y)
             if not d2 <= self.cfg.gate_chi2_position:
                 self.counters.gated_position += 1
                 self.counters.consecutive_gated += 1
                 return UpdateResult.GATED
-            self._adopt(g, z, z - _hx_pos(kf.x), self._R_pos)
+            self._adopt(g, z, y, self._R_pos)
         else:
             d2 = self._gate_position(z)
             if not d2 <= self.cfg.gate_chi2_position:
@@ -511,14 +518,17 @@ class PlanarEKF:
         bad = self._check_time(t_s, self._last_att_t)
         if bad is not None:
             return bad
-        self.predict_to(t_s)
+        adopted = self._predict(t_s)
         self._last_att_t = t_s
         kf = self.kf
         g = None
-        for cand in self._gains_att:
-            if np.array_equal(kf.P, cand.P_prior):
-                g = cand
-                break
+        if adopted and self._gains_att:
+            g = self._gains_att[1]  # the prepared prior itself: no position update in between
+        else:
+            for cand in self._gains_att:
+                if np.array_equal(kf.P, cand.P_prior):
+                    g = cand
+                    break
         if g is not None:
             # precomputed: _gate_attitude's arithmetic with its covariance terms taken from prepare()
             x = kf.x
