@@ -275,3 +275,31 @@ def test_shipped_3d_and_ardupilot_configs_load():
     assert c.dynamics == "3d" and c.autopilot.profile == "px4"
     c = load_vehicle_config("config/vehicle_ardupilot.yaml")
     assert c.dynamics == "3d" and c.autopilot.profile == "ardupilot" and c.autopilot.ardupilot_guid_options & 8
+
+
+def test_a_3d_server_flight_reproduces_the_planar_server_flight(tmp_path):
+    # the whole server path (setpoint handling, thrust map with k = 0, wind, truth projection) in both modes
+    import numpy as np
+
+    from sim_vehicle.config import WindConfig
+
+    wind = WindConfig(force_n=(0.4, -0.2))
+    (tmp_path / "p").mkdir()
+    (tmp_path / "t").mkdir()
+    planar = server(tmp_path / "p", replace(VehicleConfig(), sensors=QUIET, wind=wind),
+                    scenario=level(tmp_path, theta=0.2))
+    three = server(tmp_path / "t", replace(cfg3d(thrust_curve_factor=0.0), wind=wind),
+                   scenario=level(tmp_path, theta=0.2))
+    rng = np.random.default_rng(7)
+    for srv in (planar, three):
+        start_mission(srv)
+    worst = 0.0
+    for _ in range(500):  # 2 s
+        thrust, q = float(rng.uniform(0.1, 0.5)), float(rng.uniform(-2.0, 2.0))
+        for srv in (planar, three):
+            assert srv.autopilot.setpoint(srv.vehicle_time_s(), 0.0, q, 0.0, thrust, 128)
+            srv._integrate_period()
+        s3, lat, _ = three.plant.plane_state(three.frame)
+        worst = max(worst, max(abs(a - b) for a, b in zip(planar.plant.state, s3)), abs(lat))
+    assert worst < 1e-9, worst
+    assert abs(planar.plant.x - 1.5) > 0.1  # it moved
