@@ -64,6 +64,9 @@ class DemoOptions:
     allow_companion_failure: bool = False
     # Keep the vehicle running this long (wall) after the last companion exited: what happens next counts.
     linger_s: float = 0.0
+    # "udp" (PX4 SITL's onboard link: the vehicle sends to the companion's udpin port) or "tcp" (ArduPilot SITL:
+    # the vehicle serves tcpin, the companion connects with tcp:)
+    transport: str = "udp"
 
 
 @dataclass
@@ -175,13 +178,17 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     # with a relay: the vehicle sends to the relay's port, the relay forwards to the companion's ``port``
     vehicle_port = port if opts.relay_args is None else free_udp_port()
     relay_cmd = None
+    if opts.transport not in ("udp", "tcp"):
+        raise DemoError(f"transport must be udp or tcp, got {opts.transport!r}")
+    if opts.transport == "tcp" and opts.relay_args is not None:
+        raise DemoError("the impairment relay is UDP only: use transport udp with relay_args")
     if opts.relay_args is not None:
         relay_cmd = [sys.executable, "-m", "sim_vehicle.relay", "--listen", str(vehicle_port), "--forward",
                      str(port), "--stats", str(out / "relay.json"), *opts.relay_args]
 
     vehicle_cmd = _python_cmd("sim_vehicle.cli") + [
         "--scenario", str(opts.scenario_path),
-        "--connect", f"udpout:127.0.0.1:{vehicle_port}",
+        "--connect", f"udpout:127.0.0.1:{vehicle_port}" if opts.transport == "udp" else f"tcpin:127.0.0.1:{vehicle_port}",
         "--realtime" if opts.realtime else "--lockstep",
         "--out", str(vdir),
         "--seed", str(opts.seed),
@@ -194,7 +201,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     def companion_cmd_for(cout: Path) -> list[str]:
         cmd = _python_cmd("companion.cli") + [
             "fly",
-            "--connect", f"udpin:127.0.0.1:{port}",
+            "--connect", f"udpin:127.0.0.1:{port}" if opts.transport == "udp" else f"tcp:127.0.0.1:{port}",
             "--scenario", str(opts.scenario_path),
             "--out", str(cout),
         ]

@@ -40,8 +40,8 @@ plane:                               # optional section: where the paper's plane
   offset_m: 0.0                      # the plane's offset along (-sin h, cos h)
 out_of_plane:                        # optional section: roll, yaw and lateral hold for a 3D vehicle (zero on a planar one)
   enabled: true
-  lateral_kp_per_s2: 2.25            # roll_des = -(kp * lateral + kd * lateral_rate) / g, clipped to max_roll_rad
-  lateral_kd_per_s: 3.0
+  lateral_kp_per_s2: 6.25            # roll_des = -(kp * lateral + kd * lateral_rate) / g, clipped to max_roll_rad
+  lateral_kd_per_s: 5.0
   max_roll_rad: 0.3
   roll_gain_per_s: 8.0               # roll rate = gain * (roll_des - roll)
   yaw_gain_per_s: 3.0                # yaw rate = -gain * (yaw - heading)

@@ -96,7 +96,7 @@ def test_theta_ignores_roll_when_the_yaw_is_on_the_heading():
 
 
 # ------------------------------------------------------------------------------------------------ the hold
-G = OutOfPlaneGains(2.25, 3.0, 0.3, 8.0, 3.0, 3.0, 1.2, 9.81)
+G = OutOfPlaneGains(2.25, 3.0, 0.3, 8.0, 3.0, 3.0, 1.2, 9.81)  # gains of their own, not the defaults
 
 
 def test_out_of_plane_signs():

@@ -24,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="companion configuration YAML")
     p.add_argument("--controller-config", type=Path, default=None, help="controller configuration YAML")
     p.add_argument("--vehicle-config", type=Path, default=None, help="bundled vehicle configuration YAML")
+    p.add_argument("--tcp", action="store_true",
+                   help="the vehicle serves TCP (tcpin, like ArduPilot SITL) and the companion connects to it")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -97,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         companion_config=args.config,
         controller_config=args.controller_config,
         vehicle_config=args.vehicle_config,
+        transport="tcp" if args.tcp else "udp",
     )
     try:
         result = run_demo(opts, scenario)

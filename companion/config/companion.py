@@ -148,7 +148,7 @@ class CompanionConfig:
     watchdog: WatchdogSettings
     autopilot: AutopilotSettings = AutopilotSettings("auto", "GUIDED", "LOITER", True)
     plane: PlaneSettings = PlaneSettings(0.0, 0.0)
-    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, 2.25, 3.0, 0.3, 8.0, 3.0, 3.0, 1.2)
+    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, 6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2)
     hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
     source: str = ""
 
@@ -266,8 +266,8 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
     s = top.section("out_of_plane", {})
     oop = OutOfPlaneSettings(
         enabled=s.boolean("enabled", True),
-        lateral_kp_per_s2=s.number("lateral_kp_per_s2", 2.25, lo=0.0, hi=100.0),
-        lateral_kd_per_s=s.number("lateral_kd_per_s", 3.0, lo=0.0, hi=100.0),
+        lateral_kp_per_s2=s.number("lateral_kp_per_s2", 6.25, lo=0.0, hi=100.0),
+        lateral_kd_per_s=s.number("lateral_kd_per_s", 5.0, lo=0.0, hi=100.0),
         max_roll_rad=s.number("max_roll_rad", 0.3, lo=0.0, lo_open=True, hi=1.0),
         roll_gain_per_s=s.number("roll_gain_per_s", 8.0, lo=0.0, lo_open=True, hi=100.0),
         yaw_gain_per_s=s.number("yaw_gain_per_s", 3.0, lo=0.0, lo_open=True, hi=100.0),
