@@ -7,6 +7,26 @@ vehicle:                     # the nominal airframe (the paper's values), as the
   moment_max_nm: 20.0        # (0, inf): the rate loop's moment clip
   gravity_m_s2: 9.81         # (0, inf)
   rate_loop_tau_s: 0.02      # (0, 1]: M = clip((J/tau)(q_sp - q), +-moment_max_nm), J nominal
+  dynamics: planar           # planar | 3d (6-DOF, see dynamics_3d and config/vehicle_3d.yaml)
+plane:                       # where the scenario's plane lies in NED (both dynamics; planar ignores offset_m)
+  heading_rad: 0.0           # [-pi, pi]: the plane's +x is u = (cos h, sin h) in (north, east)
+  offset_m: 0.0              # the plane's offset along e = (-sin h, cos h) (right of u)
+dynamics_3d:                 # read in 3d only
+  roll_inertia_kg_m2: 0.25   # (0, inf): body x (pitch: vehicle.inertia_kg_m2, body y)
+  yaw_inertia_kg_m2: 0.45    # (0, inf): body z
+  roll_rate_tau_s: 0.02      # (0, 1]: roll rate loop (pitch: vehicle.rate_loop_tau_s)
+  yaw_rate_tau_s: 0.05       # (0, 1]
+  roll_moment_max_nm: 20.0   # (0, inf)
+  yaw_moment_max_nm: 5.0     # (0, inf)
+  thrust_curve_factor: 0.3   # [0, 1]: F = thrust_max_n * thrust_scale * ((1-k) u + k u^2) (planar: linear)
+  lateral_wind_n: 0.0        # constant force along +e (N)
+  gust:                      # lateral step gust along +e during [start_s, start_s + duration_s) of mission time
+    force_n: 0.0
+    start_s: 2.0             # [0, inf)
+    duration_s: 1.0          # [0, inf)
+  initial_roll_rad: 0.0      # [-1.5, 1.5]: initial errors at mission start (held before it too)
+  initial_yaw_error_rad: 0.0 # [-pi, pi]: yaw - heading_rad
+  initial_lateral_m: 0.0     # offset from the plane along e
 mismatch:                    # the true plant relative to the nominal airframe (1 = no mismatch)
   mass_scale: 1.0            # [0.1, 10]
   inertia_scale: 1.0         # [0.1, 10]
@@ -47,6 +67,9 @@ autopilot:
   hold_kd_per_s: 4.0             # (0, inf): hold/land velocity gain
   attitude_gain_per_s: 10.0      # (0, inf): hold/land attitude loop (rate per radian)
   max_tilt_rad: 0.6              # (0, 1.5]: hold/land tilt limit
+  profile: px4                   # px4 | ardupilot: the autopilot the vehicle presents itself as
+  ardupilot_guid_options: 8      # [0, 2^24] integer: GUID_OPTIONS (bit 3 = 8: thrust is thrust, else a climb rate)
+  ardupilot_guid_timeout_s: 3.0  # (0, 60]: GUID_TIMEOUT: GUIDED levels after this long without a setpoint
 security:                        # MAVLink 2 message signing (mavlink.md "Security"); off without a key file
   signing_key_file: null         # file with the 32-byte secret as 64 hex characters (whitespace around it is
                                  # ignored; the companion's link.signing.key_file format); a relative path is
