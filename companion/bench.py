@@ -9,9 +9,14 @@ Sections (each can be skipped by name with ``--skip``):
               with k up to 256 for obstacles far away, near, and active
   qp          the orientation QP alone per backend on the same recorded problems, with the largest CBF-row
               residual seen
-  ekf         one EKF step (predict + position update + attitude update)
-  loop        the companion against the bundled vehicle in real time at 250 and 500 Hz: telemetry arrival
-              -> setpoint sent, late steps; and the bare pymavlink echo against the same vehicle
+  ekf         one EKF step (predict + position update + attitude update); and the two updates as they run
+              in the latency path (after prepare() in idle time), filterpy's update against the precomputed
+              gains, interleaved on the same samples, with what prepare() costs in idle time
+  loop        the companion against the bundled vehicle at 250 Hz: telemetry arrival -> setpoint sent, late
+              steps, in real time blocking in select (the default link), real time busy-polling, and
+              lockstep busy-polling; each with the precomputed EKF updates (the default) and with filterpy's
+              update path (the comparison row), and the bare pymavlink echo the same three ways (the floor);
+              and the default at 500 Hz
   sim         the bundled vehicle's real-time factor in lockstep, alone (trivial client) and with the
               companion flying scenario (a)
 """
@@ -243,26 +248,54 @@ def bench_qp(max_problems: int = 3000, cvxpy_problems: int = 300) -> dict:
 # ----------------------------------------------------------------------------------------------------
 
 def bench_ekf(n: int = 3000, seed: int = 0) -> dict:
+    """``ekf_step_us``: apply_input + predict + both updates, nothing prepared (filterpy's update).
+    ``ekf_updates_us``: position + attitude update as in flight, after ``prepare`` ran in the idle time
+    before, per path (``filterpy``: ``fast_updates=False``, the prediction prepared only; ``precomputed``:
+    the default), interleaved on the same samples; ``ekf_prepare_us``: what ``prepare`` costs per path."""
     from companion.estimation.ekf import EkfConfig, PlanarEKF
 
     rng = np.random.default_rng(seed)
     cfg = EkfConfig(mass_kg=1.0, inertia_kg_m2=0.25, gravity_m_s2=9.81)
-    ekf = PlanarEKF(cfg)
+    ekf = PlanarEKF(cfg, fast_updates=False)
     ekf.initialise(0.0, np.zeros(6))
-    dt = 0.004
+    paths = {"filterpy": PlanarEKF(cfg, fast_updates=False), "precomputed": PlanarEKF(cfg, fast_updates=True)}
+    for f in paths.values():
+        f.initialise(0.0, np.zeros(6))
+    upd: dict[str, list[int]] = {k: [] for k in paths}
+    prep: dict[str, list[int]] = {k: [] for k in paths}
+    period_ms = 4
     times = []
     clock = time.perf_counter_ns
     for i in range(1, n + 1):
-        t = i * dt
+        t = i * period_ms / 1000.0  # as the loop computes it from time_boot_ms
+        t_prev = (i - 1) * period_ms / 1000.0
         zx, zy = rng.normal(0, 0.01, 2)
         zth = rng.normal(0, 0.005)
         t0 = clock()
-        ekf.apply_input(t - dt, 9.81, 0.0)
+        ekf.apply_input(t_prev, 9.81, 0.0)
         ekf.predict_to(t)
         ekf.update_position(t, zx, zy, 0.0, 0.0)
         ekf.update_attitude(t, zth, 0.0)
         times.append(clock() - t0)
-    return {"ekf_step_us": _stats_us(times)}
+        for name in (("filterpy", "precomputed") if i % 2 else ("precomputed", "filterpy")):
+            f = paths[name]
+            t0 = clock()
+            f.update_position(t, zx, zy, 0.0, 0.0)
+            f.update_attitude(t, zth, 0.0)
+            t1 = clock()
+            f.apply_input(t, 9.81, 0.0)
+            t2 = clock()
+            f.prepare((i + 1) * period_ms / 1000.0)
+            t3 = clock()
+            upd[name].append(t1 - t0)
+            prep[name].append(t3 - t2)
+    used = paths["precomputed"].update_paths
+    out = {"ekf_step_us": _stats_us(times), "ekf_updates_us": {k: _stats_us(v) for k, v in upd.items()},
+           "ekf_prepare_us": {k: _stats_us(v) for k, v in prep.items()},
+           "ekf_precomputed_share": used["precomputed"] / max(1, used["precomputed"] + used["filterpy"])}
+    out["ekf_updates_filterpy_over_precomputed"] = _ratio(out["ekf_updates_us"]["filterpy"],
+                                                          out["ekf_updates_us"]["precomputed"])
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -277,8 +310,13 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _py(entry: str) -> list[str]:
-    return [sys.executable, "-c", f"import sys; from {entry} import main; sys.exit(main(sys.argv[1:]))"]
+# The comparison row: the companion with filterpy's update for every sample (the module default of
+# companion.estimation.ekf switched off in the child process before anything builds a filter).
+_FILTERPY_PATH = "import companion.estimation.ekf as _ekf; _ekf.DEFAULT_FAST_UPDATES = False; "
+
+
+def _py(entry: str, prelude: str = "") -> list[str]:
+    return [sys.executable, "-c", f"import sys; {prelude}from {entry} import main; sys.exit(main(sys.argv[1:]))"]
 
 
 def _short_scenario(tmp: Path, name: str, duration_s: float) -> Path:
@@ -332,15 +370,17 @@ def _run_pair(vehicle_args: list[str], other_cmd: list[str], out: Path, timeout_
     return o_rc, v_rc
 
 
-def _fly_realtime(tmp: Path, scen: Path, rate: float, spin_s: float, duration_s: float) -> dict:
+def _fly_realtime(tmp: Path, scen: Path, rate: float, spin_s: float, duration_s: float, *,
+                  fast_updates: bool = True, lockstep: bool = False) -> dict:
     vcfg, ccfg, kcfg = _rate_configs(tmp, rate, spin_s)
     port = _free_port()
-    out = tmp / f"companion_{rate:g}_{spin_s:g}"
-    vargs = ["--scenario", str(scen), "--connect", f"udpout:127.0.0.1:{port}", "--realtime",
-             "--out", str(out / "vehicle"), "--seed", "1", "--config", str(vcfg)]
-    ccmd = _py("companion.cli") + ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", str(scen),
-                                   "--out", str(out / "companion"), "--config", str(ccfg),
-                                   "--controller-config", str(kcfg)]
+    out = tmp / f"companion_{rate:g}_{spin_s:g}_{'fast' if fast_updates else 'filterpy'}_{'ls' if lockstep else 'rt'}"
+    vargs = ["--scenario", str(scen), "--connect", f"udpout:127.0.0.1:{port}",
+             "--lockstep" if lockstep else "--realtime", "--out", str(out / "vehicle"), "--seed", "1",
+             "--config", str(vcfg)]
+    ccmd = _py("companion.cli", "" if fast_updates else _FILTERPY_PATH) + [
+        "fly", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", str(scen), "--out", str(out / "companion"),
+        "--config", str(ccfg), "--controller-config", str(kcfg)]
     c_rc, _ = _run_pair(vargs, ccmd, out, 60.0 + 3 * duration_s)
     try:
         s = json.loads((out / "companion" / "summary.json").read_text())
@@ -355,16 +395,20 @@ def _fly_realtime(tmp: Path, scen: Path, rate: float, spin_s: float, duration_s:
         "latency_us_p99": s.get("latency_us_p99"),
         "spin_s": spin_s,
         "companion_exit": c_rc,
+        "ekf_path": "precomputed" if fast_updates else "filterpy",
+        "time_mode": "lockstep" if lockstep else "realtime",
     }
 
 
-def _echo_realtime(tmp: Path, scen: Path, rate: float, spin_s: float, duration_s: float) -> dict:
+def _echo_realtime(tmp: Path, scen: Path, rate: float, spin_s: float, duration_s: float, *,
+                   lockstep: bool = False) -> dict:
     vcfg, _, _ = _rate_configs(tmp, rate, spin_s)
     port = _free_port()
-    eout = tmp / f"echo_{rate:g}_{spin_s:g}"
+    eout = tmp / f"echo_{rate:g}_{spin_s:g}_{'ls' if lockstep else 'rt'}"
     eout.mkdir(parents=True, exist_ok=True)
-    vargs = ["--scenario", str(scen), "--connect", f"udpout:127.0.0.1:{port}", "--realtime",
-             "--out", str(eout / "vehicle"), "--seed", "1", "--config", str(vcfg)]
+    vargs = ["--scenario", str(scen), "--connect", f"udpout:127.0.0.1:{port}",
+             "--lockstep" if lockstep else "--realtime", "--out", str(eout / "vehicle"), "--seed", "1",
+             "--config", str(vcfg)]
     ecmd = [sys.executable, "-m", "companion.mavlink.echo", f"udpin:127.0.0.1:{port}", str(int(duration_s * rate)),
             str(eout / "echo.json"), str(spin_s)]
     _run_pair(vargs, ecmd, eout, 30.0 + 3 * duration_s)
@@ -381,23 +425,51 @@ def _ratio(a: dict | None, b: dict | None) -> float | None:
     return None
 
 
+LATENCY_MODES = ("realtime", "spin", "lockstep")  # real time blocking (default) / busy-polling / lockstep busy-polling
+
+
+def _row(s: dict) -> dict | None:
+    if "error" in s:
+        return None
+    return {"median": s["latency_us_median"], "p99": s["latency_us_p99"], "late_steps": s["late_steps"],
+            "steps": s["steps"], "late_fraction": s["late_fraction"], "spin_s": s["spin_s"]}
+
+
 def bench_loop(rates=(250.0, 500.0), duration_s: float = 6.0, spin_s: float = 0.005) -> dict:
-    """Real time against the bundled vehicle: the companion as configured by default (blocking in select
-    between datagrams) and, side by side, with ``link.spin_s`` busy-polling longer than a period (a core
-    spent on latency); the bare echo the same two ways, as the floor for each."""
+    """Against the bundled vehicle at ``rates[0]``, side by side in one run, for each of three modes —
+    real time blocking in select between datagrams (the default link), real time with ``link.spin_s``
+    busy-polling longer than a period (a core spent on latency), and lockstep busy-polling — the companion
+    with the precomputed EKF updates (the default) and with filterpy's update path, and the bare echo the
+    same way (the floor for that mode). Then the default at the further rates (late steps)."""
     tmp = Path(tempfile.mkdtemp(prefix="bench_loop_"))
     scen = _short_scenario(tmp, "a", duration_s)
-    loop = {f"{r:g}": _fly_realtime(tmp, scen, r, 0.0, duration_s) for r in rates}
-    first = loop[f"{rates[0]:g}"]
-    e2e = None if "error" in first else {"median": first["latency_us_median"], "p99": first["latency_us_p99"]}
-    echo = _echo_realtime(tmp, scen, rates[0], 0.0, duration_s)
-    spun = _fly_realtime(tmp, scen, rates[0], spin_s, duration_s)
-    e2e_spin = None if "error" in spun else {"median": spun["latency_us_median"], "p99": spun["latency_us_p99"],
-                                             "late_fraction": spun["late_fraction"], "spin_s": spin_s}
-    echo_spin = _echo_realtime(tmp, scen, rates[0], spin_s, duration_s)
-    return {"e2e_latency_us": e2e, "echo_floor_us": echo, "e2e_over_echo": _ratio(e2e, echo),
-            "e2e_latency_spin_us": e2e_spin, "echo_floor_spin_us": echo_spin,
-            "e2e_over_echo_spin": _ratio(e2e_spin, echo_spin), "loop": loop}
+    r0 = rates[0]
+    latency: dict = {}
+    flights: dict = {}
+    for mode in LATENCY_MODES:
+        spin = 0.0 if mode == "realtime" else spin_s
+        ls = mode == "lockstep"
+        flights[mode] = {
+            "precomputed": _fly_realtime(tmp, scen, r0, spin, duration_s, lockstep=ls),
+            "filterpy": _fly_realtime(tmp, scen, r0, spin, duration_s, fast_updates=False, lockstep=ls),
+        }
+        echo = _echo_realtime(tmp, scen, r0, spin, duration_s, lockstep=ls)
+        rows = {k: _row(v) for k, v in flights[mode].items()}
+        latency[mode] = {**rows, "echo": echo, "spin_s": spin,
+                         "precomputed_over_echo": _ratio(rows["precomputed"], echo),
+                         "filterpy_over_precomputed": _ratio(rows["filterpy"], rows["precomputed"])}
+    loop = {f"{r0:g}": flights["realtime"]["precomputed"]}
+    for r in rates[1:]:
+        loop[f"{r:g}"] = _fly_realtime(tmp, scen, r, 0.0, duration_s)
+    # the keys of earlier runs (README, docs/bench.json): the default EKF path
+    rt, sp = latency["realtime"], latency["spin"]
+    e2e = None if rt["precomputed"] is None else {"median": rt["precomputed"]["median"], "p99": rt["precomputed"]["p99"]}
+    e2e_spin = None if sp["precomputed"] is None else {
+        "median": sp["precomputed"]["median"], "p99": sp["precomputed"]["p99"],
+        "late_fraction": sp["precomputed"]["late_fraction"], "spin_s": spin_s}
+    return {"e2e_latency_us": e2e, "echo_floor_us": rt["echo"], "e2e_over_echo": _ratio(e2e, rt["echo"]),
+            "e2e_latency_spin_us": e2e_spin, "echo_floor_spin_us": sp["echo"],
+            "e2e_over_echo_spin": _ratio(e2e_spin, sp["echo"]), "loop": loop, "latency_modes": latency}
 
 
 def bench_sim(duration_s: float = 10.0) -> dict:

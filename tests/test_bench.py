@@ -44,3 +44,41 @@ def test_cli_writes_json_and_prints_a_table(tmp_path, capsys):
     assert "controller_step_us" in data and "ekf_step_us" in data and "machine" in data
     text = capsys.readouterr().out
     assert "| k = 64 |" in text and "EKF step" in text
+
+
+def test_ekf_section_compares_the_two_update_paths_on_the_same_samples():
+    r = bench.bench_ekf(n=60)
+    assert set(r["ekf_updates_us"]) == set(r["ekf_prepare_us"]) == {"filterpy", "precomputed"}
+    for s in (*r["ekf_updates_us"].values(), *r["ekf_prepare_us"].values()):
+        assert s["n"] == 60 and s["p99"] >= s["median"] > 0
+    assert r["ekf_precomputed_share"] > 0.95  # the precomputed row really times the precomputed path
+    assert r["ekf_updates_filterpy_over_precomputed"] > 0
+
+
+def test_filterpy_comparison_row_selects_filterpys_update_in_the_child(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys; " + bench._FILTERPY_PATH + "from companion.estimation.ekf import EkfConfig, PlanarEKF; "
+            "print(PlanarEKF(EkfConfig(1.0, 0.25, 9.81)).fast_updates)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=bench.REPO_ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
+    assert bench._py("companion.cli", bench._FILTERPY_PATH)[2].startswith("import sys; " + bench._FILTERPY_PATH)
+
+
+def test_latency_table_has_a_row_per_mode_and_path():
+    row = {"median": 500.0, "p99": 900.0, "late_steps": 1, "steps": 100, "late_fraction": 0.01, "spin_s": 0.0}
+    r = {"machine": {}, "date": "today", "latency_modes": {
+        m: {"precomputed": row, "filterpy": None if m == "spin" else row, "echo": {"median": 200.0, "p99": 400.0},
+            "spin_s": 0.0 if m == "realtime" else 0.005, "precomputed_over_echo": 2.5,
+            "filterpy_over_precomputed": 1.2} for m in bench.LATENCY_MODES},
+        "loop": {"250": {"late_steps": 1, "steps": 100, "late_fraction": 0.01, "latency_us_median": 500.0,
+                         "latency_us_p99": 900.0}}}
+    text = bench_cli.format_table(r)
+    assert text.count("precomputed gains (default) | 500.0 | 900.0 | 1 / 100 |") == 3
+    assert text.count("filterpy update path | 500.0 |") == 2
+    assert "busy-polling (link.spin_s = 0.005): companion, filterpy update path | failed |" in text
+    assert text.count("bare pymavlink echo (floor) | 200.0 | 400.0 |") == 3
+    assert "lockstep, busy-polling" in text and "| 250 Hz | 1 / 100 |" in text

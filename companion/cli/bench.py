@@ -56,10 +56,39 @@ def format_table(r: dict) -> str:
         L.append("")
     if "ekf_step_us" in r:
         e = r["ekf_step_us"]
-        L.append(f"| EKF step (predict + 2 updates) | median {_f(e['median'])} µs | p99 {_f(e['p99'])} µs |")
+        L.append("| EKF | median µs | p99 µs |")
         L.append("|---|---|---|")
+        L.append(f"| EKF step (predict + 2 updates, nothing prepared) | {_f(e['median'])} | {_f(e['p99'])} |")
+        for name, label in (("filterpy", "filterpy update path"), ("precomputed", "precomputed gains")):
+            u = (r.get("ekf_updates_us") or {}).get(name)
+            pr = (r.get("ekf_prepare_us") or {}).get(name)
+            if u:
+                L.append(f"| position + attitude update after prepare(), {label} | {_f(u['median'])} | {_f(u['p99'])} |")
+            if pr:
+                L.append(f"| prepare() in idle time, {label} | {_f(pr['median'])} | {_f(pr['p99'])} |")
+        if r.get("ekf_updates_filterpy_over_precomputed") is not None:
+            L.append(f"| ratio filterpy / precomputed (updates, median) | {_f(r['ekf_updates_filterpy_over_precomputed'], 2)} | |")
         L.append("")
-    if "loop" in r:
+    if "latency_modes" in r:
+        L.append("| loopback, 250 Hz: arrival -> setpoint sent | median µs | p99 µs | late steps |")
+        L.append("|---|---|---|---|")
+        titles = {"realtime": "real time, blocking in select (default link)", "spin": "real time, busy-polling",
+                  "lockstep": "lockstep, busy-polling"}
+        for mode, m in r["latency_modes"].items():
+            title = titles.get(mode, mode) + (f" (link.spin_s = {m.get('spin_s')})" if m.get("spin_s") else "")
+            for name, label in (("precomputed", "companion, precomputed gains (default)"),
+                                ("filterpy", "companion, filterpy update path")):
+                s = m.get(name)
+                if not s:
+                    L.append(f"| {title}: {label} | failed | | |")
+                    continue
+                L.append(f"| {title}: {label} | {_f(s['median'])} | {_f(s['p99'])} | {s['late_steps']} / {s['steps']} |")
+            e = m.get("echo") or {}
+            L.append(f"| {title}: bare pymavlink echo (floor) | {_f(e.get('median'))} | {_f(e.get('p99'))} | |")
+            L.append(f"| {title}: ratio precomputed / echo, filterpy / precomputed (median) | "
+                     f"{_f(m.get('precomputed_over_echo'), 2)} | {_f(m.get('filterpy_over_precomputed'), 2)} | |")
+        L.append("")
+    if "loop" in r and "latency_modes" not in r:
         e2e, echo = r.get("e2e_latency_us") or {}, r.get("echo_floor_us") or {}
         e2s, ecs = r.get("e2e_latency_spin_us") or {}, r.get("echo_floor_spin_us") or {}
         L.append("| loopback, real time, 250 Hz: arrival -> setpoint sent | median µs | p99 µs |")
@@ -83,6 +112,16 @@ def format_table(r: dict) -> str:
         if e2s:
             L.append(f"| 250 Hz, busy-polling | | {e2s.get('late_fraction', 0):.4f} | "
                      f"{_f(e2s.get('median'))} / {_f(e2s.get('p99'))} |")
+        L.append("")
+    if "latency_modes" in r and "loop" in r:
+        L.append("| loop rate (default link, precomputed gains) | late steps | late fraction | latency median / p99 µs |")
+        L.append("|---|---|---|---|")
+        for rate, s in r["loop"].items():
+            if "error" in s:
+                L.append(f"| {rate} Hz | {s['error']} | | |")
+                continue
+            L.append(f"| {rate} Hz | {s['late_steps']} / {s['steps']} | {s['late_fraction']:.4f} | "
+                     f"{_f(s['latency_us_median'])} / {_f(s['latency_us_p99'])} |")
         L.append("")
     if "sim_realtime_factor" in r:
         s = r["sim_realtime_factor"]
