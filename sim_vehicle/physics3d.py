@@ -84,9 +84,9 @@ def quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, 
 def quat_exp(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]:
     """The unit quaternion of the rotation vector v (angle |v| about v / |v|)."""
     a2 = vx * vx + vy * vy + vz * vz
-    if a2 < 1e-8:  # series: cos(a/2), sin(a/2)/a to well below rounding for |a| < 1e-4
-        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
-        s = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    if a2 < 1e-2:  # series of cos(a/2) and sin(a/2)/a: the next terms are below 1e-19 for |a| < 0.1
+        c = 1.0 + a2 * (-1.0 / 8.0 + a2 * (1.0 / 384.0 + a2 * (-1.0 / 46080.0 + a2 / 10321920.0)))
+        s = 0.5 + a2 * (-1.0 / 48.0 + a2 * (1.0 / 3840.0 + a2 * (-1.0 / 645120.0 + a2 / 185794560.0)))
     else:
         a = math.sqrt(a2)
         c = math.cos(0.5 * a)
@@ -239,7 +239,92 @@ class Plant3D:
 
     def step(self, dt_s: float, thrust_n: float, sp: tuple[float, float, float],
              f_ext: tuple[float, float, float] = (0.0, 0.0, 0.0), motors_on: bool = True) -> None:
-        """One RK4 step of dt_s. Thrust is clipped to [0, F_max]; motors off means F = 0 and M = 0."""
+        """One RK4 step of dt_s (the hot path: :meth:`step_reference` unrolled on plain floats, the same
+        arithmetic; tests compare the two). Thrust is clipped to [0, F_max]; motors off: F = 0 and M = 0."""
+        p = self.p
+        f = self.clip_thrust(thrust_n) if motors_on else 0.0
+        if motors_on:
+            kx, ky, kz = p.rate_gain_nm_s
+        else:
+            kx = ky = kz = 0.0
+        mx, my, mz = p.moment_max_nm
+        jx, jy, jz = p.inertia_kg_m2
+        ijx, ijy, ijz = 1.0 / jx, 1.0 / jy, 1.0 / jz
+        inv_m, g = 1.0 / p.mass_kg, p.gravity_m_s2
+        fen, fee, fed = f_ext[0] * inv_m, f_ext[1] * inv_m, f_ext[2] * inv_m
+        fm = f * inv_m
+        spx, spy, spz = sp
+        qw, qx, qy, qz = self.q
+        sqrt, cos, sin = math.sqrt, math.cos, math.sin
+
+        def der(fx: float, fy: float, fz: float, wx: float, wy: float, wz: float) -> tuple:
+            # attitude q0 ⊗ exp(φ)
+            a2 = fx * fx + fy * fy + fz * fz
+            if a2 < 1e-2:  # quat_exp's series
+                c = 1.0 + a2 * (-1.0 / 8.0 + a2 * (1.0 / 384.0 + a2 * (-1.0 / 46080.0 + a2 / 10321920.0)))
+                sn = 0.5 + a2 * (-1.0 / 48.0 + a2 * (1.0 / 3840.0 + a2 * (-1.0 / 645120.0 + a2 / 185794560.0)))
+            else:
+                a = sqrt(a2)
+                c = cos(0.5 * a)
+                sn = sin(0.5 * a) / a
+            bx, by, bz = sn * fx, sn * fy, sn * fz
+            w = qw * c - qx * bx - qy * by - qz * bz
+            x = qw * bx + qx * c + qy * bz - qz * by
+            y = qw * by - qx * bz + qy * c + qz * bx
+            z = qw * bz + qx * by - qy * bx + qz * c
+            m1 = kx * (spx - wx)
+            m1 = mx if m1 > mx else (-mx if m1 < -mx else m1)
+            m2 = ky * (spy - wy)
+            m2 = my if m2 > my else (-my if m2 < -my else m2)
+            m3 = kz * (spz - wz)
+            m3 = mz if m3 > mz else (-mz if m3 < -mz else m3)
+            hx, hy, hz = jx * wx, jy * wy, jz * wz
+            cx, cy, cz = fy * wz - fz * wy, fz * wx - fx * wz, fx * wy - fy * wx
+            return ((-fm * 2.0 * (x * z + w * y) + fen),
+                    (-fm * 2.0 * (y * z - w * x) + fee),
+                    (-fm * (1.0 - 2.0 * (x * x + y * y)) + fed) + g,
+                    wx + 0.5 * cx + (fy * cz - fz * cy) / 12.0,
+                    wy + 0.5 * cy + (fz * cx - fx * cz) / 12.0,
+                    wz + 0.5 * cz + (fx * cy - fy * cx) / 12.0,
+                    (m1 - (wy * hz - wz * hy)) * ijx,
+                    (m2 - (wz * hx - wx * hz)) * ijy,
+                    (m3 - (wx * hy - wy * hx)) * ijz)
+
+        vn0, ve0, vd0, wx0, wy0, wz0 = self.vn, self.ve, self.vd, self.wx, self.wy, self.wz
+        h2 = 0.5 * dt_s
+        a1 = der(0.0, 0.0, 0.0, wx0, wy0, wz0)
+        vn2, ve2, vd2 = vn0 + h2 * a1[0], ve0 + h2 * a1[1], vd0 + h2 * a1[2]
+        f2x, f2y, f2z = h2 * a1[3], h2 * a1[4], h2 * a1[5]
+        w2x, w2y, w2z = wx0 + h2 * a1[6], wy0 + h2 * a1[7], wz0 + h2 * a1[8]
+        a2 = der(f2x, f2y, f2z, w2x, w2y, w2z)
+        vn3, ve3, vd3 = vn0 + h2 * a2[0], ve0 + h2 * a2[1], vd0 + h2 * a2[2]
+        f3x, f3y, f3z = h2 * a2[3], h2 * a2[4], h2 * a2[5]
+        w3x, w3y, w3z = wx0 + h2 * a2[6], wy0 + h2 * a2[7], wz0 + h2 * a2[8]
+        a3 = der(f3x, f3y, f3z, w3x, w3y, w3z)
+        vn4, ve4, vd4 = vn0 + dt_s * a3[0], ve0 + dt_s * a3[1], vd0 + dt_s * a3[2]
+        f4x, f4y, f4z = dt_s * a3[3], dt_s * a3[4], dt_s * a3[5]
+        w4x, w4y, w4z = wx0 + dt_s * a3[6], wy0 + dt_s * a3[7], wz0 + dt_s * a3[8]
+        a4 = der(f4x, f4y, f4z, w4x, w4y, w4z)
+        s6 = dt_s / 6.0
+        self.n += s6 * (vn0 + 2.0 * vn2 + 2.0 * vn3 + vn4)
+        self.e += s6 * (ve0 + 2.0 * ve2 + 2.0 * ve3 + ve4)
+        self.d += s6 * (vd0 + 2.0 * vd2 + 2.0 * vd3 + vd4)
+        self.vn = vn0 + s6 * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0])
+        self.ve = ve0 + s6 * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1])
+        self.vd = vd0 + s6 * (a1[2] + 2.0 * a2[2] + 2.0 * a3[2] + a4[2])
+        q1 = quat_mul(self.q, quat_exp(0.0 + s6 * (a1[3] + 2.0 * a2[3] + 2.0 * a3[3] + a4[3]),
+                                       0.0 + s6 * (a1[4] + 2.0 * a2[4] + 2.0 * a3[4] + a4[4]),
+                                       0.0 + s6 * (a1[5] + 2.0 * a2[5] + 2.0 * a3[5] + a4[5])))
+        nq = 1.0 / sqrt(q1[0] * q1[0] + q1[1] * q1[1] + q1[2] * q1[2] + q1[3] * q1[3])
+        self.q = (q1[0] * nq, q1[1] * nq, q1[2] * nq, q1[3] * nq)
+        self.wx = wx0 + s6 * (a1[6] + 2.0 * a2[6] + 2.0 * a3[6] + a4[6])
+        self.wy = wy0 + s6 * (a1[7] + 2.0 * a2[7] + 2.0 * a3[7] + a4[7])
+        self.wz = wz0 + s6 * (a1[8] + 2.0 * a2[8] + 2.0 * a3[8] + a4[8])
+        self._ground()
+
+    def step_reference(self, dt_s: float, thrust_n: float, sp: tuple[float, float, float],
+                       f_ext: tuple[float, float, float] = (0.0, 0.0, 0.0), motors_on: bool = True) -> None:
+        """One RK4 step of dt_s written on :meth:`derivative` (the reference for :meth:`step`)."""
         f = self.clip_thrust(thrust_n) if motors_on else 0.0
         q0 = self.q
         der = self.derivative
@@ -263,7 +348,9 @@ class Plant3D:
         nq = 1.0 / math.sqrt(q1[0] * q1[0] + q1[1] * q1[1] + q1[2] * q1[2] + q1[3] * q1[3])
         self.q = (q1[0] * nq, q1[1] * nq, q1[2] * nq, q1[3] * nq)
         self.wx, self.wy, self.wz = y1[6], y1[7], y1[8]
+        self._ground()
 
+    def _ground(self) -> None:
         gy = self.ground_y_m
         if gy is not None:
             y = -self.d

@@ -78,6 +78,7 @@ def run_trivial_client(
     spin_s: float = 0.002,
     extra_fn: Callable[[object, object], list[object]] | None = None,
     record: bool = False,
+    offboard_mode: int = 6,
 ) -> ClientResult:
     """Listen on udp host:port (the vehicle's ``--connect udpout:host:port``) and answer every ATTITUDE.
 
@@ -88,6 +89,8 @@ def run_trivial_client(
     blocked wake-up costs ~80 us here, more than the work). ``extra_fn(attitude, encoder)`` may return
     further messages to send just before the answer (fault tests); ``record`` keeps every received vehicle
     LOCAL_POSITION_NED / ATTITUDE in ``ClientResult.samples`` as (type, time_boot_ms, message).
+    ``offboard_mode`` is DO_SET_MODE's param2: 6 (PX4 OFFBOARD) or 4 (ArduCopter GUIDED, ``--autopilot
+    ardupilot``).
     """
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((host, port))
@@ -128,7 +131,7 @@ def run_trivial_client(
                                                            math.nan, math.nan, math.nan).pack(enc))
                     if offboard_at_ms is not None and not offboard_sent and ms >= offboard_at_ms:
                         offboard_sent = True
-                        out.append(enc.command_long_encode(1, 1, 176, 0, 1, 6, 0, math.nan, math.nan,
+                        out.append(enc.command_long_encode(1, 1, 176, 0, 1, offboard_mode, 0, math.nan, math.nan,
                                                            math.nan, math.nan).pack(enc))
                     if extra_fn is not None:
                         out += [x.pack(enc) for x in extra_fn(m, enc)]
@@ -144,7 +147,8 @@ def run_trivial_client(
                     res.last_mode = m.custom_mode
                     if m.base_mode & 128:
                         res.armed_seen = True
-                    if (m.custom_mode >> 16) & 0xFF == 6 and res.offboard_seen_ms is None:
+                    offboard = (m.custom_mode in (4, 20)) if m.autopilot == 3 else (m.custom_mode >> 16) & 0xFF == 6
+                    if offboard and res.offboard_seen_ms is None:
                         res.offboard_seen_ms = res.last_time_boot_ms
                 elif t == "COMMAND_ACK":
                     res.acks[m.command] = m.result
@@ -260,7 +264,7 @@ def start_vehicle(scenario: str | Path, connect: str, out_dir: str | Path, *extr
 
 
 def measure_lockstep_realtime_factor(scenario: str | Path, out_dir: str | Path, *, duration_s: float = 10.0,
-                                     seed: int = 0, extra: tuple[str, ...] = ()) -> dict:
+                                     seed: int = 0, extra: tuple[str, ...] = (), offboard_mode: int = 6) -> dict:
     """Fly ``duration_s`` of mission time in lockstep against the trivial client; return truth_summary.json.
 
     The figure is the summary's ``realtime_factor``: mission (vehicle) time over wall time from mission
@@ -272,7 +276,7 @@ def measure_lockstep_realtime_factor(scenario: str | Path, out_dir: str | Path, 
     proc = start_vehicle(scenario, f"udpout:127.0.0.1:{port}", out_dir, "--lockstep", "--seed", str(seed),
                          "--duration", str(duration_s), *extra)
     try:
-        run_trivial_client(port, max_wall_s=60.0 + 10.0 * duration_s)
+        run_trivial_client(port, max_wall_s=60.0 + 10.0 * duration_s, offboard_mode=offboard_mode)
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:

@@ -238,3 +238,28 @@ def test_ground_floor_in_3d():
     p.step(DT, 0.0, (0.0, 0.0, 0.0))
     assert p.d == 0.0 and p.vn == 0.0 and p.ve == 0.0 and p.vd == 0.0 and p.on_ground
     assert p.ground_impacts == 1 and p.max_impact_speed_m_s == pytest.approx(2.0, abs=0.01)
+
+
+def test_the_unrolled_step_is_the_reference_step():
+    rng = np.random.default_rng(11)
+    a = plant3d(q=quat_from_euler(0.3, -0.2, 1.0), rates=(0.5, -1.0, 2.0), vel=(0.1, 0.2, -0.3))
+    b = plant3d(q=quat_from_euler(0.3, -0.2, 1.0), rates=(0.5, -1.0, 2.0), vel=(0.1, 0.2, -0.3))
+    for i in range(2000):
+        f = float(rng.uniform(0.0, 45.0))
+        sp = tuple(float(v) for v in rng.uniform(-40.0, 40.0, 3))  # saturating the loops too
+        fe = tuple(float(v) for v in rng.uniform(-2.0, 2.0, 3))
+        on = i % 97 != 0
+        a.step(DT, f, sp, fe, on)
+        b.step_reference(DT, f, sp, fe, on)
+        sa = (a.n, a.e, a.d, a.vn, a.ve, a.vd, *a.q, a.wx, a.wy, a.wz)
+        sb = (b.n, b.e, b.d, b.vn, b.ve, b.vd, *b.q, b.wx, b.wy, b.wz)
+        assert max(abs(x - y) for x, y in zip(sa, sb)) < 1e-9
+
+
+def test_quat_exp_series_and_closed_form_agree_at_the_switch():
+    for a in (1e-6, 1e-3, 0.05, 0.0999, 0.1001, 0.5, 3.0):
+        v = np.array([0.3, -0.5, 0.8])
+        v = v / np.linalg.norm(v) * a
+        q = quat_exp(*v)
+        exact = (math.cos(a / 2), *(math.sin(a / 2) * v / a))
+        assert q == pytest.approx(exact, abs=2e-16)

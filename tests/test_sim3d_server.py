@@ -303,3 +303,26 @@ def test_a_3d_server_flight_reproduces_the_planar_server_flight(tmp_path):
         worst = max(worst, max(abs(a - b) for a, b in zip(planar.plant.state, s3)), abs(lat))
     assert worst < 1e-9, worst
     assert abs(planar.plant.x - 1.5) > 0.1  # it moved
+
+
+def test_moving_obstacles_are_mapped_through_the_plane(tmp_path):
+    # scenario c's disk starts at (−2.5, 0) in the plane; heading 90° and offset 1 m: NED (1·e, −2.5·u)
+    srv = server(tmp_path, cfg3d(plane=PlaneConfig(heading_rad=math.pi / 2, offset_m=1.0)))
+
+    class Capture:
+        data = b""
+
+        def write(self, d):
+            Capture.data += d
+
+    srv.endpoints = [Capture()]
+    srv._emit_period()
+    sent = mavlink2.MAVLink(None).parse_buffer(Capture.data) or []
+    obs = [m for m in sent if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 101]
+    assert len(obs) == 1
+    o = obs[0]
+    assert (o.x, o.y, o.z) == pytest.approx((-1.0, -2.5, 0.0), abs=1e-6)  # e = (−1, 0) at heading 90°
+    # the vehicle's own clearance is measured in the plane, from its projection
+    st, _, _ = srv.plant.plane_state(srv.frame)
+    _, d = srv.world.clearances(st[0], st[1], 0.0)
+    assert d[0] == pytest.approx(math.hypot(st[0] + 2.5, st[1]) - 0.5)
