@@ -263,3 +263,13 @@ def test_quat_exp_series_and_closed_form_agree_at_the_switch():
         q = quat_exp(*v)
         exact = (math.cos(a / 2), *(math.sin(a / 2) * v / a))
         assert q == pytest.approx(exact, abs=2e-16)
+
+
+def test_euler_at_gimbal_lock_reports_roll_zero_and_the_defined_combination():
+    for pitch, sign in ((math.pi / 2, -1.0), (-math.pi / 2, 1.0)):
+        q = quat_from_euler(0.2, pitch, 0.5)
+        roll, p, yaw = euler_from_quat(q)
+        assert roll == 0.0 and p == pytest.approx(pitch)
+        assert yaw == pytest.approx(0.5 + sign * 0.2)
+        # the same attitude
+        assert quat_from_euler(roll, p, yaw) == pytest.approx(q, abs=1e-12)
