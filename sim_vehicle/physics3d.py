@@ -375,11 +375,13 @@ class Plant3D:
 
         θ is the thrust axis's tilt in the plane, atan2(along u, up) of −R e_z: −pitch (ZYX Euler) exactly
         when yaw is the plane's heading (and |roll| < 90°), but unlike Euler pitch continuous through
-        ±90° (scenario (a) starts there). θ̇ = −q (body pitch rate), as the companion reads ATTITUDE."""
+        ±90° (scenario (a) starts there). θ̇ = −(R ω)·e, the inertial angular rate about the plane's normal
+        (−q, the body pitch rate, when yaw is the heading and roll 0); docs/interfaces.md uses the same two."""
         x, y, lat = frame.from_ned(self.n, self.e, self.d)
         vx = self.vn * frame.un + self.ve * frame.ue
         roll, pitch, yaw = self.euler()
         w, qx, qy, qz = self.q
         tn, te, up = -2.0 * (qx * qz + w * qy), -2.0 * (qy * qz - w * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
         theta = math.atan2(tn * frame.un + te * frame.ue, up)
-        return (x, y, theta, vx, -self.vd, -self.wy), lat, (roll, pitch, yaw)
+        wn, we, _ = rotate(self.q, (self.wx, self.wy, self.wz))
+        return (x, y, theta, vx, -self.vd, -(wn * frame.en + we * frame.ee)), lat, (roll, pitch, yaw)

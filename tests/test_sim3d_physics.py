@@ -273,3 +273,19 @@ def test_euler_at_gimbal_lock_reports_roll_zero_and_the_defined_combination():
         assert yaw == pytest.approx(0.5 + sign * 0.2)
         # the same attitude
         assert quat_from_euler(roll, p, yaw) == pytest.approx(q, abs=1e-12)
+
+
+def test_plane_state_theta_rate_is_the_rate_about_the_plane_normal():
+    # heading 0.4, yaw at the heading, a pitch rate q: θ̇ = −q; with a yaw error the body pitch axis leaves e
+    f = PlaneFrame(PlaneConfig(heading_rad=0.4))
+    p = plant3d(q=quat_from_euler(0.0, -0.3, 0.4), rates=(0.0, 0.7, 0.0))
+    st, lat, _ = p.plane_state(f)
+    assert st[2] == pytest.approx(0.3, abs=1e-12) and st[5] == pytest.approx(-0.7, abs=1e-12)
+    p = plant3d(q=quat_from_euler(0.0, 0.0, 0.4 + 0.5), rates=(0.0, 0.7, 0.0))
+    assert p.plane_state(f)[0][5] == pytest.approx(-0.7 * math.cos(0.5), abs=1e-12)
+    # finite difference: θ(t + h) − θ(t) over h matches θ̇ for a tumbling attitude near the plane
+    p = plant3d(q=quat_from_euler(0.05, -0.3, 0.45), rates=(0.2, 0.7, -0.3))
+    th0, w0 = p.plane_state(f)[0][2], p.plane_state(f)[0][5]
+    for _ in range(10):
+        p.step(1e-4, 0.0, (0.2, 0.7, -0.3), motors_on=False)
+    assert (p.plane_state(f)[0][2] - th0) / 1e-3 == pytest.approx(w0, rel=0.05)
