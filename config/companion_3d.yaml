@@ -35,6 +35,11 @@ autopilot:                           # optional section
     guided_mode: GUIDED              # GUIDED | GUIDED_NOGPS: the mode our attitude targets are flown in
     hold_mode: LOITER                # LOITER | BRAKE: the hold of the end action and of every safe stop
     require_thrust_option: true      # read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is set
+latency_compensation:                # optional section: act on the state the setpoint will meet (Smith predictor)
+  enabled: true                      # the round trip D is measured with TIMESYNC in vehicle time (0 in lockstep)
+  max_delay_s: 0.1                   # [0, 1]: D is capped here; the state is predicted D ahead with the inputs in flight
+  timesync_rate_hz: 5.0              # [0.1, 100]: TIMESYNC requests sent beside setpoints
+  window: 9                          # D is the median of this many recent round trips
 plane:                               # optional section: where the paper's plane lies in NED
   heading_rad: 0.0                   # [-pi, pi]: the plane's +x axis is (cos h, sin h) in (north, east)
   offset_m: 0.0                      # the plane's offset along (-sin h, cos h)

@@ -40,6 +40,7 @@ class RecordingLink:
         self.setpoints: list[tuple] = []
         self.texts: list[str] = []
         self.commands: list[tuple] = []
+        self.timesyncs: list[int] = []
         self.counters = LinkCounters()
         self.config = LinkConfig("test", 1, 191, 1, 1)
         self.can_send = True
@@ -49,6 +50,9 @@ class RecordingLink:
 
     def statustext(self, sev, text):
         self.texts.append(text)
+
+    def timesync_request(self, ts1_ns):
+        self.timesyncs.append(ts1_ns)
 
     def command_long(self, cmd, *p):
         self.commands.append((cmd, p))
@@ -258,3 +262,46 @@ def test_summary_keys_of_the_controller_issue_are_present(tmp_path):
     x0 = sc.initial_state
     expect = math.hypot(x0.x_m - 3.0, x0.y_m - 3.0) - 1.5
     assert s["min_clearance_m"] == pytest.approx(expect, abs=1e-3)
+
+
+class _RecordingController(SequentialController):
+    calls: list = []
+
+    def step(self, t, x, ref, obstacles):
+        type(self).calls.append((t, tuple(float(v) for v in x), ref))
+        return super().step(t, x, ref, obstacles)
+
+
+def test_a_measured_round_trip_moves_the_step_to_the_state_and_time_its_setpoint_meets(tmp_path):
+    """TIMESYNC answers say the round trip is 40 ms (vehicle time): each step then acts on the state predicted
+    10 periods ahead with the inputs in flight, at mission time t + 40 ms, and its input is scheduled in the EKF
+    from T + 40 ms on. Without answers (and in lockstep, where tc1 = ts1) nothing changes."""
+    _RecordingController.calls = []
+    r, link, sc, clock = _runner(tmp_path, scenario="a", controller_cls=_RecordingController)
+    T = _start(r, sc, clock)
+    assert link.timesyncs, "TIMESYNC requests go out beside the setpoints"
+    for ts1 in list(link.timesyncs):
+        r.on_timesync(ts1 + 40_000_000, ts1)
+    r.on_timesync(123 + 40_000_000, 123)  # an answer to nothing we sent: ignored
+    assert r.rtt.samples == len(link.timesyncs) and r.rtt.periods == 10
+    _period(r, sc, T, clock=clock)
+    t_c, x_c, _ = _RecordingController.calls[-1]
+    d = dict(zip(r.steplog.columns, r.steplog.rows[-1]))
+    assert d["t_s"] == 0.0 and t_c == pytest.approx(0.04) and d["compensated_delay_s"] == pytest.approx(0.04)
+    # held on its side at rest with nothing scheduled yet: the default (hover thrust, no moment) for 40 ms, so
+    # sideways thrust 9.81 N toward -x and gravity: both x and y fall by g D^2 / 2
+    fall = 0.5 * 9.81 * 0.04**2
+    assert x_c[0] == pytest.approx(d["est_x_m"] - fall, abs=1e-9)
+    assert x_c[1] == pytest.approx(d["est_y_m"] - fall, abs=1e-9)
+    assert r.inputs._items[-1][0] == pytest.approx(T / 1000 + 0.04)
+    # lockstep: the vehicle's clock waits for us, tc1 == ts1; once the window holds those, no compensation
+    answered, k = len(link.timesyncs), 1
+    while r.rtt.samples < answered + 9:
+        _period(r, sc, T + 4 * k, clock=clock)
+        k += 1
+        for ts1 in link.timesyncs[answered + (r.rtt.samples - answered):]:
+            r.on_timesync(ts1, ts1)
+    assert r.rtt.periods == 0
+    _period(r, sc, T + 4 * k, clock=clock)
+    assert dict(zip(r.steplog.columns, r.steplog.rows[-1]))["compensated_delay_s"] == 0.0
+    assert _RecordingController.calls[-1][0] == pytest.approx(k * 0.004)

@@ -71,6 +71,14 @@ class AutopilotSettings:
 
 
 @dataclass(frozen=True)
+class LatencyCompensationSettings:
+    enabled: bool
+    max_delay_s: float
+    timesync_rate_hz: float
+    window: int
+
+
+@dataclass(frozen=True)
 class PlaneSettings:
     heading_rad: float
     offset_m: float
@@ -150,6 +158,7 @@ class CompanionConfig:
     plane: PlaneSettings = PlaneSettings(0.0, 0.0)
     out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, 6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2)
     hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
+    latency: LatencyCompensationSettings = LatencyCompensationSettings(True, 0.1, 5.0, 9)
     source: str = ""
 
     @property
@@ -256,6 +265,15 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
     a.finish()
     s.finish()
 
+    s = top.section("latency_compensation", {})
+    lat = LatencyCompensationSettings(
+        enabled=s.boolean("enabled", True),
+        max_delay_s=s.number("max_delay_s", 0.1, lo=0.0, hi=1.0),
+        timesync_rate_hz=s.number("timesync_rate_hz", 5.0, lo=0.1, hi=100.0),
+        window=int(s.number("window", 9, lo=1, hi=1000, integer=True)),
+    )
+    s.finish()
+
     s = top.section("plane", {})
     plane = PlaneSettings(
         heading_rad=s.number("heading_rad", 0.0, lo=-3.141592653589793, hi=3.141592653589793),
@@ -335,5 +353,6 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         )
     return CompanionConfig(
         link=link, rate_hz=rate_hz, tau_s=tau_s, thrust_map=tm, estimator=est, tracker=tr, session=ss,
-        watchdog=wd, autopilot=ap, plane=plane, out_of_plane=oop, hover_estimator=he, source=str(path),
+        watchdog=wd, autopilot=ap, plane=plane, out_of_plane=oop, hover_estimator=he, latency=lat,
+        source=str(path),
     )

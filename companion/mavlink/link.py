@@ -85,7 +85,8 @@ class TelemetryHandler(Protocol):
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None: ...
     def on_command_ack(self, command: int, result: int) -> None: ...
     def on_statustext(self, severity: int, text: str) -> None: ...
-    # optional: ``on_param_value(name: str, value: float, param_type: int)`` for PARAM_VALUE from the target
+    # optional: ``on_param_value(name: str, value: float, param_type: int)`` for PARAM_VALUE from the target,
+    # ``on_timesync(tc1_ns: int, ts1_ns: int)`` for TIMESYNC answers (tc1 != 0) from the target
 
 
 @dataclass
@@ -165,6 +166,7 @@ class Link:
         self._require_signed = False
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
+        self._on_timesync = getattr(handler, "on_timesync", None)
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -399,6 +401,9 @@ class Link:
                     return
                 c.accepted += 1
                 self.handler.on_command_ack(int(msg.command), int(msg.result))
+            elif mtype == "TIMESYNC" and self._on_timesync is not None and int(msg.tc1) != 0:
+                c.accepted += 1
+                self._on_timesync(int(msg.tc1), int(msg.ts1))
             elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
                 name = msg.param_id
                 if isinstance(name, bytes):
@@ -499,6 +504,11 @@ class Link:
     def command_long(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(self.config.target_system, self.config.target_component, command, 0, *p[:7])
+        self.counters.sent += 1
+
+    def timesync_request(self, ts1_ns: int) -> None:
+        """TIMESYNC request (tc1 = 0): the vehicle answers tc1 = its clock, ts1 echoed."""
+        self.mav.timesync_send(0, int(ts1_ns))
         self.counters.sent += 1
 
     def param_request_read(self, name: str) -> None:

@@ -40,6 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from companion.config.companion import CompanionConfig
 from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
@@ -47,6 +49,7 @@ from companion.control.controller import SequentialController, StartupError, Ste
 from companion.control.outofplane import OutOfPlaneGains, out_of_plane_rates, tilt_compensation
 from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
+from companion.estimation.delay import InputSchedule, RoundTripEstimator
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator, thrust_curve_inverse
 from companion.estimation.tracker import ObstacleTracker, StaleTrackError, TrackerConfig
 from companion.exit_codes import ExitCode
@@ -220,6 +223,15 @@ class FlightRunner:
                                    model.gravity_m_s2) if o.enabled else None
         self.max_abs_lateral_m = 0.0
         self.max_abs_roll_rad = 0.0
+        lc = config.latency
+        self.rtt = RoundTripEstimator(config.period_s, lc.max_delay_s, lc.window) if lc.enabled else None
+        self.inputs = InputSchedule((model.hover_thrust_n, 0.0), lc.max_delay_s + 4.0 * config.period_s)
+        self._thrust_sched: list[tuple[float, float]] = []  # (vehicle time it acts from, normalised thrust)
+        self._timesync_period_s = 1.0 / lc.timesync_rate_hz
+        self._next_timesync_s = 0.0
+        self._timesync_out: dict[int, int] = {}
+        self.comp_periods_max = 0
+        self.timesync_sent = 0
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
             ObstacleState(o.id, (float(o.center_m[0]), float(o.center_m[1])), radius_m=float(o.radius_m))
@@ -283,6 +295,26 @@ class FlightRunner:
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)
 
+    def on_timesync(self, tc1_ns: int, ts1_ns: int) -> None:
+        """An answer to one of our TIMESYNC requests: ts1 = the vehicle time T we sent it beside, tc1 = the
+        vehicle's clock when it arrived: the round trip in vehicle time."""
+        if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
+            self.rtt.add((tc1_ns - ts1_ns) / 1e9)
+
+    def _maybe_timesync(self, T: int) -> None:
+        if self.rtt is None:
+            return
+        now = self.clock()
+        if now < self._next_timesync_s:
+            return
+        self._next_timesync_s = now + self._timesync_period_s
+        ts1 = T * 1_000_000
+        if len(self._timesync_out) > 64:
+            self._timesync_out.clear()  # answers that never came
+        self._timesync_out[ts1] = T
+        self.link.timesync_request(ts1)
+        self.timesync_sent += 1
+
     def on_param_value(self, name: str, value: float, param_type: int) -> None:
         self.session.on_param_value(name, value, param_type)
 
@@ -328,6 +360,7 @@ class FlightRunner:
             self._ekf_ns = 0
         if self.streaming and self.abort is None and self.link.can_send:
             self._answer(sample, arrival_ns, ekf_ns)
+            self._maybe_timesync(sample.time_boot_ms)
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -399,19 +432,30 @@ class FlightRunner:
                 f"estimator rejected {self.ekf.counters.consecutive_gated} measurements in a row (t = {t:.3f} s)",
             )
             return
-        x = self.ekf.x
+        x_est = self.ekf.x
+        # Dead-time compensation: this setpoint acts from T + D (D the measured round trip, whole periods), so
+        # the controller acts on the state predicted to then with the inputs already in flight, at time t + D.
+        n_comp = self.rtt.periods if (self.rtt is not None and t_override_s is None) else 0
+        comp_s = n_comp * self.cfg.period_s
+        if n_comp:
+            x = np.array(self.inputs.predict(tuple(float(v) for v in x_est), t_vehicle_s, t_vehicle_s + comp_s,
+                                             self.cfg.period_s, self.model))
+            self.comp_periods_max = max(self.comp_periods_max, n_comp)
+        else:
+            x = x_est
+        t_c = t + comp_s
         try:
-            obstacles = self._obstacle_states(t, t_vehicle_s)
+            obstacles = self._obstacle_states(t_c, t_vehicle_s + comp_s)
         except StaleTrackError as exc:
             self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
             return
-        if t > self.scenario.duration_s and self._hover_ref is not None:
-            ref = self._hover_ref.sample(t)  # the hover end action: the CBF stays on, the reference stops
+        if t_c > self.scenario.duration_s and self._hover_ref is not None:
+            ref = self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
         else:
-            ref = self.reference.sample(t)
+            ref = self.reference.sample(t_c)
         c0 = time.perf_counter_ns()
         try:
-            res = self.ctrl.step(t, x, ref, obstacles)
+            res = self.ctrl.step(t_c, x, ref, obstacles)
         except (ValueError, ArithmeticError) as exc:  # never fly what a failed step left behind
             self._set_abort(ExitCode.WATCHDOG, f"controller step failed at t = {t:.3f} s: {exc}")
             return
@@ -436,15 +480,23 @@ class FlightRunner:
         # --- after the send: bookkeeping, not in the latency path
         self.setpoints_sent += 1
         self.thrust_clips += int(clipped)
-        # the input the vehicle applies over the coming period: clipped thrust (its in-plane part), the loop's
-        # mean moment
-        self.ekf.apply_input(t_vehicle_s, self.thrust.force_n(thrust) / tilt, self.rate_inverse.mean_moment_nm(q, q_sp))
+        # the input the vehicle applies from T + D on: clipped thrust (its in-plane part), the loop's mean moment
+        F_in, M_in = self.thrust.force_n(thrust) / tilt, self.rate_inverse.mean_moment_nm(q, q_sp)
+        t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in)
+        self.ekf.apply_input(t_apply, F_in, M_in)
+        ts = self._thrust_sched
+        while ts and ts[-1][0] >= t_apply:
+            ts.pop()
+        ts.append((t_apply, thrust))
+        while len(ts) >= 2 and ts[1][0] <= t_vehicle_s:
+            ts.pop(0)
+        thrust_now = ts[0][1] if ts[0][0] <= t_vehicle_s else self.thrust.normalised(self.model.hover_thrust_n)[0]
         if pos is not None:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
             if t_override_s is None and pos is not None and pos.time_boot_ms == T:
-                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, thrust)
+                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, thrust_now)
                 self.thrust.scale_n = self.hover.scale_n
             else:
                 self.hover.restart()  # before the mission (or a step without its position sample): no window
@@ -458,7 +510,7 @@ class FlightRunner:
         self.ctrl_us.append(ctrl_ns / 1000.0)
         self.ekf_us.append(ekf_ns / 1000.0)
         var = self.ekf.covariance_diagonal()
-        row = [t, T, *map(float, x), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+        row = [t, T, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
                ref.velocity_m_s[1], F, M, thrust, q_sp, p_sp, r_sp, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
         for ob, h, g in zip(obstacles, res.h, res.g_hat):
@@ -466,7 +518,7 @@ class FlightRunner:
             row += [h, g, ob.center_m[0], ob.center_m[1], clr]
         row += [ctrl_ns / 1000.0, ekf_ns / 1000.0, queue_us, send_us, latency_us, int(late)]
         row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, self.thrust.scale_n,
-                self._hover_thrust_of(self.thrust.scale_n)]
+                self._hover_thrust_of(self.thrust.scale_n), comp_s]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
         # --- watchdogs on this step
         if res.status is not StepStatus.SOLVED or res.fallback:
@@ -810,6 +862,14 @@ class FlightRunner:
                 min(float(sl.column(f"clearance_est_{i}_m")[~sel].min()) for i in ids) if ids and (~sel).any() else None
             ),
             "autopilot_profile": self.profile,
+            "latency_compensation": {
+                "enabled": self.rtt is not None,
+                "round_trip_s_median": self.rtt.round_trip_s if self.rtt else None,
+                "round_trip_samples": self.rtt.samples if self.rtt else 0,
+                "round_trip_rejected": self.rtt.rejected if self.rtt else 0,
+                "max_compensated_periods": self.comp_periods_max,
+                "timesync_sent": self.timesync_sent,
+            },
             "autopilot_params": dict(self.autopilot_params),
             "max_abs_lateral_m": self.max_abs_lateral_m,
             "max_abs_roll_rad": self.max_abs_roll_rad,

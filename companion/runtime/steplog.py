@@ -28,6 +28,8 @@ def step_columns(obstacle_ids: Sequence[str]) -> list[str]:
     cols += ["ctrl_us", "ekf_us", "queue_us", "send_us", "latency_us", "late"]
     # a 3D vehicle: the measured offset from the plane, roll and yaw error; the thrust map's scale and hover thrust
     cols += ["lateral_m", "roll_rad", "yaw_error_rad", "thrust_scale_n", "hover_thrust_est"]
+    # the dead time the step was computed across (0: none measured, or lockstep)
+    cols += ["compensated_delay_s"]
     return cols
 
 

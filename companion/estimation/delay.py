@@ -1,0 +1,100 @@
+"""Dead-time compensation: the link's round trip measured in vehicle time, and the state predicted across it.
+
+A setpoint computed for the telemetry of vehicle time T reaches the vehicle at T + D, where D is the round trip
+(telemetry down, setpoint up; ~1 ms on loopback, 40 ms behind a relay that delays each way by 20 ms; zero in
+lockstep, where the vehicle waits). It then acts over [T + D, T + D + dt]. The controller should therefore act on
+x(T + D), which is x(T) carried forward with the inputs already sent and still to be applied over [T, T + D]
+(a Smith predictor). :class:`RoundTripEstimator` measures D with TIMESYNC: the companion sends ts1 = T (ns, the
+vehicle clock) beside its setpoint, the vehicle answers tc1 = its clock when the request arrived, so tc1 − ts1 is
+the round trip in vehicle time, whatever the wall clock does. The median of the last samples is used, in whole
+control periods. :class:`InputSchedule` keeps the inputs with the vehicle time each takes effect; its
+:meth:`InputSchedule.predict` integrates the planar model across the horizon. Pure: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from statistics import median
+
+from companion.model.dynamics import State6, rk4_step_tuple
+from companion.model.params import ModelParams
+
+
+class RoundTripEstimator:
+    def __init__(self, period_s: float, max_delay_s: float, window: int = 9) -> None:
+        if period_s <= 0.0 or max_delay_s < 0.0 or window < 1:
+            raise ValueError("period_s > 0, max_delay_s >= 0 and window >= 1 are required")
+        self.period_s = period_s
+        self.max_delay_s = max_delay_s
+        self._samples: deque[float] = deque(maxlen=window)
+        self.samples = 0
+        self.rejected = 0
+        self.clipped = 0
+
+    def add(self, round_trip_s: float) -> bool:
+        """One TIMESYNC round trip in vehicle time; negative or absurd ones (> 10 × max) are rejected."""
+        if not (0.0 <= round_trip_s <= 10.0 * max(self.max_delay_s, self.period_s)):
+            self.rejected += 1
+            return False
+        self._samples.append(round_trip_s)
+        self.samples += 1
+        return True
+
+    @property
+    def round_trip_s(self) -> float:
+        """The median of the recent samples (0 with none)."""
+        return median(self._samples) if self._samples else 0.0
+
+    @property
+    def periods(self) -> int:
+        """The round trip in whole control periods, capped at max_delay_s."""
+        d = self.round_trip_s
+        if d > self.max_delay_s:
+            d = self.max_delay_s
+        return int(d / self.period_s + 0.5)
+
+
+class InputSchedule:
+    """(vehicle time from which it acts, F_N, M_Nm) in time order; the input at t is the last one starting ≤ t."""
+
+    def __init__(self, default: tuple[float, float], horizon_s: float) -> None:
+        self.default = default
+        self.horizon_s = horizon_s
+        self._items: deque[tuple[float, float, float]] = deque()
+
+    def add(self, t_s: float, thrust_n: float, moment_nm: float) -> float:
+        """Record an input acting from ``t_s``; a time before the last one is moved to it (the schedule cannot
+        run backwards when the measured delay shrinks). Returns the time used."""
+        items = self._items
+        if items and t_s <= items[-1][0]:
+            t_s = items[-1][0]
+            items.pop()
+        items.append((t_s, thrust_n, moment_nm))
+        return t_s
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """The input acting at ``t_s``; drops what can no longer be asked for (older than t − horizon)."""
+        items = self._items
+        while len(items) >= 2 and items[1][0] <= t_s - self.horizon_s:
+            items.popleft()
+        best = None
+        for it in items:
+            if it[0] <= t_s:
+                best = it
+            else:
+                break
+        return (best[1], best[2]) if best is not None else self.default
+
+    def predict(self, x: State6, t0_s: float, t1_s: float, step_s: float, params: ModelParams) -> State6:
+        """x(t1) from x(t0) with the scheduled inputs, RK4 in steps of at most ``step_s`` (split at input changes)."""
+        t = t0_s
+        while t < t1_s - 1e-12:
+            F, M = self.at(t + 1e-9)
+            nxt = min(t1_s, t + step_s)
+            for it in self._items:
+                if t + 1e-9 < it[0] < nxt:
+                    nxt = it[0]
+                    break
+            x = rk4_step_tuple(x, F, M, nxt - t, params)
+            t = nxt
+        return x
