@@ -156,16 +156,20 @@ class _Gains:
     prior covariance ``P_prior``: S = H P Hᵀ + R, SI = S⁻¹, K = P Hᵀ SI, and the Joseph-form posterior
     P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, with the same numpy operations in the same order as filterpy."""
 
-    __slots__ = ("P_prior", "S", "SI", "K", "P_post", "gate")
+    __slots__ = ("P_prior_bytes", "S", "SI", "K", "K_rows", "P_post", "P_post_copy", "gate")
 
     def __init__(self, P: np.ndarray, H: np.ndarray, R: np.ndarray, I6: np.ndarray) -> None:
-        self.P_prior = P.copy()  # a private snapshot: the filter's own P may be edited in place
+        # The prior these terms hold for, as its bytes: an update uses them only when the filter's P has
+        # exactly these bits (so an edit in place, or any other prior, takes filterpy's update).
+        self.P_prior_bytes = P.tobytes()
         PHT = np.dot(P, H.T)
         self.S = np.dot(H, PHT) + R
         self.SI = np.linalg.inv(self.S)
         self.K = PHT.dot(self.SI)
         I_KH = I6 - np.dot(self.K, H)
         self.P_post = np.dot(I_KH, P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
+        self.P_post_copy = self.P_post.copy()  # filterpy's P_post is a copy of its P
+        self.K_rows: tuple[tuple[float, ...], ...] = tuple(map(tuple, self.K.tolist()))  # for x + K y in floats
         self.gate: object = None
 
 
@@ -345,7 +349,8 @@ class PlanarEKF:
         x, P, t = self.kf.x.copy(), self.kf.P.copy(), self.t_s
         last_input = self._inputs[-1] if self._inputs else None
         self.predict_to(t_next_s)
-        self._prepared = (t_next_s, last_input, self.kf.x, self.kf.P, x.copy(), P.copy(), t)
+        # the state it was predicted from, as bytes: adopted only if the filter still holds exactly that
+        self._prepared = (t_next_s, last_input, self.kf.x, self.kf.P, x.tobytes(), P.tobytes(), t)
         P_pred = self.kf.P
         self.kf.x, self.kf.P, self.t_s = x, P, t
         if self.fast_updates and math.isfinite(float(P_pred.sum())):
@@ -354,7 +359,7 @@ class PlanarEKF:
     def _precompute_gains(self, P_pred: np.ndarray) -> None:
         gp = _Gains(P_pred, _H_POS, self._R_pos, self._eye6)
         # the gate exactly as _gate_position computes it (inverse of the innovation covariance)
-        gp.gate = np.linalg.inv(P_pred[_POS_IDX][:, _POS_IDX] + self._R_pos)
+        gp.gate = tuple(map(tuple, np.linalg.inv(P_pred[_POS_IDX][:, _POS_IDX] + self._R_pos).tolist()))
         gains_att = []
         for P_att in (gp.P_post, P_pred):  # position accepted / position gated or absent
             ga = _Gains(P_att, _H_ATT, self._R_att, self._eye6)
@@ -380,8 +385,8 @@ class PlanarEKF:
                 prep[0] == t_s
                 and prep[1] == (self._inputs[-1] if self._inputs else None)
                 and prep[6] == self.t_s
-                and np.array_equal(prep[4], self.kf.x)
-                and np.array_equal(prep[5], self.kf.P)
+                and prep[4] == self.kf.x.tobytes()
+                and prep[5] == self.kf.P.tobytes()
             ):
                 self.kf.x, self.kf.P = prep[2], prep[3]
                 self.t_s = t_s
@@ -464,8 +469,8 @@ class PlanarEKF:
         return (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
 
     def update_position(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> UpdateResult:
-        z = np.array([x_m, y_m, vx_m_s, vy_m_s], dtype=float)
-        if not np.all(np.isfinite(z)):
+        x_m, y_m, vx_m_s, vy_m_s = float(x_m), float(y_m), float(vx_m_s), float(vy_m_s)
+        if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(vx_m_s) and math.isfinite(vy_m_s)):
             return UpdateResult.INVALID
         bad = self._check_time(t_s, self._last_pos_t)
         if bad is not None:
@@ -474,17 +479,29 @@ class PlanarEKF:
         self._last_pos_t = t_s
         kf = self.kf
         g = self._gains_pos
-        if g is not None and (adopted or np.array_equal(kf.P, g.P_prior)):
-            # precomputed: the same arithmetic as below, the z-independent terms taken from prepare().
-            # y = z − H x (filterpy's innovation) equals _gate_position's z − x[(x, y, ẋ, ẏ)] exactly (H selects)
-            y = z - _hx_pos(kf.x)
-            d2 = float(y @ g.gate @ y)
+        if g is not None and (adopted or kf.P.tobytes() == g.P_prior_bytes):
+            # Precomputed: the arithmetic of _gate_position and filterpy's update with the z-independent
+            # terms taken from prepare(), in Python floats (a handful of products; numpy's per-call cost
+            # dominates at this size, the more so on a cold cache right after the loop woke up).
+            # y = z − H x (H selects x, y, ẋ, ẏ); d² = yᵀ S⁻¹ y.
+            xs = kf.x.tolist()
+            y = (x_m - xs[IX], y_m - xs[IY], vx_m_s - xs[IVX], vy_m_s - xs[IVY])
+            y0, y1, y2, y3 = y
+            d2 = 0.0
+            for yi, row in zip(y, g.gate):  # type: ignore[call-overload]
+                d2 += yi * (row[0] * y0 + row[1] * y1 + row[2] * y2 + row[3] * y3)
             if not d2 <= self.cfg.gate_chi2_position:
                 self.counters.gated_position += 1
                 self.counters.consecutive_gated += 1
                 return UpdateResult.GATED
-            self._adopt(g, z, y, self._R_pos)
+            self._gains_pos = None  # used once: its posterior array now belongs to the filter
+            xn = [xi + (k[0] * y0 + k[1] * y1 + k[2] * y2 + k[3] * y3) for xi, k in zip(xs, g.K_rows)]
+            self._adopt(g, (x_m, y_m, vx_m_s, vy_m_s), y, xn)
+            self.counters.position_updates += 1
+            self.counters.consecutive_gated = 0
+            return UpdateResult.ACCEPTED
         else:
+            z = np.array([x_m, y_m, vx_m_s, vy_m_s], dtype=float)
             d2 = self._gate_position(z)
             if not d2 <= self.cfg.gate_chi2_position:
                 self.counters.gated_position += 1
@@ -497,23 +514,25 @@ class PlanarEKF:
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED
 
-    def _adopt(self, g: _Gains, z: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
+    def _adopt(self, g: _Gains, z: tuple, y: tuple, xn: list[float]) -> None:
         """Finish an update from precomputed terms, leaving in filterpy's filter what its ``update``
-        leaves: x = x + K y, P = the Joseph-form posterior, and its S, SI, K, y, z, x_post, P_post."""
+        leaves — x = x + K y (``xn``), P = the Joseph-form posterior, its S, SI, K, y, z, x_post, P_post —
+        then wrap θ as the filterpy path does after its update."""
         kf = self.kf
         kf.S, kf.SI, kf.K = g.S, g.SI, g.K
-        kf.y = y
-        kf.x = kf.x + np.dot(g.K, y)
-        kf.P = g.P_post.copy()
+        kf.y = np.array(y)
+        kf.z = np.array(z)
+        kf.x_post = np.array(xn)
+        xn[ITH] = wrap_angle(xn[ITH])
+        kf.x = np.array(xn)
+        kf.P = g.P_post
+        kf.P_post = g.P_post_copy
         kf._log_likelihood = kf._likelihood = kf._mahalanobis = None
-        kf.z = z.copy()
-        kf.x_post = kf.x.copy()
-        kf.P_post = kf.P.copy()
         self.update_paths["precomputed"] += 1
 
     def update_attitude(self, t_s: float, theta_rad: float, theta_rate_rad_s: float) -> UpdateResult:
-        z = np.array([theta_rad, theta_rate_rad_s], dtype=float)
-        if not np.all(np.isfinite(z)):
+        theta_rad, theta_rate_rad_s = float(theta_rad), float(theta_rate_rad_s)
+        if not (math.isfinite(theta_rad) and math.isfinite(theta_rate_rad_s)):
             return UpdateResult.INVALID
         bad = self._check_time(t_s, self._last_att_t)
         if bad is not None:
@@ -524,17 +543,18 @@ class PlanarEKF:
         g = None
         if adopted and self._gains_att:
             g = self._gains_att[1]  # the prepared prior itself: no position update in between
-        else:
+        elif self._gains_att:
+            P_bytes = kf.P.tobytes()
             for cand in self._gains_att:
-                if np.array_equal(kf.P, cand.P_prior):
+                if P_bytes == cand.P_prior_bytes:
                     g = cand
                     break
         if g is not None:
             # precomputed: _gate_attitude's arithmetic with its covariance terms taken from prepare()
-            x = kf.x
+            xs = kf.x.tolist()
             s00, s11, s01, det = g.gate  # type: ignore[misc]
-            y0 = wrap_angle(theta_rad - float(x[ITH]))
-            y1 = theta_rate_rad_s - float(x[IW])
+            y0 = wrap_angle(theta_rad - xs[ITH])
+            y1 = theta_rate_rad_s - xs[IW]
             d2 = math.inf if not det > 0.0 else (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
         else:
             d2 = self._gate_attitude(theta_rad, theta_rate_rad_s)
@@ -543,8 +563,15 @@ class PlanarEKF:
             self.counters.consecutive_gated += 1
             return UpdateResult.GATED
         if g is not None:
-            self._adopt(g, z, _residual_att(z, _hx_att(kf.x)), self._R_att)
+            # filterpy's residual z − H x with the angle wrapped (_residual_att), and x + K y, in floats
+            self._gains_att = ()  # used once: its posterior array now belongs to the filter
+            xn = [xi + (k[0] * y0 + k[1] * y1) for xi, k in zip(xs, g.K_rows)]
+            self._adopt(g, (theta_rad, theta_rate_rad_s), (y0, y1), xn)
+            self.counters.attitude_updates += 1
+            self.counters.consecutive_gated = 0
+            return UpdateResult.ACCEPTED
         else:
+            z = np.array([theta_rad, theta_rate_rad_s], dtype=float)
             kf.update(z, _hj_att, _hx_att, R=self._R_att, residual=_residual_att)
             self.update_paths["filterpy"] += 1
         kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
