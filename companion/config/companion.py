@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config.errors import ConfigError, Section, load_yaml_mapping
+from companion.estimation.hover import thrust_curve
 
 
 @dataclass(frozen=True)
@@ -24,11 +25,6 @@ class LinkSettings:
     signing_key: bytes | None
     signing_link_id: int
     require_signing: bool
-
-
-def thrust_curve(u: float, curve_factor: float) -> float:
-    """c(u) = (1 - k) u + k u²: the thrust of normalised command u as a fraction of full thrust (PX4 THR_MDL_FAC)."""
-    return (1.0 - curve_factor) * u + curve_factor * u * u
 
 
 @dataclass(frozen=True)
