@@ -351,3 +351,24 @@ def test_a_vehicle_clock_jump_is_refused_and_marks_the_filter_unhealthy():
     ekf.initialise(20.0, np.zeros(6))
     assert ekf.healthy(0.5, 0.3)[0]
     assert ekf.update_position(20.5, 0.0, 0.0, 0.0, 0.0) is UpdateResult.ACCEPTED
+
+
+@pytest.mark.parametrize("i", range(6))
+def test_health_reports_a_negative_variance_on_any_diagonal_entry(i):
+    ekf = PlanarEKF(_cfg())
+    ekf.initialise(0.0, np.zeros(6))
+    P = np.diag([1e-4] * 6)
+    P[i, i] = -1e-9
+    ekf.kf.P = P
+    ok, why = ekf.healthy(0.5, 0.5)
+    assert not ok and "negative diagonal entry" in why and "-1e-09" in why
+
+
+def test_health_checks_position_and_angle_sigma_bounds():
+    ekf = PlanarEKF(_cfg())
+    ekf.initialise(0.0, np.zeros(6), np.diag([0.04, 0.09, 0.01, 1.0, 1.0, 1.0]))
+    assert ekf.healthy(0.31, 0.11) == (True, "")
+    ok, why = ekf.healthy(0.29, 0.11)  # y: 1-sigma 0.3 m
+    assert not ok and "position 1-sigma 0.3 m" in why
+    ok, why = ekf.healthy(0.31, 0.09)  # theta: 0.1 rad
+    assert not ok and "angle 1-sigma 0.1 rad" in why

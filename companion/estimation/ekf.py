@@ -588,9 +588,10 @@ class PlanarEKF:
         # one sum each: any NaN or inf entry makes it non-finite (inf − inf is NaN)
         if not (math.isfinite(float(x.sum())) and math.isfinite(float(P.sum()))):
             return False, "estimate or covariance is not finite"
-        vx, vy, vth = float(P[IX, IX]), float(P[IY, IY]), float(P[ITH, ITH])
-        if vx < 0.0 or vy < 0.0 or vth < 0.0 or P[IVX, IVX] < 0.0 or P[IVY, IVY] < 0.0 or P[IW, IW] < 0.0:
-            return False, f"covariance has a negative diagonal entry: {np.diag(P).tolist()}"
+        d = P.diagonal().tolist()  # one call, then floats (this runs in the latency path, before the controller)
+        vx, vy, vth = d[IX], d[IY], d[ITH]
+        if vx < 0.0 or vy < 0.0 or vth < 0.0 or d[IVX] < 0.0 or d[IVY] < 0.0 or d[IW] < 0.0:
+            return False, f"covariance has a negative diagonal entry: {d}"
         ps = math.sqrt(max(vx, vy))
         if ps > max_position_sigma_m:
             return False, f"position 1-sigma {ps:.3g} m exceeds {max_position_sigma_m} m"
