@@ -210,8 +210,9 @@ def test_one_prepared_update_is_filterpy_update_on_a_copy_of_the_prior():
     # filterpy's own update() from the same prior, called directly
     prior.update(z, ekf_mod._hj_pos, ekf_mod._hx_pos, R=f._R_pos)
     prior.x[2] = wrap_angle(float(prior.x[2]))
-    _close(f.kf.x, prior.x, 1e-14)
-    _close(f.kf.P, prior.P, 1e-14)
+    _close(f.kf.x, prior.x, 1e-14)  # x + K y summed in floats: rounding only
+    for attr in ("P", "K", "S", "SI", "P_post"):  # the z-independent terms: filterpy's operations, bit for bit
+        assert np.array_equal(getattr(f.kf, attr), getattr(prior, attr)), attr
     # then the attitude update after it (position accepted), against filterpy again
     prior2 = copy.deepcopy(f.kf)
     za = np.array([wrap_angle(float(f.x[2]) + 0.004), float(f.x[5]) - 0.01])
@@ -220,7 +221,8 @@ def test_one_prepared_update_is_filterpy_update_on_a_copy_of_the_prior():
     prior2.update(za, ekf_mod._hj_att, ekf_mod._hx_att, R=f._R_att, residual=ekf_mod._residual_att)
     prior2.x[2] = wrap_angle(float(prior2.x[2]))
     _close(f.kf.x, prior2.x, 1e-14)
-    _close(f.kf.P, prior2.P, 1e-14)
+    for attr in ("P", "K", "S", "SI", "P_post"):
+        assert np.array_equal(getattr(f.kf, attr), getattr(prior2, attr)), attr
 
 
 def test_attitude_after_a_gated_position_uses_the_prior_gains():

@@ -20,10 +20,13 @@ Model (math.md): m ẍ = F sinθ, m ÿ = F cosθ − m g, J θ̈ = −M.
   everything of the position and attitude updates that does not depend on z: innovation covariances, their
   inverses (gains and gates), the gains K and the Joseph-form posterior covariances, for the position
   update and for both priors the attitude update can meet (position accepted / position gated or absent).
-  An update whose prior covariance equals the one the gains were computed from is then a few mat-vec
-  products; any other (first sample, out of order, a gap, inputs changed, a mutated P) takes filterpy's
-  ``update``. filterpy's filter holds the state either way, and the fast path leaves in it exactly what
-  its ``update`` would (tests/test_ekf_fast.py).
+  An update whose prior covariance has exactly the bits of the one they were computed from is then a few
+  dozen float products (gate, x + K y); any other (first sample, out of order, a gap, inputs changed, a P
+  edited in place) takes filterpy's ``update``. filterpy's filter holds the state either way, and the fast
+  path leaves in it what its ``update`` would: from the same prior, P and the gains bit for bit (filterpy's
+  numpy and scipy operations, run ahead of time), x and the gate's d² to rounding (summation order, ~1e-16;
+  over a flight P then differs by as little, through Φ(θ)); tests/test_ekf_fast.py asserts 1e-12. A gating
+  decision can differ only for a d² within rounding of the threshold.
 
 Pure: no clock, no I/O. All noise figures are given in :class:`EkfConfig`.
 """
@@ -154,7 +157,7 @@ DEFAULT_FAST_UPDATES = True
 class _Gains:
     """The z-independent part of one linear update (filterpy's EKF ``update`` with a constant H) for a
     prior covariance ``P_prior``: S = H P Hᵀ + R, SI = S⁻¹, K = P Hᵀ SI, and the Joseph-form posterior
-    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, with the same numpy operations in the same order as filterpy."""
+    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form), with filterpy's numpy operations in its order."""
 
     __slots__ = ("P_prior_bytes", "S", "SI", "K", "K_rows", "P_post", "P_post_copy", "gate")
 
@@ -164,7 +167,7 @@ class _Gains:
         self.P_prior_bytes = P.tobytes()
         PHT = np.dot(P, H.T)
         self.S = np.dot(H, PHT) + R
-        self.SI = np.linalg.inv(self.S)
+        self.SI = _FILTERPY_INV(self.S)  # the inverse filterpy's update uses (scipy.linalg.inv)
         self.K = PHT.dot(self.SI)
         I_KH = I6 - np.dot(self.K, H)
         self.P_post = np.dot(I_KH, P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
@@ -174,14 +177,18 @@ class _Gains:
 
 
 _FILTER_CLASS = None
+_FILTERPY_INV = np.linalg.inv  # replaced by the inverse filterpy's EKF uses when the filter class is built
 
 
 def _planar_filter_class():
     """filterpy's EKF with the nonlinear prediction of the planar model (RK4 over one sub-step)."""
-    global _FILTER_CLASS
+    global _FILTER_CLASS, _FILTERPY_INV
     if _FILTER_CLASS is not None:
         return _FILTER_CLASS
+    from filterpy.kalman import EKF as filterpy_ekf
     from filterpy.kalman import ExtendedKalmanFilter
+
+    _FILTERPY_INV = filterpy_ekf.linalg.inv
 
     class _PlanarFilter(ExtendedKalmanFilter):
         """filterpy's EKF with the nonlinear prediction of the planar model (RK4 over one sub-step)."""
