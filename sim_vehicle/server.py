@@ -1,4 +1,5 @@
-"""The MAVLink server and the time loop: the vehicle as a PX4 autopilot on an onboard link.
+"""The MAVLink server and the time loop: the vehicle as a PX4 (or ArduCopter, ``autopilot.profile``)
+autopilot on an onboard link, with the planar or the 3D plant (``vehicle.dynamics``).
 
 One thread. Each control period (vehicle time T): autopilot checks → telemetry stamped T (obstacles'
 LOCAL_POSITION_NED, the vehicle's LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ATTITUDE, in that order, in one
@@ -19,6 +20,7 @@ import logging
 import math
 import os
 import select
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -244,12 +246,9 @@ class TcpInConnection:
     max_queue = 1 << 20
 
     def __init__(self, address: str) -> None:
-        import socket
-
         host, _, port = address.rpartition(":")
         if not host or not port.isdigit():
             raise OSError(f"tcpin:{address}: expected tcpin:HOST:PORT")
-        self._socket = socket
         self.listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listen.bind((host, int(port)))
@@ -281,7 +280,7 @@ class TcpInConnection:
             except (BlockingIOError, InterruptedError):
                 return b""
             conn.setblocking(False)
-            conn.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.port, self.peer = conn, addr
             self.clients_served += 1
             log.info("tcpin: client %s connected", addr)

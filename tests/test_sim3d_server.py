@@ -326,3 +326,19 @@ def test_moving_obstacles_are_mapped_through_the_plane(tmp_path):
     st, _, _ = srv.plant.plane_state(srv.frame)
     _, d = srv.world.clearances(st[0], st[1], 0.0)
     assert d[0] == pytest.approx(math.hypot(st[0] + 2.5, st[1]) - 0.5)
+
+
+def test_cli_flags_override_the_file(tmp_path):
+    from sim_vehicle import cli
+    from sim_vehicle.config import with_overrides
+
+    p = tmp_path / "v.yaml"
+    p.write_text("vehicle: {dynamics: 3d}\nautopilot: {profile: ardupilot}\n")
+    args = cli.build_parser().parse_args(["--scenario", "s", "--connect", "c", "--out", "o", "--dynamics", "planar",
+                                          "--autopilot", "px4"])
+    c = with_overrides(load_vehicle_config(p), dynamics=args.dynamics, profile=args.autopilot)
+    assert c.dynamics == "planar" and c.autopilot.profile == "px4"
+    c = with_overrides(load_vehicle_config(p), dynamics=None, profile=None)  # flags absent: the file's
+    assert c.dynamics == "3d" and c.autopilot.profile == "ardupilot"
+    assert cli.main(["--scenario", "s", "--connect", "c", "--out", str(tmp_path), "--dynamics", "2d"]) == 2
+    assert cli.main(["--scenario", "s", "--connect", "c", "--out", str(tmp_path), "--autopilot", "apm"]) == 2
