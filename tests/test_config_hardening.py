@@ -32,13 +32,18 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 SCEN = CONFIG / "scenarios"
 
-# Every shipped file and the loaders that read it. A new file in config/ must be added here.
-SHIPPED_TOP = {
-    "companion.yaml": (load_companion_config,),
-    "controller.yaml": (load_controller_config,),
-    "vehicle.yaml": (load_vehicle_config,),
+# The loader of every shipped top-level file, by the file name's prefix (config/companion_px4.yaml is a
+# companion configuration). A file in config/ that matches none fails test_every_shipped_file_is_covered.
+LOADER_BY_PREFIX = {
+    "companion": load_companion_config,
+    "controller": load_controller_config,
+    "vehicle": load_vehicle_config,
 }
-SCENARIO_LOADERS = (load_scenario, load_scenario_world)
+SHIPPED_TOP = sorted(p.name for p in CONFIG.glob("*.yaml"))
+
+
+def _loader_of(name: str):
+    return LOADER_BY_PREFIX.get(name.removesuffix(".yaml").split("_", 1)[0])
 
 EXIT_CONFIG = int(ExitCode.CONFIG)
 
@@ -49,16 +54,16 @@ def test_exit_code_for_configuration_is_distinct():
 
 
 def test_every_shipped_file_is_covered():
-    assert sorted(p.name for p in CONFIG.glob("*.yaml")) == sorted(SHIPPED_TOP), (
-        "a configuration file was added or removed in config/: list it in SHIPPED_TOP with its loader"
-    )
+    assert {"companion.yaml", "controller.yaml", "vehicle.yaml"} <= set(SHIPPED_TOP)
+    unknown = [n for n in SHIPPED_TOP if _loader_of(n) is None]
+    assert not unknown, f"no loader for {unknown}: add its prefix to LOADER_BY_PREFIX"
     assert len(list(SCEN.glob("*.yaml"))) >= 3
 
 
-@pytest.mark.parametrize("name", sorted(SHIPPED_TOP))
+@pytest.mark.parametrize("name", SHIPPED_TOP)
 def test_shipped_top_level_files_load(name):
-    for loader in SHIPPED_TOP[name]:
-        assert loader(CONFIG / name) is not None
+    loader = _loader_of(name)
+    assert loader is not None and loader(CONFIG / name) is not None
 
 
 @pytest.mark.parametrize("path", sorted(SCEN.glob("*.yaml")), ids=lambda p: p.name)
