@@ -44,26 +44,45 @@ def test_schedule_lookup_and_monotonic_times():
     assert s.at(1.004) == (12.0, 3.0)
 
 
-def test_prediction_is_rk4_with_the_scheduled_inputs():
+def _fine_rk4(x, pieces, P, sub=100):
+    """Reference: RK4 in steps of 1/sub of each (duration, F, M) piece."""
+    for h, F, M in pieces:
+        for _ in range(sub):
+            x = rk4_step_tuple(x, F, M, h / sub, P)
+    return x
+
+
+def test_prediction_matches_a_fine_rk4_with_the_scheduled_inputs():
     s = InputSchedule((9.81, 0.0), horizon_s=1.0)
     dt = 0.004
-    inputs = [(12.0, 0.5), (8.0, -1.0), (10.0, 0.0)]
+    rng = __import__("numpy").random.default_rng(2)
+    inputs = [(float(rng.uniform(2, 30)), float(rng.uniform(-15, 15))) for _ in range(25)]
     for k, (F, M) in enumerate(inputs):
         s.add(10.0 + k * dt, F, M)
     x0 = (0.1, 2.0, 0.2, 0.5, -0.3, 0.4)
-    got = s.predict(x0, 10.0, 10.0 + 3 * dt, dt, P)
-    want = x0
-    for F, M in inputs:
-        want = rk4_step_tuple(want, F, M, dt, P)
-    assert got == pytest.approx(want, abs=1e-12)
+    got = s.predict(x0, 10.0, 10.0 + 25 * dt, dt, P)
+    want = _fine_rk4(x0, [(dt, F, M) for F, M in inputs], P)
+    assert got == pytest.approx(want, abs=2e-5)  # 100 ms ahead, inputs changing every period
     # inputs change between steps: the integration splits there
     s2 = InputSchedule((9.81, 0.0), horizon_s=1.0)
-    s2.add(0.0, 12.0, 0.0)
-    s2.add(0.002, 6.0, 0.0)
+    s2.add(0.0, 12.0, 5.0)
+    s2.add(0.002, 6.0, -5.0)
     got = s2.predict(x0, 0.0, 0.004, 0.004, P)
-    want = rk4_step_tuple(rk4_step_tuple(x0, 12.0, 0.0, 0.002, P), 6.0, 0.0, 0.002, P)
-    assert got == pytest.approx(want, abs=1e-12)
+    assert got == pytest.approx(_fine_rk4(x0, [(0.002, 12.0, 5.0), (0.002, 6.0, -5.0)], P), abs=1e-6)
+    # before the first scheduled input: the default
+    s3 = InputSchedule((9.81, 2.0), horizon_s=1.0)
+    s3.add(0.01, 0.0, 0.0)
+    got = s3.predict(x0, 0.0, 0.02, 0.004, P)
+    assert got == pytest.approx(_fine_rk4(x0, [(0.01, 9.81, 2.0), (0.01, 0.0, 0.0)], P), abs=1e-6)
     assert s2.predict(x0, 1.0, 1.0, 0.004, P) == x0  # zero horizon: unchanged
+
+
+def test_attitude_is_integrated_exactly_for_a_constant_moment():
+    s = InputSchedule((9.81, 1.0), horizon_s=1.0)
+    x = s.predict((0.0, 0.0, 0.1, 0.0, 0.0, 0.5), 0.0, 0.1, 0.004, P)
+    alpha = -1.0 / P.inertia_kg_m2  # J θ̈ = −M
+    assert x[2] == pytest.approx(0.1 + 0.5 * 0.1 + 0.5 * alpha * 0.01, abs=1e-12)
+    assert x[5] == pytest.approx(0.5 + alpha * 0.1, abs=1e-12)
 
 
 def test_prediction_sign_against_free_fall():

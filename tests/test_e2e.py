@@ -44,6 +44,9 @@ def test_scenario_a_with_cbf_is_safe_and_settles(tmp_path):
     assert s["final_error_m"] < 0.05
     assert (tmp_path / "a" / "summary.json").exists()
     assert list((tmp_path / "a" / "plots").glob("*.png"))
+    # lockstep: the vehicle waits for each setpoint, so the measured round trip is zero and nothing is predicted
+    comp = json.loads((tmp_path / "a" / "companion" / "summary.json").read_text())["latency_compensation"]
+    assert comp["round_trip_samples"] > 0 and comp["max_compensated_periods"] == 0
 
 
 @pytest.mark.timeout(200)

@@ -192,3 +192,21 @@ def test_cli_rejects_a_bad_level_and_a_bad_event_time(capsys):
     assert "loss='3'" in capsys.readouterr().err
     assert impair_cli.main(["--at", "-2"]) == ExitCode.USAGE
     assert "--at" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_a_20_ms_delay_each_way_is_measured_and_compensated(tmp_path):
+    """Through the relay at 20 ms each way (real time) the companion measures a 40 ms round trip with TIMESYNC,
+    flies each step on the state predicted 10 periods ahead, and completes (a) safely. Before the compensation
+    the first manoeuvre went infeasible at t ≈ 0.8 s and the watchdog held (README, impairment table)."""
+    sc = load_scenario(SCEN_A)
+    opts = CampaignOptions(scenario_path=SCEN_A, out_dir=tmp_path, seed=3, timeout_s=100)
+    row = run_level(opts, sc, parse_level("delay=20"), tmp_path / "d20")
+    assert "error" not in row, row
+    truth = json.loads((tmp_path / "d20" / "vehicle" / "truth_summary.json").read_text())
+    assert not truth["collided"] and truth["min_clearance_m"] > 0.5
+    assert row["companion_exit_code"] == 0 and row["infeasible_steps"] == 0 and row["final_error_m"] < 0.05
+    comp = json.loads((tmp_path / "d20" / "companion" / "summary.json").read_text())["latency_compensation"]
+    assert comp["round_trip_s_median"] == pytest.approx(0.040, abs=0.006)
+    assert 9 <= comp["max_compensated_periods"] <= 11 and comp["round_trip_samples"] >= 20

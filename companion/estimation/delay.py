@@ -13,10 +13,12 @@ control periods. :class:`InputSchedule` keeps the inputs with the vehicle time e
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from collections import deque
 from statistics import median
 
-from companion.model.dynamics import State6, rk4_step_tuple
+from companion.model.dynamics import State6
 from companion.model.params import ModelParams
 
 
@@ -60,7 +62,7 @@ class InputSchedule:
     def __init__(self, default: tuple[float, float], horizon_s: float) -> None:
         self.default = default
         self.horizon_s = horizon_s
-        self._items: deque[tuple[float, float, float]] = deque()
+        self._items: list[tuple[float, float, float]] = []
 
     def add(self, t_s: float, thrust_n: float, moment_nm: float) -> float:
         """Record an input acting from ``t_s``; a time before the last one is moved to it (the schedule cannot
@@ -72,29 +74,60 @@ class InputSchedule:
         items.append((t_s, thrust_n, moment_nm))
         return t_s
 
-    def at(self, t_s: float) -> tuple[float, float]:
-        """The input acting at ``t_s``; drops what can no longer be asked for (older than t − horizon)."""
+    def _index(self, t_s: float) -> int:
+        """Index of the input acting at t_s (-1: before the first); drops what is older than t − horizon."""
         items = self._items
-        while len(items) >= 2 and items[1][0] <= t_s - self.horizon_s:
-            items.popleft()
-        best = None
-        for it in items:
-            if it[0] <= t_s:
-                best = it
-            else:
-                break
-        return (best[1], best[2]) if best is not None else self.default
+        drop = 0
+        while drop + 1 < len(items) and items[drop + 1][0] <= t_s - self.horizon_s:
+            drop += 1
+        if drop:
+            del items[:drop]
+        i = bisect_right(items, (t_s, math.inf, math.inf)) - 1
+        return i
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """The input acting at ``t_s``."""
+        i = self._index(t_s)
+        if i < 0:
+            return self.default
+        it = self._items[i]
+        return it[1], it[2]
 
     def predict(self, x: State6, t0_s: float, t1_s: float, step_s: float, params: ModelParams) -> State6:
-        """x(t1) from x(t0) with the scheduled inputs, RK4 in steps of at most ``step_s`` (split at input changes)."""
+        """x(t1) from x(t0) with the scheduled inputs, in steps of at most ``step_s`` split at input changes.
+
+        Each step holds (F, M) constant: the attitude is integrated exactly (θ̈ = −M/J), and the translation with
+        the thrust direction at the step's mid-attitude (second order, one sin/cos pair a step: the loop runs
+        this across the whole round trip on every control step).
+        """
+        items = self._items
+        i = self._index(t0_s)
+        n = len(items)
+        m, J, g = params.mass_kg, params.inertia_kg_m2, params.gravity_m_s2
+        px, py, th, vx, vy, w = x
         t = t0_s
         while t < t1_s - 1e-12:
-            F, M = self.at(t + 1e-9)
-            nxt = min(t1_s, t + step_s)
-            for it in self._items:
-                if t + 1e-9 < it[0] < nxt:
-                    nxt = it[0]
-                    break
-            x = rk4_step_tuple(x, F, M, nxt - t, params)
+            if i >= 0:
+                F, M = items[i][1], items[i][2]
+            else:
+                F, M = self.default
+            nxt = t + step_s
+            if nxt > t1_s:
+                nxt = t1_s
+            if i + 1 < n and items[i + 1][0] < nxt - 1e-12:
+                nxt = items[i + 1][0]
+            h = nxt - t
+            alpha = -M / J
+            th_mid = th + 0.5 * h * w + 0.125 * alpha * h * h
+            a = F / m
+            ax, ay = a * math.sin(th_mid), a * math.cos(th_mid) - g
+            px += h * vx + 0.5 * ax * h * h
+            py += h * vy + 0.5 * ay * h * h
+            vx += ax * h
+            vy += ay * h
+            th += h * w + 0.5 * alpha * h * h
+            w += alpha * h
             t = nxt
-        return x
+            if i + 1 < n and items[i + 1][0] <= t + 1e-12:
+                i += 1
+        return (px, py, th, vx, vy, w)

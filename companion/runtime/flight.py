@@ -232,6 +232,11 @@ class FlightRunner:
         self._timesync_out: dict[int, int] = {}
         self.comp_periods_max = 0
         self.timesync_sent = 0
+        # Inside one poll every datagram waiting is read; only the newest ATTITUDE is answered when it is done,
+        # so that a loop that fell behind (a starved process) catches up instead of computing stale steps.
+        self._in_poll = False
+        self._pending_answer: tuple[AttitudeSample, int, int] | None = None
+        self.skipped_stale = 0
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
             ObstacleState(o.id, (float(o.center_m[0]), float(o.center_m[1])), radius_m=float(o.radius_m))
@@ -302,6 +307,7 @@ class FlightRunner:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
 
     def _maybe_timesync(self, T: int) -> None:
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
         if self.rtt is None:
             return
         now = self.clock()
@@ -359,8 +365,17 @@ class FlightRunner:
             ekf_ns = time.perf_counter_ns() - t0 + self._ekf_ns
             self._ekf_ns = 0
         if self.streaming and self.abort is None and self.link.can_send:
-            self._answer(sample, arrival_ns, ekf_ns)
-            self._maybe_timesync(sample.time_boot_ms)
+            if self._in_poll:
+                if self._pending_answer is not None:
+                    self.skipped_stale += 1  # a newer period is here: the older one is not answered
+                self._pending_answer = (sample, arrival_ns, ekf_ns)
+            else:
+                self._answer(sample, arrival_ns, ekf_ns)
+
+    def _flush_answer(self) -> None:
+        pending, self._pending_answer = self._pending_answer, None
+        if pending is not None and self.streaming and self.abort is None and self.link.can_send:
+            self._answer(*pending)
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -374,6 +389,9 @@ class FlightRunner:
         if self._last_answered_ms is not None and T < self._last_answered_ms:
             return  # an old ATTITUDE arriving late: its period has been answered
         self._last_answered_ms = T
+        # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
+        # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
+        self._maybe_timesync(T)
         if self.mission_t0_ms is None and self._offboard_seen:
             self._start_mission(T)
             if self.abort is not None:
@@ -547,7 +565,12 @@ class FlightRunner:
             self.streaming = False  # stop at once: our setpoints are no longer trusted
 
     def _pump(self, timeout_s: float) -> None:
-        self.link.poll(timeout_s)
+        self._in_poll = True
+        try:
+            self.link.poll(timeout_s)
+        finally:
+            self._in_poll = False
+        self._flush_answer()
         if self._ending:
             return
         now = self.clock()
@@ -896,6 +919,7 @@ class FlightRunner:
             "ekf_step_us_median": percentile(self.ekf_us, 0.5),
             "ekf_step_us_p99": percentile(self.ekf_us, 0.99),
             "late_steps": self.late_steps,
+            "skipped_stale_periods": self.skipped_stale,
             "late_step_threshold_us": self.cfg.watchdog.late_step_fraction * self.cfg.period_s * 1e6,
             "thrust_clipped_steps": self.thrust_clips,
             "link": self.link.counters.as_dict(),
