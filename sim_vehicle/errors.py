@@ -38,14 +38,19 @@ def load_yaml_mapping(path: str | Path) -> dict:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise VehicleConfigError(path, "<file>", str(path), "file not found") from None
+        raise VehicleConfigError(path, "<file>", str(path), "file not found", "an existing, readable YAML file") from None
     except OSError as exc:
-        raise VehicleConfigError(path, "<file>", str(path), f"cannot read: {exc}") from None
+        raise VehicleConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror or exc}",
+                                 "an existing, readable YAML file") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "parse error"
-        raise VehicleConfigError(path, "<file>", str(path), f"not valid YAML: {first}") from None
+        mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
+        if mark is not None and problem:
+            first = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+        else:
+            first = str(exc).splitlines()[0] if str(exc) else "parse error"
+        raise VehicleConfigError(path, "<file>", str(path), f"not valid YAML: {first}", "YAML (safe_load)") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -209,11 +209,7 @@ CASES = [
     Case("vehicle-missing", "vehicle", "vehicle", "<file>", missing=True, allowed="existing"),
 ]
 
-# sim_vehicle/errors.py (not this file's owner's to edit) reports a YAML error by its first line only
-# ("while parsing a flow sequence": no line number) and gives no allowed text for a malformed or missing file.
-_VEHICLE_YAML_GAP = pytest.mark.xfail(
-    strict=True, reason="sim_vehicle/errors.py: load_yaml_mapping gives no line number / allowed text")
-XFAIL = {"vehicle-malformed": _VEHICLE_YAML_GAP, "vehicle-missing": _VEHICLE_YAML_GAP}
+XFAIL: dict = {}  # known gaps, as strict xfails (none left: sim_vehicle/errors.py now names line and column)
 
 
 def _build(case: Case, tmp_path: Path) -> Path:
@@ -338,7 +334,7 @@ def test_fly_refuses_control_rates_that_disagree(tmp_path):
     assert len(lines) == 1, proc.stderr
     msg = lines[0]
     assert str(bad) in msg and "control.rate_hz = 200.0" in msg
-    assert str(CONFIG / "controller.yaml") in msg and "250.0" in msg and "must agree" in msg
+    assert str(CONFIG / "controller.yaml") in msg and "250.0" in msg and "must agree" in msg and "(allowed: 250" in msg
 
 
 @pytest.mark.timeout(90)

@@ -277,3 +277,29 @@ def test_unknown_message_ids_are_counted_as_bad_frames(link_and_peer):
     _pump(link)
     c = link.counters
     assert c.bad_frames == 1 and c.rejected_source == 0 and c.accepted == 0
+
+
+def test_unread_frames_are_cut_out_of_a_multi_frame_datagram_before_decoding():
+    """The vehicle sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION + ATTITUDE in one datagram: the quaternion is
+    cut without decoding; anything that is not a clean run of unsigned v2 frames is left for the parser."""
+    import os
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common
+
+    from companion.mavlink.link import _drop_unread_frames
+
+    enc = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    lpn = common.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3).pack(enc)
+    attq = common.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc)
+    att = common.MAVLink_attitude_message(1000, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0).pack(enc)
+    out, n = _drop_unread_frames(bytes(lpn + attq + att))
+    assert n == 1 and out == bytes(lpn + att)
+    dec = common.MAVLink(None)
+    assert [m.get_type() for m in dec.parse_buffer(out)] == ["LOCAL_POSITION_NED", "ATTITUDE"]
+    assert _drop_unread_frames(bytes(attq)) == (b"", 1)
+    broken = bytes(lpn + attq + att)[:-3]
+    assert _drop_unread_frames(broken) == (broken, 0)  # a truncated frame: the parser counts it, not us
+    junk = b"\x00\x01" + bytes(attq)
+    assert _drop_unread_frames(junk) == (junk, 0)
+    assert _drop_unread_frames(bytes(lpn)) == (bytes(lpn), 0)

@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(ExitCode.CONFIG)
     if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
         print(
-            f"companion fly: configuration error: {args.config}: control.rate_hz = {cfg.rate_hz} differs from "
-            f"{args.controller_config}: rate_hz = {ccfg.rate_hz} (they must agree)",
+            f"companion fly: configuration error: {args.config}: control.rate_hz = {cfg.rate_hz}: differs from "
+            f"{args.controller_config}: control.rate_hz = {ccfg.rate_hz} (allowed: {ccfg.rate_hz:g}, the two must agree)",
             file=sys.stderr,
         )
         return int(ExitCode.CONFIG)

@@ -61,6 +61,25 @@ _NEW_STREAM_WINDOW = 6_000_000  # signing: a new stream may start at most 1 min 
 _SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION})
 
 
+def _drop_unread_frames(data: bytes) -> tuple[bytes, int]:
+    """Cut the unsigned MAVLink 2 frames of a type nobody reads (``_SKIP_MSG_IDS``) out of a datagram, before
+    decoding. Returns (the rest, how many were cut); a datagram that is not a clean run of unsigned v2 frames
+    is returned whole, for the parser to judge."""
+    i, n, keep, skipped = 0, len(data), [], 0
+    while i < n:
+        if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
+            return data, 0
+        end = i + data[i + 1] + 12
+        if end > n:
+            return data, 0
+        if (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in _SKIP_MSG_IDS:
+            skipped += 1
+        else:
+            keep.append(data[i:end])
+        i = end
+    return (b"".join(keep), skipped) if skipped else (data, 0)
+
+
 # Linux: kernel receive timestamps (struct timespec) on a UDP socket. Python's socket module does not name it.
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@ll")
@@ -313,19 +332,15 @@ class Link:
                 self._remember_peer(addr)
             if not data:
                 continue
-            # A datagram holding exactly one unsigned MAVLink 2 frame of a type nobody reads is counted and
-            # skipped without decoding it (ATTITUDE_QUATERNION arrives every period, just before ATTITUDE).
-            if (
-                not self._signed
-                and len(data) >= 12
-                and data[0] == 0xFD
-                and data[2] == 0
-                and len(data) == data[1] + 12
-                and (data[7] | data[8] << 8 | data[9] << 16) in _SKIP_MSG_IDS
-            ):
-                self.counters.received += 1
-                self.counters.ignored_type += 1
-                continue
+            # Unsigned MAVLink 2 frames of a type nobody reads are counted and cut out without decoding them
+            # (ATTITUDE_QUATERNION arrives every period, in the datagram with ATTITUDE).
+            if not self._signed:
+                data, skipped = _drop_unread_frames(data)
+                if skipped:
+                    self.counters.received += skipped
+                    self.counters.ignored_type += skipped
+                    if not data:
+                        continue
             try:
                 msgs = mav.parse_buffer(data) or ()
             except Exception as exc:  # a decoder error must never take the loop down
