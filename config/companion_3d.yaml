@@ -85,7 +85,8 @@ session:
   hover_s: 10.0                      # (0, 3600]: vehicle time of the hover end action
 watchdog:
   telemetry_stale_s: 0.5             # wall time without ATTITUDE or LOCAL_POSITION_NED in flight
-  heartbeat_lost_s: 3.0              # wall time without a vehicle heartbeat
+  heartbeat_lost_s: 10.0             # wall time without a vehicle heartbeat (1 Hz): a dead vehicle shows first as stale
+                                     # telemetry; 3 s aborted a (c) flight at 20 % datagram loss (3 heartbeats lost in a row)
   max_consecutive_infeasible: 10     # infeasible or fallback steps in a row
   max_consecutive_gated: 50          # measurements rejected in a row by the gate
   max_position_sigma_m: 0.5          # estimator divergence bounds (1 sigma)
