@@ -305,3 +305,29 @@ def test_a_measured_round_trip_moves_the_step_to_the_state_and_time_its_setpoint
     _period(r, sc, T + 4 * k, clock=clock)
     assert dict(zip(r.steplog.columns, r.steplog.rows[-1]))["compensated_delay_s"] == 0.0
     assert _RecordingController.calls[-1][0] == pytest.approx(k * 0.004)
+
+
+def test_in_one_poll_only_the_newest_attitude_is_answered_and_mission_zero_keeps_its_order(tmp_path):
+    """A loop that fell behind reads several periods in one poll: it answers only the newest (counting the
+    skipped ones). An ATTITUDE read before the OFFBOARD HEARTBEAT in the same poll is not mission time zero."""
+    r, link, sc, clock = _runner(tmp_path)
+    T = 1000
+    for k in range(5):
+        _period(r, sc, T + 4 * k, clock=clock)
+    n = len(link.setpoints)
+    r._in_poll = True  # what _pump does around link.poll
+    for k in range(5, 9):
+        _period(r, sc, T + 4 * k, clock=clock)
+    r._in_poll = False
+    r._flush_answer()
+    assert [s[0] for s in link.setpoints[n:]] == [T + 4 * 8] and r.skipped_stale == 3
+    # the OFFBOARD HEARTBEAT arrives after the ATTITUDE of period T9 in the same poll
+    r._offboard_commanded = True
+    r._in_poll = True
+    _period(r, sc, T + 4 * 9, clock=clock)
+    r.on_heartbeat(OFFBOARD, clock())
+    r._in_poll = False
+    r._flush_answer()
+    assert r.mission_t0_ms is None and link.setpoints[-1][0] == T + 36
+    _period(r, sc, T + 4 * 10, clock=clock)
+    assert r.mission_t0_ms == T + 40

@@ -235,7 +235,7 @@ class FlightRunner:
         # Inside one poll every datagram waiting is read; only the newest ATTITUDE is answered when it is done,
         # so that a loop that fell behind (a starved process) catches up instead of computing stale steps.
         self._in_poll = False
-        self._pending_answer: tuple[AttitudeSample, int, int] | None = None
+        self._pending_answer: tuple[AttitudeSample, int, int, bool] | None = None
         self.skipped_stale = 0
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
@@ -368,7 +368,9 @@ class FlightRunner:
             if self._in_poll:
                 if self._pending_answer is not None:
                     self.skipped_stale += 1  # a newer period is here: the older one is not answered
-                self._pending_answer = (sample, arrival_ns, ekf_ns)
+                # with whether OFFBOARD had been seen when it arrived: mission time zero is the first ATTITUDE
+                # received after that HEARTBEAT, not one read before it in the same poll
+                self._pending_answer = (sample, arrival_ns, ekf_ns, self._offboard_seen)
             else:
                 self._answer(sample, arrival_ns, ekf_ns)
 
@@ -382,8 +384,10 @@ class FlightRunner:
             self.latest_ms = t_ms
 
     # ------------------------------------------------------------------------------------ one step
-    def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int) -> None:
+    def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, offboard_seen: bool | None = None) -> None:
+        """``offboard_seen``: whether OFFBOARD had been seen when this ATTITUDE arrived (None: now)."""
         T = sample.time_boot_ms
+        seen = self._offboard_seen if offboard_seen is None else offboard_seen
         if T == self._last_answered_ms:
             return  # exactly one setpoint per telemetry period
         if self._last_answered_ms is not None and T < self._last_answered_ms:
@@ -392,7 +396,7 @@ class FlightRunner:
         # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
         # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
         self._maybe_timesync(T)
-        if self.mission_t0_ms is None and self._offboard_seen:
+        if self.mission_t0_ms is None and seen:
             self._start_mission(T)
             if self.abort is not None:
                 return
