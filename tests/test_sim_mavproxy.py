@@ -61,8 +61,9 @@ def test_mavproxy_connects_and_forwards_both_ways(tmp_path):
             if ("HEARTBEAT", 1) in seen and ack is None and sent < time.monotonic() - 1.0:
                 sent = time.monotonic()
                 client.sendto(enc.command_long_encode(1, 1, 512, 0, 148, *([math.nan] * 6)).pack(enc), peer)
-            if ack is not None and seen.get(("LOCAL_POSITION_NED", 1), 0) > 50 and ("AUTOPILOT_VERSION", 1) in seen:
-                break
+            if (ack is not None and seen.get(("LOCAL_POSITION_NED", 1), 0) > 50
+                    and seen.get(("ATTITUDE", 1), 0) > 50 and ("AUTOPILOT_VERSION", 1) in seen):
+                break  # everything asserted below is in (ATTITUDE comes after LOCAL_POSITION_NED each period)
     finally:
         client.close()
         mp.terminate()
