@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config.errors import ConfigError, Section, load_yaml_mapping
+from companion.control.outofplane import OutOfPlaneGains
 from companion.estimation.hover import thrust_curve
 
 
@@ -82,14 +83,11 @@ class PlaneSettings:
 
 @dataclass(frozen=True)
 class OutOfPlaneSettings:
+    """``out_of_plane``: on or off, and the hold's gains (their gravity is the controller model's, set by the
+    runtime)."""
+
     enabled: bool
-    lateral_kp_per_s2: float
-    lateral_kd_per_s: float
-    max_roll_rad: float
-    roll_gain_per_s: float
-    yaw_gain_per_s: float
-    max_rate_rad_s: float
-    max_tilt_compensation: float
+    gains: OutOfPlaneGains
 
 
 @dataclass(frozen=True)
@@ -152,7 +150,7 @@ class CompanionConfig:
     watchdog: WatchdogSettings
     autopilot: AutopilotSettings = AutopilotSettings("auto", "GUIDED", "LOITER", True)
     plane: PlaneSettings = PlaneSettings(0.0, 0.0)
-    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, 6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2)
+    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, OutOfPlaneGains(6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2))
     hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
     latency: LatencyCompensationSettings = LatencyCompensationSettings(True, 0.1, 5.0, 9)
     source: str = ""
@@ -278,8 +276,8 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
     s.finish()
 
     s = top.section("out_of_plane", {})
-    oop = OutOfPlaneSettings(
-        enabled=s.boolean("enabled", True),
+    oop_enabled = s.boolean("enabled", True)
+    oop = OutOfPlaneSettings(oop_enabled, OutOfPlaneGains(
         lateral_kp_per_s2=s.number("lateral_kp_per_s2", 6.25, lo=0.0, hi=100.0),
         lateral_kd_per_s=s.number("lateral_kd_per_s", 5.0, lo=0.0, hi=100.0),
         max_roll_rad=s.number("max_roll_rad", 0.3, lo=0.0, lo_open=True, hi=1.0),
@@ -287,7 +285,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         yaw_gain_per_s=s.number("yaw_gain_per_s", 3.0, lo=0.0, lo_open=True, hi=100.0),
         max_rate_rad_s=s.number("max_rate_rad_s", 3.0, lo=0.0, lo_open=True, hi=30.0),
         max_tilt_compensation=s.number("max_tilt_compensation", 1.2, lo=1.0, hi=2.0),
-    )
+    ))
     s.finish()
 
     s = top.section("estimator")

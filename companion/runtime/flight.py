@@ -32,6 +32,7 @@ Exit codes (companion/exit_codes.py) and the state each ends in:
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -46,7 +47,7 @@ from companion.config.companion import CompanionConfig
 from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
 from companion.control.controller import SequentialController, StartupError, StepStatus
-from companion.control.outofplane import OutOfPlaneGains, out_of_plane_rates, tilt_compensation
+from companion.control.outofplane import out_of_plane_rates, tilt_compensation
 from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
@@ -218,9 +219,7 @@ class FlightRunner:
         )) if tm.estimate_hover else None
         self.initial_hover_thrust = self._hover_thrust_of(self.thrust.scale_n)
         o = config.out_of_plane
-        self.oop = OutOfPlaneGains(o.lateral_kp_per_s2, o.lateral_kd_per_s, o.max_roll_rad, o.roll_gain_per_s,
-                                   o.yaw_gain_per_s, o.max_rate_rad_s, o.max_tilt_compensation,
-                                   model.gravity_m_s2) if o.enabled else None
+        self.oop = dataclasses.replace(o.gains, gravity_m_s2=model.gravity_m_s2) if o.enabled else None
         self.max_abs_lateral_m = 0.0
         self.max_abs_roll_rad = 0.0
         lc = config.latency
