@@ -1,5 +1,5 @@
-"""MAVProxy (PyPI) as a ground-station router between the bundled vehicle (PX4 and ArduCopter personalities) and a
-vehicle and forwards telemetry out and commands in (run non-interactively as a subprocess)."""
+"""MAVProxy (PyPI) as a ground-station router between the bundled vehicle (its PX4 and ArduCopter personalities)
+and a client: it connects to the vehicle and forwards telemetry out and commands in (run non-interactively)."""
 
 import contextlib
 import math
