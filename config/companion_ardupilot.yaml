@@ -78,11 +78,12 @@ session:
   rate_check_s: 0.5                  # vehicle time over which the received rates are measured
   min_rate_fraction: 0.8             # of the requested rate
   stream_before_offboard_s: 1.0      # vehicle time of setpoint streaming before asking for OFFBOARD (>= 1)
-  end_action: hold                   # hold | land | hover: hover keeps flying the CBF controller at the reference's
-                                     # final point for hover_s after the mission, then holds (the autopilot's own hold
-                                     # does not know the obstacles: use hover where obstacles move)
+  end_action: hold                   # hold | land | hover | park. hover: keep flying the CBF controller at the
+                                     # reference's final point for hover_s, then hold. park: fly (CBF on) for hover_s
+                                     # to the point farthest from every obstacle and every position a moving obstacle
+                                     # was seen at, then hold there (the autopilot's hold knows no obstacle)
   land_timeout_s: 30.0
-  hover_s: 10.0                      # (0, 3600]: vehicle time of the hover end action
+  hover_s: 10.0                      # (0, 3600]: vehicle time of the hover or park end action
 watchdog:
   telemetry_stale_s: 0.5             # wall time without ATTITUDE or LOCAL_POSITION_NED in flight
   heartbeat_lost_s: 10.0             # wall time without a vehicle heartbeat (1 Hz): a dead vehicle shows first as stale

@@ -7,6 +7,7 @@ never from the companion's estimate.
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 import socket
 
@@ -145,3 +146,35 @@ def test_scenario_c_hover_end_action_keeps_the_cbf_on_after_the_mission(tmp_path
     rows = truth_rows(tmp_path / "hold")
     assert min(c for t, c, _ in rows if t <= dur) > 0.0
     assert min(c for t, c, _ in rows if t > dur) < 0.0
+
+
+@pytest.mark.timeout(300)
+def test_scenario_c_park_end_action_hands_over_clear_of_the_disks_path(tmp_path):
+    """end_action park: after (c) the companion flies, CBF on, to the point farthest from every position the
+    disk was seen at, then holds there. The truth stays clear over the mission, the transit, and 9 s of the
+    autopilot's hold afterwards (with end_action hold the disk hits the hold about 6 s after the mission)."""
+    import csv
+
+    import yaml
+
+    path = SCEN / "c.yaml"
+    sc = load_scenario(path)
+    cfg = yaml.safe_load((ROOT / "config" / "companion.yaml").read_text())
+    cfg["session"]["end_action"] = "park"
+    cfg["session"]["hover_s"] = 14.0
+    park_cfg = tmp_path / "companion_park.yaml"
+    park_cfg.write_text(yaml.safe_dump(cfg))
+    res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "park", companion_config=park_cfg,
+                               timeout_s=250, linger_s=9.0), sc)
+    assert res.companion_exit == 0 and res.vehicle_exit == 0
+    comp = json.loads((tmp_path / "park" / "companion" / "summary.json").read_text())
+    park = comp["park_point"]
+    assert park is not None and park["clearance_m"] > 2.0
+    with (tmp_path / "park" / "vehicle" / "truth.csv").open() as fh:
+        rows = [(float(r["t_s"]), float(r["clearance_m"]), float(r["x_m"]), float(r["y_m"]), r["mode"])
+                for r in csv.DictReader(fh)]
+    dur = sc.duration_s
+    held = [r for r in rows if r[0] > dur and r[4] == "HOLD"]
+    assert held and held[-1][0] - held[0][0] > 5.0  # the autopilot's hold flew for a while after the hand-over
+    assert min(r[1] for r in rows) > 0.0 and not res.summary["vehicle"]["collided"]
+    assert math.hypot(held[-1][2] - park["x_m"], held[-1][3] - park["y_m"]) < 0.3  # held at the park point

@@ -322,7 +322,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         rate_check_s=_pos(s, "rate_check_s", 60.0),
         min_rate_fraction=s.number("min_rate_fraction", lo=0.0, lo_open=True, hi=1.0),
         stream_before_offboard_s=s.number("stream_before_offboard_s", lo=1.0, hi=60.0),
-        end_action=s.string("end_action", choices=("hold", "land", "hover")),
+        end_action=s.string("end_action", choices=("hold", "land", "hover", "park")),
         land_timeout_s=_pos(s, "land_timeout_s", 600.0),
         hover_s=s.number("hover_s", 10.0, lo=0.0, lo_open=True, hi=3600.0),
     )

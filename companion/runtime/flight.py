@@ -48,6 +48,7 @@ from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
 from companion.control.controller import SequentialController, StartupError, StepStatus
 from companion.control.outofplane import out_of_plane_rates, tilt_compensation
+from companion.control.park import Disk, LineRef, ParkPoint, park_point
 from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
@@ -67,6 +68,7 @@ log = logging.getLogger(__name__)
 MAV_SEVERITY_CRITICAL = 2
 MAV_SEVERITY_INFO = 6
 SETTLE_RADIUS_M = 0.05
+PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 _MAV_CMD_DO_SET_MODE = 176
 _MAV_RESULT_ACCEPTED = 0
 
@@ -262,7 +264,12 @@ class FlightRunner:
         if config.session.end_action == "hover":
             end = self.reference.sample(scenario.duration_s)
             self._hover_ref = SetpointRef(end.position_m[0], end.position_m[1])
+        if config.session.end_action in ("hover", "park"):
             self._flight_end_s = scenario.duration_s + config.session.hover_s
+        self.park: ParkPoint | None = None
+        # where each moving obstacle was seen (vehicle time, every 0.1 s): the park end action avoids all of it
+        self._seen: dict[int, list[tuple[float, float]]] = {int(o.mavlink_sysid): [] for o in moving}  # type: ignore[arg-type]
+        self._seen_next_s: dict[int, float] = {}
         self._streams_established = False
         self._consecutive_infeasible = 0
         self._armed_by_us = False
@@ -326,7 +333,28 @@ class FlightRunner:
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
         if tr is not None:
-            tr.update(sample.time_boot_ms / 1000.0, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+            t_s = sample.time_boot_ms / 1000.0
+            tr.update(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+            if self.mission_t0_ms is not None and t_s >= self._seen_next_s.get(sysid, 0.0):
+                self._seen_next_s[sysid] = t_s + 0.1
+                self._seen[sysid].append((sample.x_m, sample.y_m))
+
+    def _park_ref(self, x) -> LineRef:
+        """The park end action's setpoint, chosen once when the mission ends (companion/control/park.py)."""
+        if self.park is None:
+            disks = [Disk(float(o.center_m[0]), float(o.center_m[1]), float(o.radius_m))
+                     for o in self.scenario.obstacles if o.kind == "static" and o.center_m is not None]
+            for o in self.scenario.moving_obstacles:
+                disks += [Disk(px, py, float(o.radius_m)) for px, py in self._seen[int(o.mavlink_sysid)]]  # type: ignore[arg-type]
+            dur = self.scenario.duration_s
+            area = [(float(x[0]), float(x[1]))]
+            area += [self.reference.sample(dur * k / 50.0).position_m for k in range(51)]
+            ground = self.scenario.ground_y_m
+            self.park = park_point(area, disks, min_y_m=None if ground is None else float(ground) + 1.0)
+            log.info("park end action: flying to (%.2f, %.2f), %.2f m from every obstacle and every position a "
+                     "moving obstacle was seen at", self.park.x_m, self.park.y_m, self.park.clearance_m)
+            self._park_line = LineRef((float(x[0]), float(x[1])), (self.park.x_m, self.park.y_m), dur, PARK_SPEED_M_S)
+        return self._park_line
 
     def on_position(self, sample: PositionSample, wall_s: float) -> None:
         self.pos_stats.seen(sample.time_boot_ms, wall_s)
@@ -470,7 +498,9 @@ class FlightRunner:
         except StaleTrackError as exc:
             self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
             return
-        if t_c > self.scenario.duration_s and self._hover_ref is not None:
+        if t_c > self.scenario.duration_s and self.cfg.session.end_action == "park":
+            ref = self._park_ref(x).sample(t_c)  # the park end action: the CBF stays on, the reference moves away
+        elif t_c > self.scenario.duration_s and self._hover_ref is not None:
             ref = self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
         else:
             ref = self.reference.sample(t_c)
@@ -884,6 +914,8 @@ class FlightRunner:
             "mission_start_time_boot_ms": self.mission_t0_ms,
             "took_over_armed_vehicle": self.took_over,
             "end_action": self.cfg.session.end_action,
+            "park_point": None if self.park is None else
+            {"x_m": self.park.x_m, "y_m": self.park.y_m, "clearance_m": self.park.clearance_m},
             "min_clearance_after_mission_m": (
                 min(float(sl.column(f"clearance_est_{i}_m")[~sel].min()) for i in ids) if ids and (~sel).any() else None
             ),
