@@ -11,6 +11,18 @@ from pathlib import Path
 from companion.bench import SECTIONS, run
 
 
+def _loop_rows(L: list[str], title: str, loop: dict) -> None:
+    """The loop-rate table: late steps and latency per control rate."""
+    L.append(f"| {title} | late steps | late fraction | latency median / p99 µs |")
+    L.append("|---|---|---|---|")
+    for rate, s in loop.items():
+        if "error" in s:
+            L.append(f"| {rate} Hz | {s['error']} | | |")
+            continue
+        L.append(f"| {rate} Hz | {s['late_steps']} / {s['steps']} | {s['late_fraction']:.4f} | "
+                 f"{_f(s['latency_us_median'])} / {_f(s['latency_us_p99'])} |")
+
+
 def _f(v, nd=1) -> str:
     if v is None:
         return "-"
@@ -101,27 +113,13 @@ def format_table(r: dict) -> str:
         L.append(f"| bare pymavlink echo, busy-polling (floor) | {_f(ecs.get('median'))} | {_f(ecs.get('p99'))} |")
         L.append(f"| ratio companion / echo, busy-polling (median) | {_f(r.get('e2e_over_echo_spin'), 2)} | |")
         L.append("")
-        L.append("| loop rate (default link) | late steps | late fraction | latency median / p99 µs |")
-        L.append("|---|---|---|---|")
-        for rate, s in r["loop"].items():
-            if "error" in s:
-                L.append(f"| {rate} Hz | {s['error']} | | |")
-                continue
-            L.append(f"| {rate} Hz | {s['late_steps']} / {s['steps']} | {s['late_fraction']:.4f} | "
-                     f"{_f(s['latency_us_median'])} / {_f(s['latency_us_p99'])} |")
+        _loop_rows(L, "loop rate (default link)", r["loop"])
         if e2s:
             L.append(f"| 250 Hz, busy-polling | | {e2s.get('late_fraction', 0):.4f} | "
                      f"{_f(e2s.get('median'))} / {_f(e2s.get('p99'))} |")
         L.append("")
     if "latency_modes" in r and "loop" in r:
-        L.append("| loop rate (default link, precomputed gains) | late steps | late fraction | latency median / p99 µs |")
-        L.append("|---|---|---|---|")
-        for rate, s in r["loop"].items():
-            if "error" in s:
-                L.append(f"| {rate} Hz | {s['error']} | | |")
-                continue
-            L.append(f"| {rate} Hz | {s['late_steps']} / {s['steps']} | {s['late_fraction']:.4f} | "
-                     f"{_f(s['latency_us_median'])} / {_f(s['latency_us_p99'])} |")
+        _loop_rows(L, "loop rate (default link, precomputed gains)", r["loop"])
         L.append("")
     if "sim_realtime_factor" in r:
         s = r["sim_realtime_factor"]
