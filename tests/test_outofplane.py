@@ -234,3 +234,51 @@ def test_profile_selection_checks_the_configuration():
     with pytest.raises(SessionError) as e:
         s.select_profile("auto", _hb(8, 0))
     assert e.value.code == ExitCode.REFUSED and "only PX4 (12) and ArduPilot (3)" in str(e.value)
+
+
+def _axes(roll, pitch, yaw_err):
+    from companion.mavlink.frames import plane_attitude_from_euler
+
+    return plane_attitude_from_euler(Plane(), roll, pitch, yaw_err, 0, 0, 0).body_axes
+
+
+def test_axes_hold_agrees_with_the_euler_form_at_small_angles():
+    from companion.control.outofplane import out_of_plane_rates_axes
+
+    for roll, yaw, lat, lat_rate in ((0.02, 0.0, 0.0, 0.0), (0.0, 0.03, 0.0, 0.0), (0.0, 0.0, 0.05, 0.02),
+                                     (-0.01, 0.02, -0.03, 0.01)):
+        e = out_of_plane_rates(G, lat, lat_rate, roll, yaw)
+        a = out_of_plane_rates_axes(G, lat, lat_rate, _axes(roll, 0.0, yaw))
+        assert a.roll_rate_rad_s == pytest.approx(e.roll_rate_rad_s, abs=2e-3)
+        assert a.yaw_rate_rad_s == pytest.approx(e.yaw_rate_rad_s, abs=2e-3)
+    assert out_of_plane_rates_axes(G, 0.0, 0.0, _axes(0.0, -0.7, 0.0)).roll_rate_rad_s == 0.0  # in the plane
+
+
+def test_axes_hold_turns_the_body_toward_its_target_at_any_pitch_including_90_degrees():
+    """The rates it commands, applied for a short step, always reduce the angle between the body y-axis and
+    its target (a sign error in either rate or in the target fails this); pitched 90°, a heading error is
+    taken out by the roll rate (about the vertical there), not the yaw rate."""
+    from companion.control.outofplane import out_of_plane_rates_axes
+
+    big = OutOfPlaneGains(2.25, 3.0, 0.3, 8.0, 3.0, 100.0, 1.2, 9.81)
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        roll, pitch, yaw = rng.uniform(-0.4, 0.4), rng.uniform(-1.5707963, 1.5707963), rng.uniform(-0.4, 0.4)
+        lat, lat_rate = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)
+        ax = np.array(_axes(roll, pitch, yaw)).reshape(3, 3)  # rows: b_x, b_y, b_z in (u, e, down)
+        cmd = out_of_plane_rates_axes(big, lat, lat_rate, tuple(ax.ravel()))
+        t = -ax[2]
+        tin = np.array([t[0], 0.0, t[2]]) / np.hypot(t[0], t[2])
+        c, s = math.cos(cmd.roll_wanted_rad), math.sin(cmd.roll_wanted_rad)
+        want = np.array([0.0, c, 0.0]) - s * tin
+        w = cmd.roll_rate_rad_s * ax[0] + cmd.yaw_rate_rad_s * ax[2]  # in the plane's basis
+        dt = 1e-4
+        by1 = ax[1] + dt * np.cross(w, ax[1])
+        before = math.acos(min(1.0, float(ax[1] @ want)))
+        after = math.acos(min(1.0, float(by1 @ want / np.linalg.norm(by1))))
+        if before > 1e-6:
+            assert after < before
+    level = out_of_plane_rates_axes(G, 0.0, 0.0, _axes(0.0, 0.0, 0.1))
+    pitched = out_of_plane_rates_axes(G, 0.0, 0.0, _axes(0.0, -1.5707963267948966, 0.1))
+    assert level.yaw_rate_rad_s < 0 and abs(level.roll_rate_rad_s) < 1e-12
+    assert abs(pitched.yaw_rate_rad_s) < 1e-6 and abs(pitched.roll_rate_rad_s) > 0.5

@@ -1,5 +1,8 @@
 """Out-of-plane hold for a 3D vehicle: roll → the roll that brings it back to the plane, yaw → the plane's heading.
 
+Flown as :func:`out_of_plane_rates_axes` (below), which steers the body y-axis and needs no Euler angle: the
+Euler form :func:`out_of_plane_rates` is the same law at small angles and is kept as its reference.
+
 The paper's controller flies the vertical plane; on a 3D vehicle the companion also commands the roll and yaw
 body rates. With ``lateral`` the offset from the plane along e (right of the plane's +x axis) and small angles,
 a roll φ tilts the thrust across the plane, so the lateral acceleration is about g·φ (φ > 0, right wing down,
@@ -57,3 +60,29 @@ def tilt_compensation(thrust_lateral: float, max_factor: float) -> float:
     if c2 <= 1.0 / (max_factor * max_factor):
         return max_factor
     return 1.0 / math.sqrt(c2)
+
+
+def out_of_plane_rates_axes(g: OutOfPlaneGains, lateral_m: float, lateral_rate_m_s: float,
+                            body_axes: tuple[float, ...]) -> OutOfPlaneCommand:
+    """The same hold without Euler angles (no singularity at pitch ±90°, where all three scenarios start).
+
+    In the plane's basis (u, e, down), the body y-axis b_y should be the plane's normal e tilted by the roll
+    wanted: b_y* = e cos φ* − t_in sin φ*, with t_in the thrust axis's direction within the plane (at level,
+    t_in is up and this is a roll of φ*; pitched 90°, it is a turn about the vertical, which tilts the thrust
+    across the plane the same way). The rotation that takes b_y to b_y*, b_y × b_y*, is perpendicular to b_y:
+    its body-x part is the roll rate wanted and its body-z part the yaw rate wanted (each with its gain); the
+    pitch rate stays the planar controller's. At small angles this is :func:`out_of_plane_rates`.
+    """
+    bx, by, bz = body_axes[0:3], body_axes[3:6], body_axes[6:9]
+    roll_wanted = _clip(-(g.lateral_kp_per_s2 * lateral_m + g.lateral_kd_per_s * lateral_rate_m_s) / g.gravity_m_s2,
+                        g.max_roll_rad)
+    tu, td = -bz[0], -bz[2]  # thrust axis t = -b_z: its u and down parts (the e part is left out of t_in)
+    n = math.hypot(tu, td)
+    if n < 1e-9:  # thrust straight across the plane: no in-plane direction to tilt from
+        tu, td, n = 0.0, -1.0, 1.0
+    c, s_ = math.cos(roll_wanted), math.sin(roll_wanted)
+    want = (-s_ * tu / n, c, -s_ * td / n)  # e cos φ* − t_in sin φ*
+    err = (by[1] * want[2] - by[2] * want[1], by[2] * want[0] - by[0] * want[2], by[0] * want[1] - by[1] * want[0])
+    p = _clip(g.roll_gain_per_s * (err[0] * bx[0] + err[1] * bx[1] + err[2] * bx[2]), g.max_rate_rad_s)
+    r = _clip(g.yaw_gain_per_s * (err[0] * bz[0] + err[1] * bz[1] + err[2] * bz[2]), g.max_rate_rad_s)
+    return OutOfPlaneCommand(p, r, roll_wanted)

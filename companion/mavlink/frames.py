@@ -118,6 +118,9 @@ class PlaneAttitude3D:
     thrust_up: float
     thrust_along: float
     thrust_lateral: float
+    # the body axes x, y, z in the plane's basis (u, e, down): R(roll, pitch, yaw - h) column by column; exact at
+    # pitch ±90° too, where roll and yaw are not separately defined but R is
+    body_axes: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 def plane_attitude_from_euler(plane: Plane, roll_rad: float, pitch_rad: float, yaw_rad: float,
@@ -131,4 +134,7 @@ def plane_attitude_from_euler(plane: Plane, roll_rad: float, pitch_rad: float, y
     t_e = sf * cd - st * cf * sd
     theta_rate = -(ct * sd * roll_rate_rad_s + (st * sf * sd + cf * cd) * pitch_rate_rad_s
                    + (st * cf * sd - sf * cd) * yaw_rate_rad_s)
-    return PlaneAttitude3D(math.atan2(t_u, t_up), theta_rate, roll_rad, d, t_up, t_u, t_e)
+    axes = (cd * ct, sd * ct, -st,
+            cd * st * sf - sd * cf, sd * st * sf + cd * cf, ct * sf,
+            cd * st * cf + sd * sf, sd * st * cf - cd * sf, ct * cf)
+    return PlaneAttitude3D(math.atan2(t_u, t_up), theta_rate, roll_rad, d, t_up, t_u, t_e, axes)

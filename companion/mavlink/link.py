@@ -467,7 +467,7 @@ class Link:
             return None
         a = plane_attitude_from_euler(self._plane, roll, pitch, yaw, p, q, r)
         return AttitudeSample(int(msg.time_boot_ms), a.theta_rad, a.theta_rate_rad_s, a.roll_rad, a.yaw_error_rad,
-                              p, r, a.thrust_up, a.thrust_lateral)
+                              p, r, a.thrust_up, a.thrust_lateral, a.body_axes)
 
     # -- writing ----------------------------------------------------------------------------------------
     @property

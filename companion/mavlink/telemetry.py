@@ -57,6 +57,7 @@ class AttitudeSample:
     yaw_rate_rad_s: float = 0.0
     thrust_up: float = 1.0  # the thrust axis's vertical component (cos pitch cos roll)
     thrust_lateral: float = 0.0
+    body_axes: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # body x, y, z in (u, e, down)
 
 
 @dataclass(frozen=True)

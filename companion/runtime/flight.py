@@ -47,7 +47,7 @@ from companion.config.companion import CompanionConfig
 from companion.config.scenario import Scenario
 from companion.control.barrier import ObstacleState
 from companion.control.controller import SequentialController, StartupError, StepStatus
-from companion.control.outofplane import out_of_plane_rates, tilt_compensation
+from companion.control.outofplane import out_of_plane_rates_axes, tilt_compensation
 from companion.control.park import Disk, LineRef, ParkPoint, park_point
 from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
@@ -521,7 +521,7 @@ class FlightRunner:
         p_sp = r_sp = 0.0
         tilt = 1.0
         if self.oop is not None and pos is not None:
-            cmd = out_of_plane_rates(self.oop, pos.lateral_m, pos.lateral_rate_m_s, sample.roll_rad, sample.yaw_error_rad)
+            cmd = out_of_plane_rates_axes(self.oop, pos.lateral_m, pos.lateral_rate_m_s, sample.body_axes)
             p_sp, r_sp = cmd.roll_rate_rad_s, cmd.yaw_rate_rad_s
             tilt = tilt_compensation(sample.thrust_lateral, self.oop.max_tilt_compensation)
         thrust, clipped = self.thrust.normalised(F * tilt)
