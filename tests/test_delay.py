@@ -42,6 +42,11 @@ def test_schedule_lookup_and_monotonic_times():
     # a shrinking delay cannot schedule an input before the last one: it replaces it at the last time
     assert s.add(1.002, 12.0, 3.0) == 1.004
     assert s.at(1.004) == (12.0, 3.0)
+    # the normalised command rides along (the hover-thrust estimate needs the one flown at t)
+    c = InputSchedule((9.81, 0.0), horizon_s=1.0, default_command=0.25)
+    c.add(1.0, 10.0, 0.0, 0.3)
+    c.add(1.004, 11.0, 0.0, 0.31)
+    assert c.command_at(0.5) == 0.25 and c.command_at(1.002) == 0.3 and c.command_at(2.0) == 0.31
 
 
 def _fine_rk4(x, pieces, P, sub=100):

@@ -57,21 +57,23 @@ class RoundTripEstimator:
 
 
 class InputSchedule:
-    """(vehicle time from which it acts, F_N, M_Nm) in time order; the input at t is the last one starting ≤ t."""
+    """(vehicle time from which it acts, F_N, M_Nm, the normalised command sent) in time order; the input at t is
+    the last one starting ≤ t."""
 
-    def __init__(self, default: tuple[float, float], horizon_s: float) -> None:
+    def __init__(self, default: tuple[float, float], horizon_s: float, default_command: float = 0.0) -> None:
         self.default = default
+        self.default_command = default_command
         self.horizon_s = horizon_s
-        self._items: list[tuple[float, float, float]] = []
+        self._items: list[tuple[float, float, float, float]] = []
 
-    def add(self, t_s: float, thrust_n: float, moment_nm: float) -> float:
+    def add(self, t_s: float, thrust_n: float, moment_nm: float, command: float = 0.0) -> float:
         """Record an input acting from ``t_s``; a time before the last one is moved to it (the schedule cannot
         run backwards when the measured delay shrinks). Returns the time used."""
         items = self._items
         if items and t_s <= items[-1][0]:
             t_s = items[-1][0]
             items.pop()
-        items.append((t_s, thrust_n, moment_nm))
+        items.append((t_s, thrust_n, moment_nm, command))
         return t_s
 
     def _index(self, t_s: float) -> int:
@@ -82,7 +84,7 @@ class InputSchedule:
             drop += 1
         if drop:
             del items[:drop]
-        i = bisect_right(items, (t_s, math.inf, math.inf)) - 1
+        i = bisect_right(items, (t_s, math.inf, math.inf, math.inf)) - 1
         return i
 
     def at(self, t_s: float) -> tuple[float, float]:
@@ -92,6 +94,11 @@ class InputSchedule:
             return self.default
         it = self._items[i]
         return it[1], it[2]
+
+    def command_at(self, t_s: float) -> float:
+        """The normalised command acting at ``t_s`` (``default_command`` before the first one)."""
+        i = self._index(t_s)
+        return self._items[i][3] if i >= 0 else self.default_command
 
     def predict(self, x: State6, t0_s: float, t1_s: float, step_s: float, params: ModelParams) -> State6:
         """x(t1) from x(t0) with the scheduled inputs, in steps of at most ``step_s`` split at input changes.

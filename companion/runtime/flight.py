@@ -226,8 +226,8 @@ class FlightRunner:
         self.max_abs_roll_rad = 0.0
         lc = config.latency
         self.rtt = RoundTripEstimator(config.period_s, lc.max_delay_s, lc.window) if lc.enabled else None
-        self.inputs = InputSchedule((model.hover_thrust_n, 0.0), lc.max_delay_s + 4.0 * config.period_s)
-        self._thrust_sched: list[tuple[float, float]] = []  # (vehicle time it acts from, normalised thrust)
+        self.inputs = InputSchedule((model.hover_thrust_n, 0.0), lc.max_delay_s + 4.0 * config.period_s,
+                                    self.thrust.normalised(model.hover_thrust_n)[0])
         self._timesync_period_s = 1.0 / lc.timesync_rate_hz
         self._next_timesync_s = 0.0
         self._timesync_out: dict[int, int] = {}
@@ -533,21 +533,14 @@ class FlightRunner:
         self.thrust_clips += int(clipped)
         # the input the vehicle applies from T + D on: clipped thrust (its in-plane part), the loop's mean moment
         F_in, M_in = self.thrust.force_n(thrust) / tilt, self.rate_inverse.mean_moment_nm(q, q_sp)
-        t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in)
+        t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, thrust)
         self.ekf.apply_input(t_apply, F_in, M_in)
-        ts = self._thrust_sched
-        while ts and ts[-1][0] >= t_apply:
-            ts.pop()
-        ts.append((t_apply, thrust))
-        while len(ts) >= 2 and ts[1][0] <= t_vehicle_s:
-            ts.pop(0)
-        thrust_now = ts[0][1] if ts[0][0] <= t_vehicle_s else self.thrust.normalised(self.model.hover_thrust_n)[0]
         if pos is not None:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
             if t_override_s is None and pos is not None and pos.time_boot_ms == T:
-                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, thrust_now)
+                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
                 self.thrust.scale_n = self.hover.scale_n
             else:
                 self.hover.restart()  # before the mission (or a step without its position sample): no window
