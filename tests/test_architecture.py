@@ -60,11 +60,52 @@ def test_sim_vehicle_never_imports_companion():
     assert not offenders, offenders
 
 
+def _full_imports(path: pathlib.Path) -> set[str]:
+    """Every absolute module name imported anywhere in the file (also inside functions and TYPE_CHECKING)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def _product_files():
+    """Everything that flies: companion/ without the lab."""
+    for f in sorted((ROOT / "companion").rglob("*.py")):
+        if f.relative_to(ROOT).parts[1] != "lab":
+            yield f
+
+
+def test_product_never_imports_the_lab_or_the_bundled_vehicle():
+    offenders = []
+    for f in _product_files():
+        bad = sorted(m for m in _full_imports(f)
+                     if m == "sim_vehicle" or m.startswith("sim_vehicle.") or m == "companion.lab"
+                     or m.startswith("companion.lab."))
+        if bad:
+            offenders.append(f"{f.relative_to(ROOT)}: {bad}")
+    assert not offenders, offenders
+
+
+def test_the_fly_command_does_not_load_the_lab_or_the_vehicle():
+    code = (
+        "import sys, companion.cli, companion.cli.fly, companion.runtime.flight\n"
+        "print(','.join(sorted(k for k in sys.modules if k.startswith(('companion.lab', 'sim_vehicle')))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"fly pulled in: {out.stdout.strip()}"
+
+
 def test_only_mavlink_package_imports_pymavlink_in_companion():
     offenders = []
     for f in (ROOT / "companion").rglob("*.py"):
         rel = f.relative_to(ROOT)
-        if rel.parts[1] in ("mavlink",) or rel.parts[1] == "cli":
+        # the lab's fuzz and echo tools build raw frames; the product's link lives in companion/mavlink
+        if rel.parts[1] in ("mavlink", "lab"):
             continue
         if "pymavlink" in _imports(f):
             offenders.append(str(rel))

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from companion.config import load_scenario
-from companion.demo import DemoOptions, run_demo
+from companion.lab.demo import DemoOptions, run_demo
 from companion.estimation.hover import thrust_curve_inverse
 from companion.exit_codes import ExitCode
 

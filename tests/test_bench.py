@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from companion import bench
-from companion.cli import bench as bench_cli
+from companion.lab import bench
+from companion.lab import bench as bench_cli
 
 
 def test_controller_and_ekf_sections_report_the_documented_keys():

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.campaign import (
+from companion.lab.campaign import (
     BASE_CONTROLLER,
     BASE_SCENARIO,
     BASE_VEHICLE,
@@ -25,7 +25,7 @@ from companion.campaign import (
     summarise,
     vehicle_dict,
 )
-from companion.cli.campaign import main as cli_main
+from companion.lab.campaign import main as cli_main
 from companion.config.controller import load_controller_config
 from companion.config.scenario import load_scenario
 from companion.control.controller import SequentialController
@@ -128,7 +128,7 @@ def test_summary_counts_and_percentiles_from_the_rows():
 
 
 def test_plots_are_written_when_a_run_has_no_clearance(tmp_path):
-    from companion.campaign import write_plots
+    from companion.lab.campaign import write_plots
 
     rows = [{**_row(i, 0.2 + 0.1 * i), **draw_run(1, i)} for i in range(3)] + [{**_row(3, None), **draw_run(1, 3)}]
     paths = write_plots(tmp_path, rows, 0.0)

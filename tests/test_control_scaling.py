@@ -269,7 +269,7 @@ def test_rows_screened_out_everywhere_give_the_row_free_closed_form_and_are_stil
 
 @pytest.mark.timeout(120)
 def test_controller_fallback_at_64_active_obstacles_maximises_the_worst_margin():
-    from companion.bench import _synthetic_case
+    from companion.lab.bench import _synthetic_case
 
     obstacles, barriers, states = _synthetic_case(64, "active", 150, 0)
     ctrl = SequentialController(MODEL, CFG, barriers, True)

@@ -13,9 +13,9 @@ import socket
 
 import pytest
 
-from companion.cli import demo as demo_cli
+from companion.lab import demo as demo_cli
 from companion.config import load_scenario
-from companion.demo import DemoError, DemoOptions, run_demo
+from companion.lab.demo import DemoError, DemoOptions, run_demo
 from companion.exit_codes import ExitCode
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

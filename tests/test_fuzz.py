@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.cli import fuzz as fuzz_cli
-from companion.mavlink import fuzz
+from companion.lab import fuzz as fuzz_cli
+from companion.lab import fuzz
 
 N_GEN = 4000
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from companion.config import load_scenario
-from companion.demo import DemoOptions, run_demo
-from companion.impair import CampaignOptions, format_table, parse_level, run_level
+from companion.lab.demo import DemoOptions, run_demo
+from companion.lab.impair import CampaignOptions, format_table, parse_level, run_level
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN_A = ROOT / "config" / "scenarios" / "a.yaml"
@@ -51,7 +51,7 @@ def test_table_marks_a_missed_goal():
 
 
 def test_truth_windows_split_at_leaving_offboard(tmp_path):
-    from companion.impair import truth_windows
+    from companion.lab.impair import truth_windows
 
     p = tmp_path / "truth.csv"
     rows = [(-0.1, "HOLD", 0.1), (0.0, "OFFBOARD", 2.0), (1.0, "OFFBOARD", 0.5), (2.0, "HOLD", 0.4),
@@ -185,7 +185,7 @@ def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
 
 
 def test_cli_rejects_a_bad_level_and_a_bad_event_time(capsys):
-    from companion.cli import impair as impair_cli
+    from companion.lab import impair as impair_cli
     from companion.exit_codes import ExitCode
 
     assert impair_cli.main(["--levels", "loss=3"]) == ExitCode.USAGE

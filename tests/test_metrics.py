@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from companion.metrics import (
+from companion.lab.metrics import (
     reference_safe_mask,
     settle_time_s,
     tracking_error_median_where_safe_m,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from companion.config.scenario import load_scenario
-from companion.plots import RunTrace, plot_run
+from companion.lab.plots import RunTrace, plot_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -693,7 +693,7 @@ class _Spoofer(threading.Thread):
 @pytest.mark.timeout(150)
 def test_signed_flight_of_scenario_a_and_a_spoofer_that_changes_nothing(tmp_path):
     from companion.config import load_scenario
-    from companion.demo import DemoOptions, run_demo
+    from companion.lab.demo import DemoOptions, run_demo
 
     cpath, vpath = _signed_configs(tmp_path)
     sc = load_scenario(SCEN_A)

@@ -11,11 +11,11 @@ import sys
 import numpy as np
 import pytest
 
-from companion.cli import simulate as simulate_cli
+from companion.lab import simulate as simulate_cli
 from companion.config.controller import load_controller_config
 from companion.config.scenario import load_scenario
 from companion.exit_codes import ExitCode
-from companion.simulation import run_scenario, settle_time_s
+from companion.lab.simulate import run_scenario, settle_time_s
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCEN = ROOT / "config" / "scenarios"

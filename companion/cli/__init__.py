@@ -9,13 +9,13 @@ import importlib
 import sys
 
 SUBCOMMANDS = {
-    "simulate": ("companion.cli.simulate", "fly a scenario in-process against the controller's own model"),
+    "simulate": ("companion.lab.simulate", "fly a scenario in-process against the controller's own model"),
     "fly": ("companion.cli.fly", "fly a scenario against a MAVLink vehicle (bundled, PX4 or ArduPilot)"),
-    "demo": ("companion.cli.demo", "start the bundled vehicle and the companion on loopback and fly a scenario"),
-    "bench": ("companion.cli.bench", "measure speed: controller, QP backends, EKF, loopback latency"),
-    "impair": ("companion.cli.impair", "fly the demo through a lossy/delayed/blacked-out link, restart mid-flight"),
-    "campaign": ("companion.cli.campaign", "fly N randomised runs under model mismatch and noise (Monte Carlo)"),
-    "fuzz": ("companion.cli.fuzz", "throw seeded bad MAVLink at the vehicle or the companion over its socket"),
+    "demo": ("companion.lab.demo", "start the bundled vehicle and the companion on loopback and fly a scenario"),
+    "bench": ("companion.lab.bench", "measure speed: controller, QP backends, EKF, loopback latency"),
+    "impair": ("companion.lab.impair", "fly the demo through a lossy/delayed/blacked-out link, restart mid-flight"),
+    "campaign": ("companion.lab.campaign", "fly N randomised runs under model mismatch and noise (Monte Carlo)"),
+    "fuzz": ("companion.lab.fuzz", "throw seeded bad MAVLink at the vehicle or the companion over its socket"),
 }
 
 

@@ -58,7 +58,7 @@ from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, Link, LinkConfig, now_ns
 from companion.mavlink.session import OffboardSession, SessionError
 from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleHeartbeat
-from companion.metrics import settle_time_s
+from companion.runtime.steplog import settle_time_s
 from companion.model.params import ModelParams
 from companion.runtime.setpoint import RateLoopInverse, ThrustMapper
 from companion.runtime.steplog import StepLog, percentile, write_summary

@@ -13,6 +13,21 @@ import numpy as np
 from companion.estimation.ekf import STATE_NAMES
 
 
+def settle_time_s(t_s: np.ndarray, error_m: np.ndarray, tol_m: float = 0.05) -> float | None:
+    """First time after which ``error_m`` stays within ``tol_m`` to the end of the run, or None."""
+    t_s = np.asarray(t_s, dtype=float)
+    error_m = np.asarray(error_m, dtype=float)
+    if t_s.size == 0:
+        return None
+    outside = np.flatnonzero(~(error_m <= tol_m))
+    if outside.size == 0:
+        return float(t_s[0])
+    last = outside[-1]
+    if last == t_s.size - 1:
+        return None
+    return float(t_s[last + 1])
+
+
 def step_columns(obstacle_ids: Sequence[str]) -> list[str]:
     cols = ["t_s", "time_boot_ms"]
     cols += [f"est_{n}" for n in STATE_NAMES]

@@ -10,20 +10,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-
-def settle_time_s(t_s: np.ndarray, error_m: np.ndarray, tol_m: float = 0.05) -> float | None:
-    """First time after which ``error_m`` stays within ``tol_m`` to the end of the run, or None."""
-    t_s = np.asarray(t_s, dtype=float)
-    error_m = np.asarray(error_m, dtype=float)
-    if t_s.size == 0:
-        return None
-    outside = np.flatnonzero(~(error_m <= tol_m))
-    if outside.size == 0:
-        return float(t_s[0])
-    last = outside[-1]
-    if last == t_s.size - 1:
-        return None
-    return float(t_s[last + 1])
+from companion.runtime.steplog import settle_time_s  # noqa: F401  (the product's definition, used by fly's summary)
 
 
 def reference_safe_mask(

@@ -70,7 +70,7 @@ def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m companion.mavlink.echo CONNECT COUNT OUT_JSON [SPIN_S]``: run the echo, write its latencies."""
+    """``python -m companion.lab.echo CONNECT COUNT OUT_JSON [SPIN_S]``: run the echo, write its latencies."""
     import json
     import sys
 
