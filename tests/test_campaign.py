@@ -203,3 +203,35 @@ def test_a_time_budget_stops_starting_runs_and_keeps_the_finished_ones(tmp_path)
     assert s["runs"] == 1 and s["runs_requested"] == 4
     _check_outputs(tmp_path, 1, 3, 0.0)
     assert not (tmp_path / "runs" / "0003").exists()
+
+
+@pytest.mark.timeout(300)
+def test_an_interrupted_campaign_resumes_where_it_stopped(tmp_path):
+    # the first call stops starting runs at once: run 0 finishes, run 1 is never flown (as if killed)
+    s1 = run_campaign(tmp_path, 2, seed=3, workers=1, time_budget_s=0.01, progress_stream=io.StringIO())
+    assert s1["runs"] == 1
+    first = json.loads((tmp_path / "runs.jsonl").read_text().splitlines()[1])
+    # a torn line (the one being written when the process died) is ignored on resume
+    with open(tmp_path / "runs.jsonl", "a") as fh:
+        fh.write('{"index": 1, "ok": tr')
+    with pytest.raises(ValueError, match="--resume"):
+        run_campaign(tmp_path, 2, seed=3, workers=1, progress_stream=io.StringIO())
+    with pytest.raises(ValueError, match="margin"):
+        run_campaign(tmp_path, 2, seed=3, margin=0.5, workers=1, resume=True, progress_stream=io.StringIO())
+    buf = io.StringIO()
+    s2 = run_campaign(tmp_path, 2, seed=3, workers=1, resume=True, progress_stream=buf)
+    assert s2["runs"] == 2 and s2["runs_resumed"] == 1 and s2["runs_flown_now"] == 1
+    assert "2/2" in buf.getvalue().splitlines()[-1]
+    rows = _check_outputs(tmp_path, 2, 3, 0.0)
+    # run 0 was not flown again: its row is the one written by the first call
+    assert float(rows[0]["min_clearance_m"]) == first["min_clearance_m"]
+    assert float(rows[0]["wall_time_s"]) == first["wall_time_s"]
+    # and a third call with everything done flies nothing
+    s3 = run_campaign(tmp_path, 2, seed=3, workers=1, resume=True, progress_stream=io.StringIO())
+    assert s3["runs_flown_now"] == 0 and s3["runs"] == 2
+
+
+def test_cli_refuses_to_overwrite_a_results_file(tmp_path, capsys):
+    (tmp_path / "runs.jsonl").write_text(json.dumps({"campaign": {"seed": 1}}) + "\n" + json.dumps({"index": 0}) + "\n")
+    assert cli_main(["--runs", "2", "--out", str(tmp_path)]) == 2
+    assert "already holds 1 finished runs" in capsys.readouterr().err

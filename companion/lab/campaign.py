@@ -40,6 +40,7 @@ import json
 import logging
 import math
 import multiprocessing
+import os
 import shutil
 import sys
 import time
@@ -99,6 +100,9 @@ class RunSpec:
     params: dict[str, Any]
     keep_files: bool = False
     timeout_s: float = 180.0
+    # "fork": the worker forks its already-imported interpreter for each side of the run
+    # (companion/lab/spawn.py); "exec": a fresh interpreter for each, as `companion demo` does
+    spawn: str = "fork"
 
 
 def _u(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
@@ -263,8 +267,15 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
         veh_path.write_text(yaml.safe_dump(vehicle_dict(yaml.safe_load(BASE_VEHICLE.read_text()), p)))
         ctl_path.write_text(yaml.safe_dump(controller_dict(yaml.safe_load(BASE_CONTROLLER.read_text()), spec.margin)))
         scenario = load_scenario(scen_path)
+        spawn = None
+        if spec.spawn == "fork":
+            from companion.lab.spawn import fork_popen, preload
+
+            preload()  # once per worker process: later calls find every module imported
+            spawn = fork_popen
         opts = DemoOptions(scenario_path=scen_path, out_dir=out / "flight", seed=p["vehicle_seed"],
                            vehicle_config=veh_path, controller_config=ctl_path, timeout_s=spec.timeout_s,
+                           spawn=spawn,
                            # a watchdog abort (exit 7: the safe stop) is an outcome of the run, counted as such
                            allow_companion_failure=True)
         res = None
@@ -314,13 +325,15 @@ class Progress:
         self.errors = 0
         self.t0 = time.monotonic()
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.resumed = 0  # runs taken from the results file of an interrupted campaign
 
     def line(self) -> str:
         frac = self.done / self.total if self.total else 1.0
         n = int(round(frac * self.width))
         el = time.monotonic() - self.t0
-        per = el / self.done if self.done else float("nan")
-        eta = per * (self.total - self.done) if self.done else float("nan")
+        new = self.done - self.resumed
+        per = el / new if new else float("nan")
+        eta = per * (self.total - self.done) if new else float("nan")
         eta_s = f"{eta / 60:.1f} min" if math.isfinite(eta) else "?"
         return (f"[{'#' * n}{'.' * (self.width - n)}] {self.done}/{self.total} "
                 f"{per:.2f} s/run ETA {eta_s} collisions {self.collisions} errors {self.errors}")
@@ -339,10 +352,17 @@ class Progress:
             self.stream.flush()
 
 
+def _init_worker() -> None:
+    from companion.lab.spawn import preload
+
+    preload()
+
+
 # -- engines --------------------------------------------------------------------------------------------
 def _run_pool(specs: list[RunSpec], workers: int, on_row: Callable[[dict], None], deadline: float | None) -> None:
     ctx = multiprocessing.get_context("spawn")
-    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    # each worker imports everything once (its initializer); its runs then fork from it
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
     try:
         # at most ``workers`` runs handed to the pool at a time: a run starts only when one finished, so that
         # a time budget stops exactly (only the runs flying at the deadline finish after it)
@@ -418,11 +438,52 @@ def _run_dask(specs: list[RunSpec], workers: int, cluster: str, on_row: Callable
 
 
 # -- the campaign ---------------------------------------------------------------------------------------
+RESULTS_FILE = "runs.jsonl"
+
+
+def _campaign_header(seed: int, margin: float, env: Envelope, runs: int) -> dict:
+    # what decides every run's draw and flight: a resumed campaign must match it
+    return {"campaign": {"seed": seed, "margin": margin, "envelope": asdict(env), "runs_requested": runs}}
+
+
+def read_results(path: Path) -> tuple[dict | None, dict[int, dict]]:
+    """The header and the finished rows (by index) of a results file; a torn last line is ignored."""
+    header, rows = None, {}
+    if not path.exists():
+        return None, rows
+    with open(path) as fh:
+        for n, line in enumerate(fh):
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                continue  # the line being written when the campaign was killed
+            if n == 0 and "campaign" in obj:
+                header = obj
+            elif isinstance(obj, dict) and "index" in obj:
+                rows[int(obj["index"])] = obj
+    return header, rows
+
+
+def _check_resumable(path: Path, header: dict | None, want: dict) -> None:
+    if header is None:
+        raise ValueError(f"{path}: no campaign header on its first line; it cannot be resumed")
+    have, w = header["campaign"], want["campaign"]
+    for key in ("seed", "margin", "envelope"):
+        if have.get(key) != w[key]:
+            raise ValueError(f"{path}: cannot resume: it was flown with {key} = {have.get(key)!r}, "
+                             f"this campaign has {key} = {w[key]!r}")
+
+
 def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0, workers: int = 2,
                  cluster: str | None = None, env: Envelope = DEFAULT_ENVELOPE, keep_files: bool = False,
                  progress_stream: TextIO | None = None, timeout_s: float = 180.0,
-                 time_budget_s: float | None = None) -> dict:
+                 time_budget_s: float | None = None, resume: bool = False, spawn: str = "fork") -> dict:
     """Fly ``runs`` randomised runs; write DIR/runs.csv, DIR/campaign_summary.json and DIR/plots/*.png.
+
+    Every finished run is appended to DIR/runs.jsonl as it comes in (its first line names the campaign's
+    seed, margin and envelope). With ``resume``, the runs already in that file are kept and only the
+    missing indices fly, so an interrupted campaign continues where it stopped; without it, an existing
+    results file is an error (nothing is overwritten).
 
     With ``time_budget_s``, no run starts after that many seconds: the table holds the runs that finished
     (with one worker, indices 0..k−1, so that campaigns on the same seed compare run by run)."""
@@ -433,38 +494,66 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
         raise ValueError(f"workers = {workers}: must be >= 1")
     if not (math.isfinite(margin) and margin >= 0.0):
         raise ValueError(f"margin = {margin}: must be finite and >= 0")
+    if spawn not in ("fork", "exec"):
+        raise ValueError(f"spawn = {spawn!r}: must be 'fork' or 'exec'")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    results = out_dir / RESULTS_FILE
+    header = _campaign_header(seed, margin, env, runs)
+    old_header, done = read_results(results)
+    if done or old_header is not None:
+        if not resume:
+            raise ValueError(f"{results} already holds {len(done)} finished runs: pass --resume to continue that "
+                             f"campaign, or choose another --out")
+        _check_resumable(results, old_header, header)
+    else:
+        done = {}
     specs = [RunSpec(i, seed, str(out_dir / "runs" / f"{i:04d}"), margin, draw_run(seed, i, env),
-                     keep_files, timeout_s) for i in range(runs)]
-    rows: list[dict] = []
+                     keep_files, timeout_s, spawn) for i in range(runs) if i not in done]
+    rows: list[dict] = [r for i, r in done.items() if i < runs]
     bar = Progress(runs, progress_stream)
+    bar.done = len(rows)
+    bar.collisions = sum(int(bool(r.get("collided"))) for r in rows)
+    bar.errors = sum(int(not r.get("ok")) for r in rows)
+    bar.resumed = len(rows)
     t0 = time.monotonic()
     deadline = None if time_budget_s is None else t0 + float(time_budget_s)
-    # one JSON line per finished run as it comes in: an interrupted campaign still leaves its rows
-    partial = open(out_dir / "runs.partial.jsonl", "w")
+    # one JSON line per finished run as it comes in: an interrupted campaign keeps every finished run
+    new_file = old_header is None
+    partial = open(results, "a")
+    if new_file:
+        partial.write(json.dumps(header) + "\n")
+        partial.flush()
 
     def on_row(row: dict) -> None:
         rows.append(row)
         partial.write(json.dumps(row) + "\n")
         partial.flush()
+        os.fsync(partial.fileno())
         bar.update(row)
 
     try:
-        if cluster is None:
-            engine = {"engine": "process_pool", "workers": workers}
+        if not specs:
+            engine = {"engine": "none (every run was already in the results file)", "workers": 0}
+        elif cluster is None:
+            engine = {"engine": "process_pool", "workers": workers, "spawn": spawn}
             _run_pool(specs, workers, on_row, deadline)
         else:
             engine = _run_dask(specs, workers, cluster, on_row, deadline)
+            engine["spawn"] = spawn
     finally:
         partial.close()
         bar.close()
     wall = time.monotonic() - t0
+    flown = len(rows) - len(done)
     rows.sort(key=lambda r: r["index"])
     write_runs_csv(out_dir / "runs.csv", rows)
     summary = summarise(rows)
-    summary.update({"runs": len(rows), "runs_requested": runs, "time_budget_s": time_budget_s, "seed": seed, "margin": margin, "envelope": asdict(env), "engine": engine,
-                    "wall_time_s": wall, "wall_time_per_run_s": wall / max(1, len(rows))})
+    summary.update({"runs": len(rows), "runs_requested": runs, "runs_resumed": len(done),
+                    "runs_flown_now": flown, "time_budget_s": time_budget_s, "seed": seed,
+                    "margin": margin, "envelope": asdict(env), "engine": engine,
+                    "wall_time_s": wall, "wall_time_per_run_s": wall / max(1, flown),
+                    "runs_per_s": flown / wall if wall > 0 else None})
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
     summary["plots"] = [str(p) for p in write_plots(out_dir / "plots", rows, margin)]
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
@@ -605,6 +694,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=180.0, help="wall-clock limit per run (s, default 180)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="start no run after this many seconds; the table holds the runs that finished")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the campaign whose DIR/runs.jsonl is there: fly only the runs it lacks")
+    p.add_argument("--spawn", choices=("fork", "exec"), default="fork",
+                   help="start each run's two processes by forking the worker (default: imports paid once "
+                        "per worker) or as fresh interpreters (exec)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -634,10 +728,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s = run_campaign(args.out, args.runs, seed=args.seed, margin=args.margin, workers=args.workers,
                          cluster=args.cluster, keep_files=args.keep_files, timeout_s=args.timeout,
-                         time_budget_s=args.time_budget)
+                         time_budget_s=args.time_budget, resume=args.resume, spawn=args.spawn)
     except ConfigError as exc:
         print(f"companion campaign: {exc}", file=sys.stderr)
         return ExitCode.CONFIG
+    except ValueError as exc:  # an existing results file without --resume, or one that does not match
+        print(f"companion campaign: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
     except RuntimeError as exc:
         print(f"companion campaign: {exc}", file=sys.stderr)
         return ExitCode.FAILURE
@@ -648,7 +745,8 @@ def main(argv: list[str] | None = None) -> int:
           f"min clearance min {fmt(c['min'])} p5 {fmt(c['p5'])} median {fmt(c['median'])} m; "
           f"infeasible steps {s['infeasible_steps_total']} ({s['runs_with_infeasible_steps']} runs), "
           f"fallback steps {s['fallback_steps_total']}, failsafes {s['failsafes_total']}; "
-          f"{s['wall_time_s']:.0f} s wall ({s['wall_time_per_run_s']:.2f} s/run)")
+          f"{s['runs_flown_now']} flown now in {s['wall_time_s']:.0f} s wall ({s['wall_time_per_run_s']:.2f} s/run), "
+          f"{s['runs_resumed']} from the results file")
     print(f"wrote {args.out / 'runs.csv'}, {args.out / 'campaign_summary.json'}, {args.out / 'plots'}")
     if s["failed_runs"]:
         print(json.dumps(s["failed_runs"][:5], indent=1), file=sys.stderr)

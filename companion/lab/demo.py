@@ -21,6 +21,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -72,6 +73,9 @@ class DemoOptions:
     # "udp" (PX4 SITL's onboard link: the vehicle sends to the companion's udpin port) or "tcp" (ArduPilot SITL:
     # the vehicle serves tcpin, the companion connects with tcp:)
     transport: str = "udp"
+    # how the processes start: None = subprocess.Popen (a fresh interpreter each); the campaign passes
+    # companion.lab.spawn.fork_popen (a fork of a worker that has imported everything already)
+    spawn: Callable[..., Any] | None = None
 
 
 @dataclass
@@ -225,14 +229,15 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     rlog = out / "relay.log"
     restart: dict | None = None
     relay = None
+    popen = opts.spawn or subprocess.Popen
     t_start = time.monotonic()
     with open(vlog, "wb") as vfh, open(clog, "wb") as cfh, open(rlog, "wb") if relay_cmd else open(os.devnull, "wb") as rfh:
         log.info("starting companion: %s", " ".join(companion_cmd[3:]))
-        companion = subprocess.Popen(companion_cmd, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        companion = popen(companion_cmd, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
         procs = [companion]
         if relay_cmd is not None:
             log.info("starting relay: %s", " ".join(relay_cmd[1:]))
-            relay = subprocess.Popen(relay_cmd, stdout=rfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+            relay = popen(relay_cmd, stdout=rfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
             procs.append(relay)
         # let the companion bind its udpin port first, so that no early vehicle packet is refused
         time.sleep(0.3)
@@ -246,7 +251,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
             _stop(companion, 5.0)
             raise DemoError(f"relay exited at start with code {relay.returncode}; its log ({rlog}):\n{_tail(rlog)}")
         log.info("starting vehicle: %s", " ".join(vehicle_cmd[3:]))
-        vehicle = subprocess.Popen(vehicle_cmd, stdout=vfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        vehicle = popen(vehicle_cmd, stdout=vfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
         procs.append(vehicle)
         mission_wall_s: float | None = None
         try:
@@ -270,7 +275,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
                               f"mission start; restarting ====\n".encode())
                     cfh.flush()
                     log.info("companion killed; restarting: %s", " ".join(cmd2[3:]))
-                    companion = subprocess.Popen(cmd2, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+                    companion = popen(cmd2, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
                     procs.append(companion)
                     restart = {"killed_after_mission_start_s": killed - mission_wall_s, "out_dir": str(cdir2),
                                "restarted_wall_s": time.monotonic() - killed}
