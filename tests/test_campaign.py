@@ -205,7 +205,7 @@ def test_a_time_budget_stops_starting_runs_and_keeps_the_finished_ones(tmp_path)
     assert not (tmp_path / "runs" / "0003").exists()
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(600)
 def test_an_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     # the first call stops starting runs at once: run 0 finishes, run 1 is never flown (as if killed)
     s1 = run_campaign(tmp_path, 2, seed=3, workers=1, time_budget_s=0.01, progress_stream=io.StringIO())

@@ -368,13 +368,16 @@ def _run_pool(specs: list[RunSpec], workers: int, on_row: Callable[[dict], None]
         # a time budget stops exactly (only the runs flying at the deadline finish after it)
         todo = iter(specs)
         inflight: set[cf.Future] = set()
+        started: list[int] = []
 
         def fill() -> None:
-            while len(inflight) < workers and (deadline is None or time.monotonic() < deadline):
+            # the first run always starts, however short the budget (on a loaded machine 10 ms pass anywhere)
+            while len(inflight) < workers and (deadline is None or not started or time.monotonic() < deadline):
                 spec = next(todo, None)
                 if spec is None:
                     return
                 inflight.add(ex.submit(fly_run, spec))
+                started.append(spec.index)
 
         fill()
         while inflight:
@@ -413,14 +416,16 @@ def _run_dask(specs: list[RunSpec], workers: int, cluster: str, on_row: Callable
         slots = max(workers, int(info["workers"]))
         todo = iter(specs)
         seq = as_completed()
+        started: list[int] = []
         n_in = 0
 
         def fill() -> None:
             nonlocal n_in
-            while n_in < slots and (deadline is None or time.monotonic() < deadline):
+            while n_in < slots and (deadline is None or not started or time.monotonic() < deadline):
                 spec = next(todo, None)
                 if spec is None:
                     return
+                started.append(spec.index)
                 seq.add(client.submit(fly_run, spec, pure=False, key=f"fly_run-{spec.campaign_seed}-{spec.index}-{id(specs)}"))
                 n_in += 1
 
@@ -467,7 +472,7 @@ def read_results(path: Path) -> tuple[dict | None, dict[int, dict]]:
 def _check_resumable(path: Path, header: dict | None, want: dict) -> None:
     if header is None:
         raise ValueError(f"{path}: no campaign header on its first line; it cannot be resumed")
-    have, w = header["campaign"], want["campaign"]
+    have, w = header["campaign"], json.loads(json.dumps(want["campaign"]))  # as read back (tuples are lists)
     for key in ("seed", "margin", "envelope"):
         if have.get(key) != w[key]:
             raise ValueError(f"{path}: cannot resume: it was flown with {key} = {have.get(key)!r}, "
