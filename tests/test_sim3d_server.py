@@ -19,7 +19,8 @@ from sim_vehicle.config import (
     load_vehicle_config,
 )
 from sim_vehicle.errors import VehicleConfigError
-from sim_vehicle.server import MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, VehicleServer
+from sim_vehicle.protocol import MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED
+from sim_vehicle.server import VehicleServer
 from sim_vehicle.truth import COLUMNS_3D, TruthLog
 
 QUIET = SensorConfig(position_noise_m=0.0, velocity_noise_m_s=0.0, angle_noise_rad=0.0,
@@ -64,9 +65,9 @@ def frames_sent(srv):
 def telemetry(srv):
     srv._emit_period_into_batch = None
     out = {}
-    meas = srv._measure()
+    meas = srv.streams.measure()
     for mid in (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE_QUATERNION, MSG_ATTITUDE):
-        srv._send_vehicle_stream(mid, srv.time_boot_ms(), meas)
+        srv.streams.send_vehicle_stream(mid, srv.time_boot_ms(), meas)
     for m in frames_sent(srv):
         out[m.get_type()] = m
     return out
@@ -146,12 +147,12 @@ def test_noise_is_per_axis_and_seeded(tmp_path):
     (tmp_path / "b").mkdir()
     a = server(tmp_path / "a", cfg)
     b = server(tmp_path / "b", cfg)
-    ma = [a._measure() for _ in range(3000)]
-    mb = [b._measure() for _ in range(3000)]
+    ma = [a.streams.measure() for _ in range(3000)]
+    mb = [b.streams.measure() for _ in range(3000)]
     assert ma == mb  # same seed, same draws
     import numpy as np
     m = np.array(ma)
-    truth = np.array(a._measure()) * 0  # just the shape
+    truth = np.array(a.streams.measure()) * 0  # just the shape
     sd = m.std(axis=0)
     assert sd[0:3] == pytest.approx([0.01] * 3, rel=0.1)  # position on all 3 axes
     assert sd[3:6] == pytest.approx([0.02] * 3, rel=0.1)

@@ -41,9 +41,9 @@ def deliver(srv, msg):
     """Pack with a ground-station encoder, parse as the vehicle would, dispatch; return what it sent."""
     m = mavlink2.MAVLink(None).parse_buffer(msg.pack(ENC))[0]
     srv._dispatch(m)
-    srv._drain_notices()
+    srv.streams.drain_notices()
     if srv.autopilot.changed:
-        srv._send_heartbeat()
+        srv.streams.send_heartbeat()
     out = mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts)) or []
     srv._batch.parts.clear()
     return out
@@ -59,7 +59,7 @@ def set_mode_cmd(number):
 
 def test_heartbeat_is_arducopter_in_loiter(tmp_path):
     srv = make(tmp_path)
-    srv._send_heartbeat()
+    srv.streams.send_heartbeat()
     hb = mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts))[0]
     assert (hb.type, hb.autopilot, hb.custom_mode) == (2, 3, 5)  # QUADROTOR, ARDUPILOTMEGA, LOITER
     assert hb.base_mode == 1  # CUSTOM_MODE_ENABLED, disarmed
@@ -109,12 +109,12 @@ def _fly(srv, periods, answer=None):
         if ap.mission_start_pending:
             ap.mission_start_pending = False
             ap.mission_started = True
-            srv.mission_start_tick = srv.tick + srv.substeps
-            srv.tick += srv.substeps
+            srv.mission_start_tick = srv.tick + srv.clock.substeps
+            srv.tick += srv.clock.substeps
         elif ap.mission_started:
             srv._integrate_period()
         else:
-            srv.tick += srv.substeps
+            srv.tick += srv.clock.substeps
 
 
 def _arm_guided(srv):
@@ -131,7 +131,7 @@ def test_guided_before_any_setpoint_levels_and_holds_altitude(tmp_path, dynamics
     _fly(srv, 250 * 4)
     out = b"".join(srv._batch.parts)
     texts = [m.text for m in of(mavlink2.MAVLink(None).parse_buffer(out) or [], "STATUSTEXT")]
-    srv._drain_notices()
+    srv.streams.drain_notices()
     texts += [m.text for m in of(mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts)) or [],
                                  "STATUSTEXT")]
     assert sum("levelling" in t for t in texts) == 1  # said once
@@ -215,7 +215,7 @@ def test_params_read_by_name_and_index_set_and_list(tmp_path):
     out = deliver(srv, ENC.param_set_encode(1, 1, b"GUID_TIMEOUT", float("nan"), 9))
     assert of(out, "PARAM_VALUE")[0].param_value == 1.5
     out = deliver(srv, ENC.param_set_encode(1, 1, b"MOT_THST_HOVER", 0.9, 9))  # read-only
-    assert of(out, "PARAM_VALUE")[0].param_value == pytest.approx(srv._command_for(9.81))
+    assert of(out, "PARAM_VALUE")[0].param_value == pytest.approx(srv.integrator.command_for(9.81))
     out = deliver(srv, ENC.param_request_list_encode(1, 1))
     names = [p.param_id for p in of(out, "PARAM_VALUE")]
     assert "GUID_OPTIONS" in names and "GUID_TIMEOUT" in names and "MOT_THST_EXPO" in names
@@ -227,7 +227,7 @@ def test_px4_profile_keeps_its_parameters_and_heartbeat(tmp_path):
     srv = VehicleServer(VehicleConfig(), load_scenario_world("config/scenarios/a.yaml"), [], tmp_path)
     assert [n for n, _ in srv.param_table] == ["COM_OF_LOSS_T", "MPC_THR_HOVER", "MAV_SYS_ID", "SIM_MASS_KG",
                                                "SIM_INERTIA", "SIM_F_MAX_N", "SIM_M_MAX_NM", "SIM_RATE_TAU_S"]
-    srv._send_heartbeat()
+    srv.streams.send_heartbeat()
     hb = mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts))[0]
     assert (hb.autopilot, hb.custom_mode) == (12, (4 << 16) | (3 << 24))
 
@@ -241,9 +241,9 @@ def test_setpoints_get_no_ack_in_guided(tmp_path):
 
 def test_planar_with_heading_rotates_the_telemetry(tmp_path):
     srv = make(tmp_path, dynamics="planar", plane=PlaneConfig(heading_rad=math.pi / 2, offset_m=5.0))
-    meas = srv._measure()
+    meas = srv.streams.measure()
     for mid in (32, 31, 30):
-        srv._send_vehicle_stream(mid, 0, meas)
+        srv.streams.send_vehicle_stream(mid, 0, meas)
     msgs = {m.get_type(): m for m in mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts))}
     lpn, att = msgs["LOCAL_POSITION_NED"], msgs["ATTITUDE"]
     assert (lpn.x, lpn.y, lpn.z) == pytest.approx((0.0, 1.0, -2.0), abs=1e-6)  # planar ignores the offset

@@ -12,7 +12,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_vehicle.physics3d import command_for_thrust
-from sim_vehicle.server import TCP_NEW_PEER, Endpoint
+from sim_vehicle.endpoints import TCP_NEW_PEER, Endpoint
 from sim_vehicle.testing import start_vehicle
 
 

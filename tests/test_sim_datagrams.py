@@ -5,7 +5,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim_vehicle.server import Endpoint
+from sim_vehicle.endpoints import Endpoint
 from sim_vehicle.testing import free_udp_port
 
 

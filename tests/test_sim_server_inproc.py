@@ -32,14 +32,14 @@ def _start_mission(srv):
 def test_gusts_are_an_ou_process_with_the_configured_std_and_correlation_time(tmp_path):
     cfg = replace(VehicleConfig(), wind=WindConfig(force_n=(0.0, 0.0), gust_std_n=2.0, gust_tau_s=0.5))
     srv = _server(tmp_path, cfg)
-    srv.gust = [0.0, 0.0]
+    srv.integrator.gust = [0.0, 0.0]
     xs = []
     for _ in range(200_000):
-        srv._update_gust()
-        xs.append(srv.gust[0])
+        srv.integrator.update_gust()
+        xs.append(srv.integrator.gust[0])
     x = np.array(xs[1000:])
     assert x.std() == pytest.approx(2.0, rel=0.05)
-    lag = int(round(0.5 / srv.period_s))  # one correlation time
+    lag = int(round(0.5 / srv.clock.period_s))  # one correlation time
     rho = np.corrcoef(x[:-lag], x[lag:])[0, 1]
     assert rho == pytest.approx(math.exp(-1.0), abs=0.05)
 
@@ -75,7 +75,7 @@ def test_actuator_delay_applies_setpoints_late_on_the_physics_grid(tmp_path):
 def test_truth_grid_starts_at_the_held_initial_state(tmp_path):
     srv = _server(tmp_path, scenario="config/scenarios/b.yaml")
     for _ in range(10):  # before mission start: time passes, the state does not
-        srv.tick += srv.substeps
+        srv.tick += srv.clock.substeps
     assert srv.plant.state == load_scenario_world("config/scenarios/b.yaml").initial_state
     _start_mission(srv)
     srv._integrate_period()
