@@ -13,6 +13,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from sim_vehicle.config import AirframeConfig, AutopilotConfig
+from sim_vehicle.frames import wrap_angle_rad
 
 log = logging.getLogger("sim_vehicle.autopilot")
 
@@ -290,7 +291,7 @@ class Autopilot:
         tilt = max(-c.max_tilt_rad, min(c.max_tilt_rad, tilt))
         f = tx * math.sin(th) + ty * math.cos(th)
         thrust = min(max(f / fmax, 0.0), 1.0)
-        err = (tilt - th + math.pi) % (2.0 * math.pi) - math.pi
+        err = wrap_angle_rad(tilt - th)
         theta_rate = c.attitude_gain_per_s * err
         q_sp = -theta_rate
         lim = c.max_body_rate_rad_s
@@ -301,10 +302,6 @@ class Autopilot:
 # ------------------------------------------------------------------------------------ own controllers
 def _clip(v: float, lim: float) -> float:
     return lim if v > lim else (-lim if v < -lim else v)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def climb_rate_demand(thrust: float) -> float:
@@ -324,7 +321,7 @@ def level_planar(cfg: AutopilotConfig, af: AirframeConfig, state: tuple[float, .
     """Planar levelling (ArduPilot GUIDED without setpoints): (thrust in N, body pitch-rate setpoint)."""
     _, _, th, _, vy, _ = state
     f = vertical_thrust_n(cfg, af, 0.0, vy, math.cos(th))
-    q_sp = _clip(-cfg.attitude_gain_per_s * _wrap(0.0 - th), cfg.max_body_rate_rad_s)
+    q_sp = _clip(-cfg.attitude_gain_per_s * wrap_angle_rad(0.0 - th), cfg.max_body_rate_rad_s)
     return f, q_sp
 
 
@@ -349,9 +346,9 @@ def attitude_rates_3d(cfg: AutopilotConfig, s: State3D, roll_d: float, pitch_d: 
                       ) -> tuple[float, float, float]:
     """(p, q, r) setpoints toward the attitude (roll_d, pitch_d, yaw_d); yaw_d None: no yaw rate."""
     k, lim = cfg.attitude_gain_per_s, cfg.max_body_rate_rad_s
-    p = _clip(k * _wrap(roll_d - s.roll), lim)
-    q = _clip(k * _wrap(pitch_d - s.pitch), lim)
-    r = 0.0 if yaw_d is None else _clip(k * _wrap(yaw_d - s.yaw), lim)
+    p = _clip(k * wrap_angle_rad(roll_d - s.roll), lim)
+    q = _clip(k * wrap_angle_rad(pitch_d - s.pitch), lim)
+    r = 0.0 if yaw_d is None else _clip(k * wrap_angle_rad(yaw_d - s.yaw), lim)
     return p, q, r
 
 

@@ -15,6 +15,17 @@ from __future__ import annotations
 
 import math
 
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle_rad(a: float) -> float:
+    """``a`` (rad) wrapped to (−π, π]: π stays π, −π becomes π; the result minus ``a`` is a whole multiple of
+    2π. The companion's ``companion/model/angles.py`` has the same convention (the vehicle never imports it)."""
+    w = math.fmod(a + math.pi, _TWO_PI)
+    if w <= 0.0:
+        w += _TWO_PI
+    return w - math.pi
+
 
 def position_to_ned(x_m: float, y_m: float) -> tuple[float, float, float]:
     """(north, east, down) of a point of the plane (x, y)."""

@@ -25,6 +25,7 @@ from sim_vehicle.autopilot import (
 )
 from sim_vehicle.clock import VehicleClock
 from sim_vehicle.config import ScenarioWorld, VehicleConfig
+from sim_vehicle.frames import wrap_angle_rad
 from sim_vehicle.physics import Plant, PlantParams
 from sim_vehicle.physics3d import (
     Plant3D,
@@ -33,7 +34,6 @@ from sim_vehicle.physics3d import (
     command_for_thrust,
     quat_from_euler,
     thrust_from_command,
-    wrap_pi,
 )
 from sim_vehicle.sensors import Sensors, Sensors3D
 from sim_vehicle.truth import TruthLog
@@ -232,7 +232,7 @@ class PeriodIntegrator:
         state, lat, (roll, pitch, yaw) = plant.plane_state(self.frame)
         centers, clear = self.world.clearances(state[0], state[1], t_m)
         moment = plant.moments_nm(rates, motors_on)[1] if motors_on else 0.0
-        herr = wrap_pi(yaw - self.cfg.plane.heading_rad)
+        herr = wrap_angle_rad(yaw - self.cfg.plane.heading_rad)
         if abs(lat) > self.max_abs_lateral_m:
             self.max_abs_lateral_m = abs(lat)
         if abs(roll) > self.max_abs_roll_rad:

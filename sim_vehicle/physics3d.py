@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 from sim_vehicle.config import PlaneConfig, VehicleConfig
+from sim_vehicle.frames import wrap_angle_rad
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ def euler_from_quat(q: tuple[float, ...]) -> tuple[float, float, float]:
         # gimbal lock (nose straight up or down): only yaw − roll is defined; report roll 0 (not ±π from the
         # sign of a rounding error in atan2(0, ±0))
         pitch = math.copysign(0.5 * math.pi, sp)
-        return 0.0, pitch, wrap_pi(2.0 * math.atan2(z, w))
+        return 0.0, pitch, wrap_angle_rad(2.0 * math.atan2(z, w))
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(sp)
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -128,9 +129,6 @@ def rotate(q: tuple[float, ...], v: tuple[float, float, float]) -> tuple[float, 
             2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
             2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class PlaneFrame:

@@ -17,7 +17,7 @@ from sim_vehicle.clock import VehicleClock
 from sim_vehicle.config import ScenarioWorld, VehicleConfig
 from sim_vehicle.endpoints import Batch
 from sim_vehicle.fastpack import FastSender, signing_timestamp
-from sim_vehicle.physics3d import PlaneFrame, quat_from_euler, wrap_pi
+from sim_vehicle.physics3d import PlaneFrame, quat_from_euler
 from sim_vehicle.protocol import (
     CAPABILITIES,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -286,7 +286,7 @@ class TelemetryStreams:
         if msg_id == MSG_LOCAL_POSITION_NED:
             self._fast_lpn.send(t_ms, n, e, d, vn, ve, vd)
             return
-        yaw = wrap_pi(yaw)
+        yaw = frames.wrap_angle_rad(yaw)
         if msg_id == MSG_ATTITUDE_QUATERNION:  # the quaternion of the (noisy) Euler angles sent in ATTITUDE
             self._fast_aq.send(t_ms, *quat_from_euler(roll, pitch, yaw), p, q, r, _ZERO_Q)
         else:

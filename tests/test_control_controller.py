@@ -12,7 +12,8 @@ from scipy.optimize import linprog
 
 from companion.config.scenario import BarrierConfig, SigmaConfig
 from companion.control.barrier import ObstacleState
-from companion.control.controller import SequentialController, StartupError, StepStatus, wrap_angle
+from companion.control.controller import SequentialController, StartupError, StepStatus
+from companion.model.angles import wrap_angle_rad
 from companion.control.qp import OrientationProblem, QPLimits, solve_without_cbf
 from companion.control.reference import RefSample
 from companion.control.settings import ControllerConfig, PositionGains
@@ -88,7 +89,7 @@ def test_baseline_has_no_rows_and_equals_the_closed_form():
     assert r.status is StepStatus.SOLVED and r.max_cbf_residual == 0.0 and r.min_cbf_margin == math.inf
     assert len(r.h) == 1  # ĥ is still reported
     og = CFG.orientation
-    e = wrap_angle(x[2] - r.theta_c_rad)
+    e = wrap_angle_rad(x[2] - r.theta_c_rad)
     ed = x[5] - r.theta_rate_c_rad_s
     J = MODEL.inertia_kg_m2
     v = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
@@ -180,13 +181,6 @@ def test_analytic_theta_rate_mode_uses_the_differentiated_closed_form():
     second = ctrl.step(0.004, x, ref, [])
     assert second.theta_rate_c_rad_s == pytest.approx(expected(first.thrust_n), rel=1e-12)
     assert second.theta_rate_c_rad_s != pytest.approx(first.theta_rate_c_rad_s)
-
-
-def test_wrap_angle():
-    assert wrap_angle(math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
-    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
-    assert wrap_angle(-0.1) == pytest.approx(-0.1)
 
 
 # --- property tests -------------------------------------------------------------------------------

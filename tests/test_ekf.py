@@ -11,8 +11,8 @@ from companion.estimation.ekf import (
     UpdateResult,
     planar_derivative,
     planar_jacobian,
-    wrap_angle,
 )
+from companion.model.angles import wrap_angle_rad
 
 M_KG, J_KG_M2, G = 1.0, 0.25, 9.81
 # The bundled vehicle's default sensor noise (docs/interfaces.md), 1σ.
@@ -33,7 +33,7 @@ def _inputs(t: float, X: np.ndarray) -> tuple[float, float]:
     T = M_KG * (ad + 4.0 * (pd - X[:2]) + 3.0 * (vd - X[3:5])) + np.array([0.0, M_KG * G])
     th_c = math.atan2(T[0], T[1])
     F = float(np.clip(T[0] * math.sin(X[2]) + T[1] * math.cos(X[2]), 0.0, 40.0))
-    th_dd = 100.0 * wrap_angle(th_c - X[2]) - 20.0 * X[5]
+    th_dd = 100.0 * wrap_angle_rad(th_c - X[2]) - 20.0 * X[5]
     M = float(np.clip(-J_KG_M2 * th_dd, -20.0, 20.0))
     return F, M
 
@@ -95,7 +95,7 @@ def test_rms_errors_below_raw_measurement_noise_over_60_s_without_divergence():
     skip = 250  # the first second: initial error
     err = est[skip:] - xs[skip:]
     pos_err = np.hypot(err[:, 0], err[:, 1])
-    ang_err = np.array([wrap_angle(e) for e in err[:, 2]])
+    ang_err = np.array([wrap_angle_rad(e) for e in err[:, 2]])
     # Per-axis RMS below the per-axis raw measurement noise, with margin.
     assert _rms(err[:, 0]) < 0.7 * SIG_POS and _rms(err[:, 1]) < 0.7 * SIG_POS, (_rms(err[:, 0]), _rms(err[:, 1]))
     assert _rms(ang_err) < 0.7 * SIG_ANG, _rms(ang_err)
@@ -325,7 +325,7 @@ def test_plant_model_mismatch_does_not_break_the_filter(monkeypatch):
     est, _ = _fly(ekf, ts, xs, us, np.random.default_rng(8))
     err = est[250:] - xs[250:]
     assert _rms(err[:, 0]) < 0.7 * SIG_POS and _rms(err[:, 1]) < 0.7 * SIG_POS
-    assert _rms(np.array([wrap_angle(e) for e in err[:, 2]])) < 0.7 * SIG_ANG
+    assert _rms(np.array([wrap_angle_rad(e) for e in err[:, 2]])) < 0.7 * SIG_ANG
     assert ekf.counters.gated_position + ekf.counters.gated_attitude <= 3
     assert ekf.healthy(0.05, 0.05)[0]
 

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from companion.estimation import ekf as ekf_mod
-from companion.estimation.ekf import EkfConfig, PlanarEKF, UpdateResult, wrap_angle
+from companion.estimation.ekf import EkfConfig, PlanarEKF, UpdateResult
+from companion.model.angles import wrap_angle_rad
 
 M_KG, J_KG_M2, G = 1.0, 0.25, 9.81
 SIG = np.array([0.01, 0.01, 0.005, 0.02, 0.02, 0.02])  # x, y, θ, ẋ, ẏ, θ̇ (the bundled vehicle's noise)
@@ -107,13 +108,13 @@ def test_fast_path_matches_filterpy_update_over_a_long_randomised_sequence(seed)
         t = T / 1000.0
         z = X + rng.normal(0, SIG)
         pos = (t, z[0], z[1], z[3], z[4])
-        att = (t, wrap_angle(z[2]), z[5])
+        att = (t, wrap_angle_rad(z[2]), z[5])
         r = rng.random()
         if r < 0.04:
             pos = (t, z[0] + rng.normal(0, 0.3), z[1], z[3], z[4] + rng.normal(0, 1.0))  # outlier: gated (mostly)
             note("pos outlier")
         elif r < 0.08:
-            att = (t, wrap_angle(z[2] + rng.normal(0, 0.2)), z[5])
+            att = (t, wrap_angle_rad(z[2] + rng.normal(0, 0.2)), z[5])
             note("att outlier")
         elif r < 0.09:
             pos = (t, math.nan, z[1], z[3], z[4])
@@ -141,7 +142,7 @@ def test_fast_path_matches_filterpy_update_over_a_long_randomised_sequence(seed)
         # the companion: a control step, then the input it applies, then the idle-time preparation
         x = pair.fast.x
         F = float(np.clip(M_KG * (G + 2.0 * (0.0 - x[1]) - 1.5 * x[4]), 0.0, 40.0))
-        M = float(np.clip(J_KG_M2 * (8.0 * wrap_angle(x[2] - 0.1 * math.sin(T / 700.0)) + 2.0 * x[5]), -20, 20))
+        M = float(np.clip(J_KG_M2 * (8.0 * wrap_angle_rad(x[2] - 0.1 * math.sin(T / 700.0)) + 2.0 * x[5]), -20, 20))
         pair.both("apply_input", t, F, M)
         r = rng.random()
         nxt = (T + PERIOD_MS) / 1000.0
@@ -209,17 +210,17 @@ def test_one_prepared_update_is_filterpy_update_on_a_copy_of_the_prior():
     assert f.update_paths == {"precomputed": 1, "filterpy": 0}
     # filterpy's own update() from the same prior, called directly
     prior.update(z, ekf_mod._hj_pos, ekf_mod._hx_pos, R=f._R_pos)
-    prior.x[2] = wrap_angle(float(prior.x[2]))
+    prior.x[2] = wrap_angle_rad(float(prior.x[2]))
     _close(f.kf.x, prior.x, 1e-14)  # x + K y summed in floats: rounding only
     for attr in ("P", "K", "S", "SI", "P_post"):  # the z-independent terms: filterpy's operations, bit for bit
         assert np.array_equal(getattr(f.kf, attr), getattr(prior, attr)), attr
     # then the attitude update after it (position accepted), against filterpy again
     prior2 = copy.deepcopy(f.kf)
-    za = np.array([wrap_angle(float(f.x[2]) + 0.004), float(f.x[5]) - 0.01])
+    za = np.array([wrap_angle_rad(float(f.x[2]) + 0.004), float(f.x[5]) - 0.01])
     assert f.update_attitude(1.004, *za) is UpdateResult.ACCEPTED
     assert f.update_paths == {"precomputed": 2, "filterpy": 0}
     prior2.update(za, ekf_mod._hj_att, ekf_mod._hx_att, R=f._R_att, residual=ekf_mod._residual_att)
-    prior2.x[2] = wrap_angle(float(prior2.x[2]))
+    prior2.x[2] = wrap_angle_rad(float(prior2.x[2]))
     _close(f.kf.x, prior2.x, 1e-14)
     for attr in ("P", "K", "S", "SI", "P_post"):
         assert np.array_equal(getattr(f.kf, attr), getattr(prior2, attr)), attr
@@ -246,7 +247,7 @@ def test_attitude_wraps_across_pi_on_the_fast_path():
     f.prepare(1.004)
     assert f.update_attitude(1.004, -math.pi + 0.001, 0.0) is UpdateResult.ACCEPTED  # 0.002 rad away, not 2π
     assert f.update_paths["precomputed"] == 1
-    assert abs(wrap_angle(f.x[2] - math.pi)) < 0.002
+    assert abs(wrap_angle_rad(f.x[2] - math.pi)) < 0.002
 
 
 def test_a_covariance_edited_after_prepare_takes_filterpy_update():

@@ -16,7 +16,8 @@ from companion.estimation.hover import (
     thrust_curve_inverse,
 )
 from companion.exit_codes import ExitCode
-from companion.mavlink.frames import Plane, plane_attitude_from_euler, plane_position_from_ned, wrap_angle_rad
+from companion.mavlink.frames import Plane, plane_attitude_from_euler, plane_position_from_ned
+from companion.model.angles import wrap_angle_rad
 from companion.mavlink.session import OffboardSession, SessionError
 from companion.mavlink.telemetry import VehicleHeartbeat
 from companion.runtime.setpoint import ThrustMapper, ThrustScale

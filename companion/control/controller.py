@@ -41,21 +41,11 @@ from companion.control.qp import (
 )
 from companion.control.reference import RefSample
 from companion.control.settings import ControllerConfig, controller_config_problems
+from companion.model.angles import wrap_angle_rad
 from companion.model.params import ModelParams
 
 if TYPE_CHECKING:
     from companion.config.scenario import BarrierConfig
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap to (−π, π]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
-
 
 class StartupError(ValueError):
     """The controller cannot start safely from this state (names the obstacle and the failing value)."""
@@ -240,7 +230,7 @@ class SequentialController:
             prev_t = self._prev_t
             if prev_t is not None and t_s > prev_t:
                 dt = t_s - prev_t
-                raw = wrap_angle(theta_c - self._prev_theta_c) / dt
+                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
                 self._theta_rate_c += dt / (self.config.orientation.theta_rate_filter_tau_s + dt) * (raw - self._theta_rate_c)
             theta_rate_c = self._theta_rate_c
         self._prev_t = t_s
@@ -248,7 +238,7 @@ class SequentialController:
 
         og = self.config.orientation
         J = model.inertia_kg_m2
-        e = wrap_angle(th - theta_c)
+        e = wrap_angle_rad(th - theta_c)
         ed = om - theta_rate_c
         v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
         clf_m = -(ed + og.eps2 * e / J)

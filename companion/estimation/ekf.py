@@ -39,6 +39,8 @@ from enum import Enum
 
 import numpy as np
 
+from companion.model.angles import wrap_angle_rad
+
 # filterpy is imported when a filter is built, not at module import: filterpy needs scipy, and scipy's
 # import chain (numpy.testing -> importlib.metadata -> email) loads the stdlib ``socket`` module, which
 # tests/test_architecture.py forbids in sys.modules after importing the pure packages. Nothing here opens
@@ -79,14 +81,6 @@ class UpdateResult(Enum):
     DUPLICATE = "duplicate"
     NOT_INITIALISED = "not_initialised"
     INVALID = "invalid"
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap to (−π, π]."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    if w <= 0.0:
-        w += 2.0 * math.pi
-    return w - math.pi
 
 
 def planar_derivative(X: np.ndarray, F_n: float, M_nm: float, m: float, J: float, g: float) -> np.ndarray:
@@ -144,7 +138,7 @@ def _hx_att(x: np.ndarray) -> np.ndarray:
 
 def _residual_att(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
     r = z - hx
-    r[0] = wrap_angle(float(r[0]))
+    r[0] = wrap_angle_rad(float(r[0]))
     return r
 
 
@@ -214,7 +208,7 @@ def _planar_filter_class():
                 k3 = planar_derivative(X + 0.5 * dt * k2, F_n, M_nm, m, J, g)
                 k4 = planar_derivative(X + dt * k3, F_n, M_nm, m, J, g)
                 self.x = X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            self.x[ITH] = wrap_angle(float(self.x[ITH]))
+            self.x[ITH] = wrap_angle_rad(float(self.x[ITH]))
 
     _FILTER_CLASS = _PlanarFilter
     return _PlanarFilter
@@ -291,7 +285,7 @@ class PlanarEKF:
         self._fault = None  # a deliberate re-initialisation from measurements restores trust
         cfg = self.cfg
         self.kf.x = np.asarray(X0, dtype=float).reshape(6).copy()
-        self.kf.x[ITH] = wrap_angle(float(self.kf.x[ITH]))
+        self.kf.x[ITH] = wrap_angle_rad(float(self.kf.x[ITH]))
         if P0 is None:
             P0 = np.diag(
                 [cfg.initial_position_sigma_m**2] * 2
@@ -465,7 +459,7 @@ class PlanarEKF:
 
     def _gate_attitude(self, theta_rad: float, theta_rate_rad_s: float) -> float:
         x, P = self.kf.x, self.kf.P
-        y0 = wrap_angle(theta_rad - float(x[ITH]))
+        y0 = wrap_angle_rad(theta_rad - float(x[ITH]))
         y1 = theta_rate_rad_s - float(x[IW])
         s00 = float(P[ITH, ITH]) + self._R_att[0, 0]
         s11 = float(P[IW, IW]) + self._R_att[1, 1]
@@ -516,7 +510,7 @@ class PlanarEKF:
                 return UpdateResult.GATED
             kf.update(z, _hj_pos, _hx_pos, R=self._R_pos)
             self.update_paths["filterpy"] += 1
-        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
+        kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.position_updates += 1
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED
@@ -530,7 +524,7 @@ class PlanarEKF:
         kf.y = np.array(y)
         kf.z = np.array(z)
         kf.x_post = np.array(xn)
-        xn[ITH] = wrap_angle(xn[ITH])
+        xn[ITH] = wrap_angle_rad(xn[ITH])
         kf.x = np.array(xn)
         kf.P = g.P_post
         kf.P_post = g.P_post_copy
@@ -560,7 +554,7 @@ class PlanarEKF:
             # precomputed: _gate_attitude's arithmetic with its covariance terms taken from prepare()
             xs = kf.x.tolist()
             s00, s11, s01, det = g.gate  # type: ignore[misc]
-            y0 = wrap_angle(theta_rad - xs[ITH])
+            y0 = wrap_angle_rad(theta_rad - xs[ITH])
             y1 = theta_rate_rad_s - xs[IW]
             d2 = math.inf if not det > 0.0 else (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
         else:
@@ -581,7 +575,7 @@ class PlanarEKF:
             z = np.array([theta_rad, theta_rate_rad_s], dtype=float)
             kf.update(z, _hj_att, _hx_att, R=self._R_att, residual=_residual_att)
             self.update_paths["filterpy"] += 1
-        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
+        kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.attitude_updates += 1
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED

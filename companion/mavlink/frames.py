@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.model.angles import wrap_angle_rad
+
 
 @dataclass(frozen=True)
 class PlanarPosition:
@@ -67,11 +69,6 @@ def body_pitch_rate_from_theta_rate(theta_rate_rad_s: float) -> float:
 # θ (the paper's tilt of the thrust from +y toward +x, within the plane) = atan2(t_u, t_up); θ̇ is the body
 # angular velocity about the plane's normal: θ̇ = -(R ω)·e = -(cos ϑ sin Δ p + (sin ϑ sin φ sin Δ + cos φ cos Δ) q
 # + (sin ϑ cos φ sin Δ - sin φ cos Δ) r). With φ = Δ = 0 these are θ = -ϑ and θ̇ = -q, the planar table above.
-
-
-def wrap_angle_rad(a: float) -> float:
-    """a in [-π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
