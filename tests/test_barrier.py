@@ -80,7 +80,7 @@ def test_g_hat_matches_its_definition():
         ob = disk.at(rng.uniform(0, 3))
         r = np.array(x[:2]) - np.array(ob.center_m)
         q = np.array([math.sin(x[2]), math.cos(x[2])])
-        expected = r @ r - bar.beta * ob.radius_m**2 - bar.k1 * math.tanh((bar.k3 - bar.k2 * (r @ q)) / 2)
+        expected = r @ r - bar.beta * ob.radius_m**2 - bar.sigma_k1 * math.tanh((bar.sigma_k3 - bar.sigma_k2_per_m * (r @ q)) / 2)
         t = bar.terms(x, ob)
         assert t.g_hat == pytest.approx(expected, rel=1e-12, abs=1e-12)
         assert t.h == pytest.approx(bar.gamma_h * t.g_hat + t.g_hat_dot, rel=1e-14, abs=1e-12)

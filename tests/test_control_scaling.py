@@ -155,7 +155,7 @@ def test_vectorised_terms_equal_the_scalar_path(kinds, motion):
                     if name in ("c", "h", "g_hat_dot", "g", "g_hat"):
                         tol = 1e-12 * size
                     elif name == "a_m":  # p σ'/J: in σ's tails 1 − tanh² amplifies one ulp of tanh; σ' ≤ k1 k2/2
-                        tol = 1e-12 * max(abs(want), abs(ref.p) * b.k1 * b.k2 / MODEL.inertia_kg_m2)
+                        tol = 1e-12 * max(abs(want), abs(ref.p) * b.sigma_k1 * b.sigma_k2_per_m / MODEL.inertia_kg_m2)
                     else:
                         tol = 1e-12 * max(abs(want), 1e-300)
                     assert abs(got - want) <= tol, (name, j, got, want)

@@ -83,15 +83,16 @@ class BarrierTerms(NamedTuple):
 class AugmentedBarrier:
     """β and σ of one obstacle (from a scenario ``BarrierConfig``), evaluated against ``ObstacleState``s."""
 
-    __slots__ = ("beta", "kind", "k1", "k2", "k3", "gamma_h", "_m", "_J", "_g")
+    __slots__ = ("beta", "kind", "sigma_k1", "sigma_k2_per_m", "sigma_k3", "gamma_h", "_m", "_J", "_g")
 
     def __init__(self, barrier: "BarrierConfig", model: ModelParams, gamma_h: float) -> None:
-        sig = barrier.sigma
+        sigma_cfg = barrier.sigma
         self.beta = float(barrier.beta)
-        self.kind = str(sig.kind)
-        self.k1 = float(sig.k1)
-        self.k2 = float(sig.k2_per_m)
-        self.k3 = float(sig.k3)
+        self.kind = str(sigma_cfg.kind)
+        # σ's own gains (sigma.k1, sigma.k2_per_m, sigma.k3), apart from the CLF gains k1, k2 of the levels
+        self.sigma_k1 = float(sigma_cfg.k1)
+        self.sigma_k2_per_m = float(sigma_cfg.k2_per_m)
+        self.sigma_k3 = float(sigma_cfg.k3)
         if self.kind not in SIGMA_KINDS:
             raise ValueError(f"barrier sigma.kind = {self.kind!r}: unknown (allowed: {', '.join(SIGMA_KINDS)})")
         if not (math.isfinite(gamma_h) and gamma_h > 0.0):
@@ -103,19 +104,21 @@ class AugmentedBarrier:
 
     def problems(self, radius_m: float) -> list[tuple[str, object, str, str]]:
         """σ's configuration rules for this barrier around a disk of ``radius_m`` (empty: fine)."""
-        return barrier_problems(self.beta, self.kind, self.k1, self.k2, self.k3, radius_m)
+        return barrier_problems(self.beta, self.kind, self.sigma_k1, self.sigma_k2_per_m, self.sigma_k3, radius_m)
 
     def terms(self, x: Sequence[float], ob: ObstacleState) -> BarrierTerms:
         """ĝ, ĥ and (A_F, A_M, C) at state ``x`` = (x, y, θ, ẋ, ẏ, θ̇) for obstacle state ``ob``."""
         th = x[2]
         st = math.sin(th)
         ct = math.cos(th)
-        return self.terms_sc(x[0], x[1], st, ct, x[3], x[4], x[5], ob)
+        return self.terms_at(x[0], x[1], st, ct, x[3], x[4], x[5], ob)
 
-    def terms_sc(
-        self, px: float, py: float, st: float, ct: float, vx: float, vy: float, om: float, ob: ObstacleState
+    def terms_at(
+        self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
+        ob: ObstacleState,
     ) -> BarrierTerms:
-        """As :meth:`terms`, with sinθ and cosθ already computed (shared across obstacles)."""
+        """As :meth:`terms`, at position (px, py), velocity (vx, vy) and θ̇ = ``theta_rate``, with st = sinθ
+        and ct = cosθ already computed (shared across obstacles)."""
         cx, cy = ob.center_m
         cvx, cvy = ob.velocity_m_s
         cax, cay = ob.accel_m_s2
@@ -133,27 +136,27 @@ class AugmentedBarrier:
         p = rx * ct - ry * st
         v = rdx * st + rdy * ct
         w = rdx * ct - rdy * st
-        sig, sig1, sig2 = sigma_terms(self.kind, self.k1, self.k2, self.k3, s)
+        sigma, dsigma, ddsigma = sigma_terms(self.kind, self.sigma_k1, self.sigma_k2_per_m, self.sigma_k3, s)
 
         g = rx * rx + ry * ry - beta * b * b
-        g_hat = g - sig
-        sdot = p * om + v
-        g_hat_dot = 2.0 * (rx * rdx + ry * rdy) - 2.0 * beta * b * bd - sig1 * sdot
+        g_hat = g - sigma
+        sdot = p * theta_rate + v
+        g_hat_dot = 2.0 * (rx * rdx + ry * rdy) - 2.0 * beta * b * bd - dsigma * sdot
         gh = self.gamma_h
         h = gh * g_hat + g_hat_dot
 
-        a_f = (2.0 * s - sig1) / self._m
-        a_m = p * sig1 / self._J
+        a_f = (2.0 * s - dsigma) / self._m
+        a_m = p * dsigma / self._J
         c = (
             gh * g_hat_dot
             + 2.0 * (rdx * rdx + rdy * rdy)
             - 2.0 * grav * ry
             - 2.0 * (rx * cax + ry * cay)
             - 2.0 * beta * (bd * bd + b * bdd)
-            - sig2 * sdot * sdot
-            - sig1 * om * (2.0 * w - s * om)
-            + sig1 * grav * ct
-            + sig1 * (st * cax + ct * cay)
+            - ddsigma * sdot * sdot
+            - dsigma * theta_rate * (2.0 * w - s * theta_rate)
+            + dsigma * grav * ct
+            + dsigma * (st * cax + ct * cay)
         )
         return BarrierTerms(g, g_hat, g_hat_dot, h, a_f, a_m, c, s, p)
 

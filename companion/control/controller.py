@@ -119,7 +119,7 @@ class SequentialController:
         self.backend = make_backend(self.backend_name, self._lim, config.qp.osqp)
         self._tol = config.qp.residual_tol
         self._analytic_rate = config.orientation.theta_rate_c_source == "analytic"
-        self._cubic = cb.row_form == "reciprocal" and cb.a == 1.0
+        self._rhs_cubic = cb.row_form == "reciprocal" and cb.a == 1.0  # |ĥ|^(2a+1) sign(ĥ) = ĥ³
         self._pow = 2.0 * cb.a + 1.0
         self._gb_over_a = cb.gamma_b / cb.a
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
@@ -167,7 +167,7 @@ class SequentialController:
     def cbf_rhs(self, h: float, c: float) -> float:
         """The right-hand side of one CBF row: −C − (γ_B/a) sign(ĥ)|ĥ|^(2a+1) (reciprocal) or −C − γ_B ĥ,
         plus ``cbf.robust_margin``."""
-        if self._cubic:
+        if self._rhs_cubic:
             return -c - self._gb_over_a * h * h * h + self._margin
         if self.config.cbf.row_form == "reciprocal":
             return -c - self._gb_over_a * math.copysign(abs(h) ** self._pow, h) + self._margin
@@ -175,7 +175,7 @@ class SequentialController:
 
     def _cbf_rhs_array(self, h: np.ndarray, c: np.ndarray) -> np.ndarray:
         """:meth:`cbf_rhs` on arrays."""
-        if self._cubic:
+        if self._rhs_cubic:
             return -c - self._gb_over_a * (h * h * h) + self._margin
         if self.config.cbf.row_form == "reciprocal":
             return -c - self._gb_over_a * np.copysign(np.abs(h) ** self._pow, h) + self._margin
@@ -193,7 +193,7 @@ class SequentialController:
         if len(obstacles) != len(self.barriers):
             self._check_obstacles(obstacles)
         model = self.model
-        px, py, th, vx, vy, om = x
+        px, py, th, vx, vy, theta_rate = x
         st = math.sin(th)
         ct = math.cos(th)
 
@@ -209,12 +209,12 @@ class SequentialController:
             raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
         bank = self._bank
         if bank is None:
-            terms = [b.terms_sc(px, py, st, ct, vx, vy, om, o) for b, o in zip(self.barriers, obstacles)]
+            terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
             for t, o in zip(terms, obstacles):
                 if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
                     raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
         else:
-            arr = bank.terms_sc(px, py, st, ct, vx, vy, om, obstacles)
+            arr = bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)
             # one product: any NaN or ±inf among the terms makes it NaN or ±inf (none can mask another)
             if not math.isfinite(float((arr.h + arr.c) @ (arr.a_f + arr.a_m))):
                 bad = ~np.isfinite(arr.h + arr.a_f + arr.a_m + arr.c)
@@ -239,7 +239,7 @@ class SequentialController:
         og = self.config.orientation
         J = model.inertia_kg_m2
         e = wrap_angle_rad(th - theta_c)
-        ed = om - theta_rate_c
+        ed = theta_rate - theta_rate_c
         v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
         clf_m = -(ed + og.eps2 * e / J)
         clf_rhs = -(og.k2 * e * ed + og.eps2 * ed * ed + og.eta2 * v_theta)
@@ -257,7 +257,7 @@ class SequentialController:
             h_vals = tuple(arr.h.tolist())
             g_vals = tuple(arr.g_hat.tolist())
             if self.cbf_enabled:
-                rows = RowArray._of(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
+                rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
                 qp_rows = screen_rows(rows, lim) if self.screen_rows else rows
             else:
                 rows = qp_rows = ()
@@ -338,7 +338,7 @@ def screen_rows(rows: RowArray, lim: QPLimits) -> RowArray:
     keep = diff * (1.0 - _SCREEN_REL) <= t + _SCREEN_REL
     if keep.all():
         return rows
-    return RowArray._of(af[keep], am[keep], rhs[keep])
+    return RowArray.from_arrays(af[keep], am[keep], rhs[keep])
 
 
 def _worst_margin(rows: Sequence[CbfRow], F: float, M: float) -> float:

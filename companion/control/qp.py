@@ -57,7 +57,7 @@ class RowArray(_SequenceABC):
                              f"{self.a_f.shape}, {self.a_m.shape}, {self.rhs.shape}")
 
     @classmethod
-    def _of(cls, a_f: np.ndarray, a_m: np.ndarray, rhs: np.ndarray) -> "RowArray":
+    def from_arrays(cls, a_f: np.ndarray, a_m: np.ndarray, rhs: np.ndarray) -> "RowArray":
         """Without the checks: for float arrays of one 1-D shape built by the controller."""
         obj = cls.__new__(cls)
         obj.a_f, obj.a_m, obj.rhs = a_f, a_m, rhs

@@ -31,13 +31,14 @@ def _axis(ax: "HarmonicAxis", t_s: float) -> tuple[float, float, float]:
 
 
 def _axis4(ax: "HarmonicAxis", t_s: float) -> tuple[float, float, float, float]:
-    """(p, ṗ, p̈, p⃛) with p⃛ = Aω³ sin(ωt + φ)."""
+    """(p, ṗ, p̈, p⃛) of p = p0 + A cos(ωt + φ): with c = cos(ωt + φ), s = sin(ωt + φ), ṗ = −Aω s, p̈ = −Aω² c,
+    p⃛ = Aω³ s."""
     ph = ax.omega_rad_s * t_s + ax.phase_rad
     c = math.cos(ph)
     s = math.sin(ph)
     a = ax.amplitude_m
-    om = ax.omega_rad_s
-    return ax.offset_m + a * c, -a * om * s, -a * om * om * c, a * om * om * om * s
+    omega = ax.omega_rad_s
+    return ax.offset_m + a * c, -a * omega * s, -a * omega * omega * c, a * omega * omega * omega * s
 
 
 class SetpointRef:

@@ -312,18 +312,18 @@ class FlightRunner:
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
 
-    def _maybe_timesync(self, T: int) -> None:
-        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
+    def _maybe_timesync(self, t_ms: int) -> None:
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock."""
         if self.rtt is None:
             return
         now = self.clock()
         if now < self._next_timesync_s:
             return
         self._next_timesync_s = now + self._timesync_period_s
-        ts1 = T * 1_000_000
+        ts1 = t_ms * 1_000_000
         if len(self._timesync_out) > 64:
             self._timesync_out.clear()  # answers that never came
-        self._timesync_out[ts1] = T
+        self._timesync_out[ts1] = t_ms
         self.link.timesync_request(ts1)
         self.timesync_sent += 1
 
@@ -413,33 +413,33 @@ class FlightRunner:
     # ------------------------------------------------------------------------------------ one step
     def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, offboard_seen: bool | None = None) -> None:
         """``offboard_seen``: whether OFFBOARD had been seen when this ATTITUDE arrived (None: now)."""
-        T = sample.time_boot_ms
+        t_ms = sample.time_boot_ms
         seen = self._offboard_seen if offboard_seen is None else offboard_seen
-        if T == self._last_answered_ms:
+        if t_ms == self._last_answered_ms:
             return  # exactly one setpoint per telemetry period
-        if self._last_answered_ms is not None and T < self._last_answered_ms:
+        if self._last_answered_ms is not None and t_ms < self._last_answered_ms:
             return  # an old ATTITUDE arriving late: its period has been answered
-        self._last_answered_ms = T
+        self._last_answered_ms = t_ms
         # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
-        # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
-        self._maybe_timesync(T)
+        # it answers (the bundled one, also in lockstep) then reports tc1 = t_ms when there is no delay.
+        self._maybe_timesync(t_ms)
         if self.mission_t0_ms is None and seen:
-            self._start_mission(T)
+            self._start_mission(t_ms)
             if self.abort is not None:
                 return
         if self.mission_t0_ms is None and self._offboard_commanded and self.ekf.initialised and not self._ending:
             # OFFBOARD requested, not yet seen: the vehicle may already be flying our setpoints (its HEARTBEAT and
             # ACK can be lost together), so fly the controller at mission time 0, never the neutral setpoint.
-            self._control_step(T, sample, arrival_ns, ekf_ns, t_override_s=0.0)
+            self._control_step(t_ms, sample, arrival_ns, ekf_ns, t_override_s=0.0)
             return
         if self.mission_t0_ms is None or not self.ekf.initialised:
             thrust, _ = self.thrust.normalised(self.model.hover_thrust_n)
-            self.link.send_setpoint(T, 0.0, 0.0, 0.0, thrust)
+            self.link.send_setpoint(t_ms, 0.0, 0.0, 0.0, thrust)
             self.setpoints_sent += 1
             if self.first_setpoint_ms is None:
-                self.first_setpoint_ms = T
+                self.first_setpoint_ms = t_ms
             return
-        self._control_step(T, sample, arrival_ns, ekf_ns)
+        self._control_step(t_ms, sample, arrival_ns, ekf_ns)
 
     def _obstacle_states(self, t_mission_s: float, t_vehicle_s: float) -> list[ObstacleState]:
         """Static obstacles from the scenario; moving ones ONLY from their tracked MAVLink stream, with the
@@ -453,22 +453,22 @@ class FlightRunner:
                 out.append(ObstacleState(o.id, e.center_m, e.velocity_m_s, e.accel_m_s2, float(o.radius_m)))
         return out
 
-    def _start_mission(self, T: int) -> None:
-        self.mission_t0_ms = T
+    def _start_mission(self, t_ms: int) -> None:
+        self.mission_t0_ms = t_ms
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, T / 1000.0)
+            obstacles = self._obstacle_states(0.0, t_ms / 1000.0)
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
             return
-        log.info("mission start: time_boot_ms %d is t = 0", T)
+        log.info("mission start: time_boot_ms %d is t = 0", t_ms)
 
-    def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int,
+    def _control_step(self, t_ms: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = T / 1000.0
-        t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
+        t_vehicle_s = t_ms / 1000.0
+        t = (t_ms - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         wd = self.cfg.watchdog
         # The estimate must be sound before anything is computed from it.
         ok, why = self.ekf.healthy(wd.max_position_sigma_m, wd.max_angle_sigma_rad)
@@ -482,7 +482,7 @@ class FlightRunner:
             )
             return
         x_est = self.ekf.x
-        # Dead-time compensation: this setpoint acts from T + D (D the measured round trip, whole periods), so
+        # Dead-time compensation: this setpoint acts from t_ms + D (D the measured round trip, whole periods), so
         # the controller acts on the state predicted to then with the inputs already in flight, at time t + D.
         n_comp = self.rtt.periods if (self.rtt is not None and t_override_s is None) else 0
         comp_s = n_comp * self.cfg.period_s
@@ -526,12 +526,12 @@ class FlightRunner:
             tilt = tilt_compensation(sample.thrust_lateral, self.oop.max_tilt_compensation)
         thrust, clipped = self.thrust.normalised(F * tilt)
         send_start_ns = now_ns()
-        self.link.send_setpoint(T, p_sp, q_sp, r_sp, thrust)
+        self.link.send_setpoint(t_ms, p_sp, q_sp, r_sp, thrust)
         sent_ns = now_ns()
         # --- after the send: bookkeeping, not in the latency path
         self.setpoints_sent += 1
         self.thrust_clips += int(clipped)
-        # the input the vehicle applies from T + D on: clipped thrust (its in-plane part), the loop's mean moment
+        # the input the vehicle applies from t_ms + D on: clipped thrust (its in-plane part), the loop's mean moment
         F_in, M_in = self.thrust.force_n(thrust) / tilt, self.rate_inverse.mean_moment_nm(q, q_sp)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, thrust)
         self.ekf.apply_input(t_apply, F_in, M_in)
@@ -539,7 +539,7 @@ class FlightRunner:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
-            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
+            if t_override_s is None and pos is not None and pos.time_boot_ms == t_ms:
                 self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
                 self.thrust.scale_n = self.hover.scale_n
             else:
@@ -554,7 +554,7 @@ class FlightRunner:
         self.ctrl_us.append(ctrl_ns / 1000.0)
         self.ekf_us.append(ekf_ns / 1000.0)
         var = self.ekf.covariance_diagonal()
-        row = [t, T, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+        row = [t, t_ms, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
                ref.velocity_m_s[1], F, M, thrust, q_sp, p_sp, r_sp, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
         for ob, h, g in zip(obstacles, res.h, res.g_hat):
@@ -578,7 +578,7 @@ class FlightRunner:
         if t >= self._flight_end_s:
             self.mission_done = True
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare((T + self._period_ms) / 1000.0)
+        self.ekf.prepare((t_ms + self._period_ms) / 1000.0)
 
     def _hover_thrust_of(self, scale_n: float) -> float:
         return thrust_curve_inverse(min(1.0, self.model.mass_kg * self.model.gravity_m_s2 / scale_n),
