@@ -28,9 +28,9 @@ from sim_vehicle.config import ScenarioWorld, VehicleConfig
 from sim_vehicle.frames import wrap_angle_rad
 from sim_vehicle.physics import Plant, PlantParams
 from sim_vehicle.physics3d import (
+    PlaneFrame,
     Plant3D,
     Plant3DParams,
-    PlaneFrame,
     command_for_thrust,
     quat_from_euler,
     thrust_from_command,

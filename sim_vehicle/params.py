@@ -14,7 +14,11 @@ from typing import Any, Iterator
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.config import VehicleConfig
 from sim_vehicle.physics3d import command_for_thrust
-from sim_vehicle.protocol import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, VEHICLE_SYSID
+from sim_vehicle.protocol import (
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32,
+    VEHICLE_SYSID,
+)
 
 log = logging.getLogger("sim_vehicle")
 

@@ -12,9 +12,16 @@ from scipy.optimize import linprog
 from companion.config.scenario import BarrierConfig, SigmaConfig
 from companion.control.barrier import AugmentedBarrier, ObstacleState
 from companion.control.barrier_vec import BarrierBank
-from companion.control.controller import SequentialController, StepStatus, screen_rows
+from companion.control.controller import SequentialController, StepStatus
 from companion.control.lp import max_min_margin_lp
-from companion.control.qp import CbfRow, QPLimits, RowArray, max_min_margin, max_min_margin_enumeration
+from companion.control.qp import (
+    CbfRow,
+    QPLimits,
+    RowArray,
+    max_min_margin,
+    max_min_margin_enumeration,
+    screen_rows,
+)
 from companion.control.reference import RefSample
 from companion.control.settings import ControllerConfig
 

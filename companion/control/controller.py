@@ -37,6 +37,7 @@ from companion.control.qp import (
     RowArray,
     make_backend,
     max_min_margin,
+    screen_rows,
     solve_without_cbf,
 )
 from companion.control.reference import RefSample
@@ -313,33 +314,6 @@ class SequentialController:
 # bench_controller_case side by side, k = 8..24, all three layouts: the scalar path wins up to ~12 (far, near)
 # and ~16 (active), numpy wins everywhere from 24 on; at k = 64 it is ≈ 3-4× faster).
 VECTORIZE_FROM_K = 20
-
-# A row is left out of the QP only if its smallest value over the whole input box exceeds its right-hand side
-# by this much (relative to 1 + |rhs| + |that minimum|, far above the round-off of evaluating the row): it then
-# holds, with room, at whatever input in the box the QP returns.
-_SCREEN_REL = 1e-9
-
-
-def screen_rows(rows: RowArray, lim: QPLimits) -> RowArray:
-    """The rows that might bind somewhere in the box [0, F_max] × [−M_max, M_max]; the others hold for every
-    input in the box (min over the box of a_f F + a_m M exceeds rhs with room) and are left out. Exact: the
-    QP's feasible set, hence its solution, is unchanged. The caller still verifies every row."""
-    af, am, rhs = rows.a_f, rows.a_m, rows.rhs
-    box_min = np.minimum(af, 0.0)
-    box_min *= lim.max_thrust_n
-    t = np.abs(am)
-    t *= lim.max_moment_nm
-    box_min -= t
-    # tolerance ε (1 + |rhs| + |box_min|) ≤ ε (1 + 2|rhs| + |box_min − rhs|): dropping needs box_min − rhs > 0,
-    # so "(1 − ε)(box_min − rhs) > ε (1 + 2|rhs|)" is a sufficient (cheaper) test
-    diff = box_min - rhs
-    np.abs(rhs, out=t)
-    t *= 2.0 * _SCREEN_REL
-    keep = diff * (1.0 - _SCREEN_REL) <= t + _SCREEN_REL
-    if keep.all():
-        return rows
-    return RowArray.from_arrays(af[keep], am[keep], rhs[keep])
-
 
 def _worst_margin(rows: Sequence[CbfRow], F: float, M: float) -> float:
     if isinstance(rows, RowArray):

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import NamedTuple, Protocol, Sequence
 from collections.abc import Sequence as _SequenceABC
+from typing import NamedTuple, Protocol, Sequence
 
 import numpy as np
 
@@ -180,8 +180,9 @@ def max_min_margin(
 def max_min_margin_enumeration(
     rows: Sequence[CbfRow], lim: QPLimits, thrust_cmd_n: float = 0.0
 ) -> tuple[float, float, float]:
-    """The reference for :func:`max_min_margin` (its former implementation, kept for tests): O(k⁵), far too
-    slow for a control loop beyond a few rows.
+    """:func:`max_min_margin` for up to ``_ENUMERATE_UP_TO`` rows (there it is faster than the simplex), and the
+    tests' independent reference for the simplex at more rows: O(k⁵), far too slow for a control loop beyond a
+    few rows.
 
     This LP in (F, M, t) is solved exactly by enumeration: its optimum lies on a vertex where two of these
     lines meet: the four box edges and the lines where two rows' margins are equal. Ties are broken
@@ -228,6 +229,55 @@ def max_min_margin_enumeration(
                 best = (key, fpt, mpt)
     assert best is not None  # the box corners always exist
     return best[1], best[2], best[0][0]
+
+
+# --- rows that cannot bind -------------------------------------------------------------------------------
+# The one place that decides which CBF rows a solver may ignore. Both uses rest on the same bound: a row's
+# smallest value over the input box [0, F_max] × [−M_max, M_max] is min(a_f, 0) F_max − |a_m| M_max; a row whose
+# box minimum exceeds its right-hand side holds at every input in the box, so ignoring it leaves the feasible
+# set, hence the QP's solution, unchanged (the controller still verifies every row on the input returned).
+# - screen_rows (the controller's vectorised path, many obstacles): rows with relative room _SCREEN_REL are
+#   left out of the problem, so every backend solves a smaller one.
+# - OsqpBackend.solve (every row, normalised): rows with room > 1 keep their place (OSQP's sparsity pattern is
+#   fixed per row count) but get the lower bound −∞: ADMM converges worse with a huge bound that cannot bind.
+
+# A row is left out of the QP only if its smallest value over the whole input box exceeds its right-hand side
+# by this much (relative to 1 + |rhs| + |that minimum|, far above the round-off of evaluating the row): it then
+# holds, with room, at whatever input in the box the QP returns.
+_SCREEN_REL = 1e-9
+_OSQP_UNBIND_ROOM = 1.0  # normalised rows: room above which OSQP gets l = −∞ for the row
+
+
+def _box_minimum(a_f: float, a_m: float, lim: QPLimits) -> float:
+    """min over the input box of a_f F + a_m M (one row)."""
+    return (a_f * lim.max_thrust_n if a_f < 0.0 else 0.0) - abs(a_m) * lim.max_moment_nm
+
+
+def _box_minima(a_f: np.ndarray, a_m: np.ndarray, lim: QPLimits) -> np.ndarray:
+    """:func:`_box_minimum` of every row (in place on new arrays: this runs every step)."""
+    box_min = np.minimum(a_f, 0.0)
+    box_min *= lim.max_thrust_n
+    t = np.abs(a_m)
+    t *= lim.max_moment_nm
+    box_min -= t
+    return box_min
+
+
+def screen_rows(rows: RowArray, lim: QPLimits) -> RowArray:
+    """The rows that might bind somewhere in the box [0, F_max] × [−M_max, M_max]; the others hold for every
+    input in the box (min over the box of a_f F + a_m M exceeds rhs with room) and are left out. Exact: the
+    QP's feasible set, hence its solution, is unchanged. The caller still verifies every row."""
+    af, am, rhs = rows.a_f, rows.a_m, rows.rhs
+    box_min = _box_minima(af, am, lim)
+    # tolerance ε (1 + |rhs| + |box_min|) ≤ ε (1 + 2|rhs| + |box_min − rhs|): dropping needs box_min − rhs > 0,
+    # so "(1 − ε)(box_min − rhs) > ε (1 + 2|rhs|)" is a sufficient (cheaper) test
+    diff = box_min - rhs
+    t = np.abs(rhs)
+    t *= 2.0 * _SCREEN_REL
+    keep = diff * (1.0 - _SCREEN_REL) <= t + _SCREEN_REL
+    if keep.all():
+        return rows
+    return RowArray.from_arrays(af[keep], am[keep], rhs[keep])
 
 
 class DaqpBackend:
@@ -357,8 +407,6 @@ class OsqpBackend:
         rows = problem.rows
         k = len(rows)
         solver, ax, l, u, q = self._solver(k)
-        fmax = self.lim.max_thrust_n
-        mmax = self.lim.max_moment_nm
         q[0] = -self.lim.lambda1 * problem.thrust_cmd_n
         ax[2 + k] = problem.clf_m  # col M, row 2
         for i, r in enumerate(rows):
@@ -370,10 +418,8 @@ class OsqpBackend:
             ax[1 + i] = af
             ax[3 + k + i] = am
             lo = r.rhs / n
-            # A row that every input in the box satisfies with room to spare is redundant: dropping its
-            # bound leaves the feasible set unchanged and spares ADMM a huge, irrelevant bound.
-            box_min = (af * fmax if af < 0.0 else 0.0) - abs(am) * mmax
-            l[3 + i] = -_INF if lo < box_min - 1.0 else lo
+            # a row with room at every input in the box: its bound unbound (see "rows that cannot bind")
+            l[3 + i] = -_INF if lo < _box_minimum(af, am, self.lim) - _OSQP_UNBIND_ROOM else lo
         u[2] = problem.clf_rhs
         solver.update(q=q, l=l, u=u, Ax=ax)
         res = solver.solve(raise_error=False)
