@@ -49,24 +49,29 @@ class Endpoint:
         if self.url.startswith("tcpin:"):
             self.conn = TcpInConnection(self.url[len("tcpin:"):])
             return
+        for prefix in ("udpin:", "udp:"):  # pymavlink's names for a UDP server
+            if self.url.startswith(prefix):
+                self.conn = UdpInConnection(self.url[len(prefix):])
+                self._udpin = self._datagrams = True
+                return
         self.conn = mavutil.mavlink_connection(self.url, source_system=VEHICLE_SYSID,
                                                source_component=VEHICLE_COMPID)
-        self._udpin = isinstance(self.conn, mavutil.mavudp) and bool(self.conn.udp_server)
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
 
     def remember_peer(self, addr: Any) -> None:
         if addr is not None and self._udpin:
-            self.conn.clients.add(addr)
-            self.conn.clients_last_alive[addr] = time.time()
+            self.conn.peers.add(addr)
 
     def _recv(self) -> tuple[Any, Any]:
         """(data, peer address); the address only where the server decides which peers to answer."""
-        if not (self.authenticate_peers and self._udpin):
+        if not self._udpin:
             return self.conn.recv(65535), None
-        try:
-            return self.conn.port.recvfrom(65535)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-            return b"", None
+        data, addr = self.conn.recvfrom(65535)
+        if not self.authenticate_peers:
+            if addr is not None:
+                self.conn.peers.add(addr)  # as pymavlink's udpin does: answer every peer heard
+            return data, None
+        return data, addr
 
     @property
     def fd(self) -> int:
@@ -96,11 +101,10 @@ class Endpoint:
             if self._datagrams and parser.buf_len() > 0:
                 # A MAVLink frame never spans UDP datagrams: bytes left at a datagram's end are a broken
                 # frame. Drop them (counted as a bad frame) so that they cannot swallow the start of the
-                # next, good datagram, as a stream parser would.
+                # next, good datagram, as a stream parser would. (A new parser: pymavlink has no public way to
+                # empty one; the endpoint's parser holds no other state that matters, robust_parsing is set.)
                 msgs = list(msgs or ()) + [None]
-                parser.buf = bytearray()
-                parser.buf_index = 0
-                parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                self.reset_parser()
             if msgs:
                 if addr is not None:
                     for m in msgs:
@@ -125,6 +129,46 @@ class Endpoint:
                 self.conn.close()
             except Exception:
                 pass
+
+
+class UdpInConnection:
+    """``udpin:HOST:PORT``: a UDP server that answers the peers it knows (``peers``).
+
+    Written here rather than pymavlink's udpin because the vehicle must choose its peers: with signing
+    required only a peer that sent an authenticated frame is answered (the endpoint adds it), where pymavlink
+    answers every address it heard and offers no public way to choose. Without that rule every sender is a
+    peer, as with pymavlink (whose udpin, with its default timeout 0, also never forgets one).
+    """
+
+    def __init__(self, address: str) -> None:
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit():
+            raise OSError(f"udpin:{address}: expected udpin:HOST:PORT")
+        self.port = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.port.bind((host, int(port)))
+        self.port.setblocking(False)
+        self.peers: set[Any] = set()
+
+    @property
+    def fd(self) -> int:
+        return self.port.fileno()
+
+    def recvfrom(self, n: int) -> tuple[bytes, Any]:
+        try:
+            return self.port.recvfrom(n)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return b"", None
+
+    def write(self, data: bytes) -> None:
+        try:
+            for addr in self.peers:
+                self.port.sendto(data, addr)
+        except OSError:
+            pass  # as pymavlink's udpin: a send that fails is lost, like a datagram on the wire
+
+    def close(self) -> None:
+        self.port.close()
 
 
 TCP_NEW_PEER = b"\x00new-peer"  # a sentinel TcpInConnection.recv returns when a client has just connected

@@ -193,6 +193,36 @@ def test_a_forged_frame_cannot_shut_out_the_genuine_stream():
         assert kinds == ["COMMAND_LONG", "BAD_DATA", "COMMAND_LONG"]  # a fixed pymavlink
 
 
+def test_the_companion_and_the_vehicle_check_signed_frames_alike():
+    """One check per side (companion/mavlink/signing.py, sim_vehicle/fastpack.py): the same verdicts, the same
+    stream and local timestamps, on one sequence of genuine, replayed, forged, old and tampered frames."""
+    from companion.mavlink.signing import SignatureChecker
+
+    now = signing_timestamp(time.time())
+    genuine = _frames((1, 191), n=4, timestamp=now, link_id=3)
+    other_stream = _frames((2, 191), n=2, timestamp=now - 50, link_id=3)
+    tampered = bytearray(genuine[3])
+    tampered[12] ^= 0x01
+    sequence = [
+        genuine[0], genuine[0], genuine[2], genuine[1],  # ok, replay, ok (a gap is fine), replay (older)
+        _frames((1, 191), timestamp=now + 10**9, key=WRONG_KEY)[0],  # forged, far in the future
+        genuine[3], bytes(tampered),  # still ok; then bad signature
+        _frames((3, 191), timestamp=now - NEW_STREAM_WINDOW - 1)[0],  # a new stream, too old
+        other_stream[0], other_stream[1], other_stream[0],
+    ]
+    vehicle = SignatureVerifier(KEY, _Local(now))
+    companion = SignatureChecker(KEY, _Local(now))
+    got_vehicle, got_companion = [], []
+    for frame in sequence:
+        got_vehicle.append(vehicle.check_frame(frame))
+        got_companion.append(companion.check(frame, frame[5], frame[6]))
+    assert got_companion == got_vehicle == [
+        VERDICT_OK, VERDICT_REPLAY, VERDICT_OK, VERDICT_REPLAY, VERDICT_BAD_SIGNATURE, VERDICT_OK,
+        VERDICT_BAD_SIGNATURE, VERDICT_REPLAY, VERDICT_OK, VERDICT_OK, VERDICT_REPLAY]
+    assert companion.streams == vehicle.streams
+    assert companion.local.timestamp == vehicle.local.timestamp == now + 3
+
+
 class _AttitudeRecorder:
     """A link handler that records the ATTITUDE times it is given and ignores every other callback."""
 

@@ -13,11 +13,9 @@ import select
 import socket
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
 
-from pymavlink import mavutil  # noqa: E402
-
-from companion.mavlink.link import _SO_TIMESTAMPNS, _TIMESPEC, now_ns  # noqa: E402
+from companion.mavlink.link import _SO_TIMESTAMPNS, _TIMESPEC, now_ns
 
 
 def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: float = 0.0) -> list[int]:
@@ -29,6 +27,7 @@ def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: floa
     Arrival is the kernel's receive timestamp of the datagram and sent is the return of ``sendto``, on
     the same clock as the companion's ``latency_us_*`` (``companion.mavlink.link``).
     """
+    os.environ["MAVLINK20"] = "1"  # pymavlink's switch to MAVLink 2, as the companion's Link.open() sets it
     conn = mavutil.mavlink_connection(connect, source_system=1, source_component=191, dialect="common")
     mav = conn.mav
     sock = conn.port
@@ -57,7 +56,9 @@ def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: floa
                     if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
                         sec, nsec = _TIMESPEC.unpack_from(payload)
                         arrival_ns = sec * 1_000_000_000 + nsec
-                conn.clients.add(addr)  # as mavudp.recv() does, so that the answer goes back to the peer
+                # pymavlink's udpin answers the peers in conn.clients, which its recv() fills; this reads the socket
+                # itself (for the kernel timestamp), so it adds the peer as recv() would, to be answered
+                conn.clients.add(addr)
                 for msg in mav.parse_buffer(data) or ():
                     if msg.get_type() == "ATTITUDE":
                         mav.set_attitude_target_send(

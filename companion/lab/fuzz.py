@@ -34,29 +34,26 @@ vehicle flies that its real client did not send is a fuzz frame flown.
 
 from __future__ import annotations
 
-import math
-import os
-import select
-import socket
-import time
-from dataclasses import dataclass, field
-
-import numpy as np
-
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-from pymavlink.generator import mavcrc  # noqa: E402
 import argparse
 import csv
 import json
+import math
 import os
+import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 import yaml
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator import mavcrc
+
 from companion.exit_codes import ExitCode
 
 TARGETS = ("vehicle", "companion")

@@ -20,7 +20,6 @@ signature, so one forged frame with a high timestamp would shut the vehicle's ge
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -31,12 +30,16 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-os.environ["MAVLINK20"] = "1"  # before mavutil is imported: MAVLink 2 only
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as MAV
 
-from pymavlink import mavutil  # noqa: E402
-
-from companion.mavlink.frames import Plane, plane_attitude_from_euler, plane_position_from_ned  # noqa: E402
-from companion.mavlink.telemetry import (  # noqa: E402
+from companion.mavlink.frames import (
+    Plane,
+    plane_attitude_from_euler,
+    plane_position_from_ned,
+)
+from companion.mavlink.signing import VERDICT_OK, SignatureChecker
+from companion.mavlink.telemetry import (
     AttitudeSample,
     PositionSample,
     VehicleHeartbeat,
@@ -46,7 +49,6 @@ from companion.mavlink.telemetry import (  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-MAV = mavutil.mavlink
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_COMP_ID_OBSTACLE_AVOIDANCE = 196
 MAV_TYPE_ONBOARD_CONTROLLER = 18
@@ -56,7 +58,6 @@ MSG_ID_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
-_NEW_STREAM_WINDOW = 6_000_000  # signing: a new stream may start at most 1 min (10 us units) behind us
 # Message ids the companion never reads: skipped undecoded when they come one per datagram, unsigned.
 _SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION})
 
@@ -182,6 +183,7 @@ class Link:
         self._udp = False
         self._signed = False
         self._refused_signed: str | None = None
+        self._checker: SignatureChecker | None = None
         self._require_signed = False
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
@@ -189,6 +191,9 @@ class Link:
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
+        # MAVLink 2 only. pymavlink's documented switch is this environment variable, read each time
+        # mavlink_connection(dialect=...) loads the dialect: set here, when a link opens, not at import.
+        os.environ["MAVLINK20"] = "1"
         self.conn = mavutil.mavlink_connection(
             self.config.connect,
             source_system=self.config.source_system,
@@ -201,15 +206,19 @@ class Link:
         self._signed = key is not None
         self._require_signed = self._signed and self.config.require_signing
         if key is not None:
-            if len(key) != 32:
-                raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(key)}")
+            self._checker = SignatureChecker(key, self.mav.signing)
             self.conn.setup_signing(
                 key,
                 sign_outgoing=True,
                 allow_unsigned_callback=self._allow_unsigned,
                 link_id=self.config.signing_link_id,
             )
-            self.mav.check_signature = self._check_signature  # pymavlink's decode calls it by attribute
+            # The one pymavlink method replaced: its decoder calls mav.check_signature(frame, sysid, compid) for
+            # every signed frame, by attribute, and offers no public hook instead. pymavlink's own records the
+            # frame's timestamp before it checks the signature (2.4), so one forged frame with a high
+            # timestamp would shut the vehicle's genuine stream out; ours (companion/mavlink/signing.py)
+            # checks the signature first, as the reference C library does.
+            self.mav.check_signature = self._check_signature
         self._udp = isinstance(self.conn, mavutil.mavudp) and hasattr(self.mav, "buf_len")
         self._kernel_ts = False
         if self._udp and sys.platform.startswith("linux"):
@@ -221,27 +230,12 @@ class Link:
 
     # -- signing ----------------------------------------------------------------------------------------
     def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        """pymavlink's hook for a signed frame: the signature first, then the stream's timestamp."""
-        signing = self.mav.signing
-        sig = bytes(msgbuf[-13:])
-        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-        if digest != sig[7:]:
-            self._refused_signed = "bad_signature"
-            return False
-        timestamp = int.from_bytes(sig[1:7], "little")
-        stream = (sig[0], src_system, src_component)
-        last = signing.stream_timestamps.get(stream)
-        if last is None:
-            if timestamp + _NEW_STREAM_WINDOW < signing.timestamp:  # a new stream more than 1 min old
-                self._refused_signed = "replay"
-                return False
-        elif timestamp <= last:
-            self._refused_signed = "replay"
-            return False
-        signing.stream_timestamps[stream] = timestamp
-        if timestamp > signing.timestamp:
-            signing.timestamp = timestamp
-        return True
+        """pymavlink's hook for a signed frame (see open()): the companion's one check, signing.py."""
+        verdict = self._checker.check(msgbuf, src_system, src_component)
+        if verdict == VERDICT_OK:
+            return True
+        self._refused_signed = verdict
+        return False
 
     def _allow_unsigned(self, _mav, _msg_id: int) -> bool:
         """pymavlink calls this for an unsigned frame, and for a signed one that failed the check."""
