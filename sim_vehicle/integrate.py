@@ -94,6 +94,16 @@ class PeriodIntegrator:
             return ap.offboard_setpoint_at(t_s)
         return self._last_sp
 
+    def _period_setpoint(self, companion: bool) -> tuple[bool, Setpoint, int]:
+        """(read the setpoint again at every tick, the setpoint at the period's start, the mission start
+        tick). The companion's setpoints are read at every tick only with an actuator delay (a delayed
+        setpoint can take effect mid-period); the autopilot's own (``_last_sp``) hold for the period."""
+        start = self.clock.mission_start_tick
+        assert start is not None
+        delayed = companion and self.cfg.actuator_delay_s > 0.0
+        sp = self.autopilot.offboard_setpoint_at(self.clock.tick * self.clock.dt_s) if companion else self._last_sp
+        return delayed, sp, start
+
     def integrate_period(self) -> None:
         if self.dynamics_3d:
             self._integrate_period_3d()
@@ -116,12 +126,9 @@ class PeriodIntegrator:
         w = self.cfg.wind
         fx = w.force_n[0] + self.gust[0]
         fy = w.force_n[1] + self.gust[1]
-        delayed = offboard and self.cfg.actuator_delay_s > 0.0
+        delayed, sp, start = self._period_setpoint(offboard)
         dt = clock.dt_s
-        sp = ap.offboard_setpoint_at(clock.tick * dt) if offboard else self._last_sp
         mode, armed = ap.mode, ap.armed
-        start = clock.mission_start_tick
-        assert start is not None
         ms_per_tick, f_per_unit = clock.ms_per_tick, self.thrust_n_per_unit
         row, clearances, step = truth.row, world.clearances, plant.step
         for _ in range(clock.substeps):
@@ -199,12 +206,9 @@ class PeriodIntegrator:
             clock.vehicle_time_s())
         if not companion:
             self._last_sp = self._own_setpoint_3d()
-        delayed = companion and self.cfg.actuator_delay_s > 0.0
+        delayed, sp, start = self._period_setpoint(companion)
         dt = clock.dt_s
-        sp = ap.offboard_setpoint_at(clock.tick * dt) if companion else self._last_sp
         mode, armed = ap.mode, ap.armed
-        start = clock.mission_start_tick
-        assert start is not None
         w, d3 = self.cfg.wind, self.cfg.dynamics_3d
         fx_plane = w.force_n[0] + self.gust[0]
         fy_plane = w.force_n[1] + self.gust[1]

@@ -13,6 +13,14 @@ MODULES = ["companion.mavlink.link", "companion.mavlink.session", "companion.cli
            "companion.lab.fuzz", "companion.lab.bench", "companion.lab.demo", "sim_vehicle.server", "sim_vehicle.cli"]
 
 
+def _run_without_mavlink20(code: str) -> str:
+    """The last line ``code`` prints, run in a fresh interpreter whose environment lacks MAVLINK20."""
+    env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=120, check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
 def test_imports_leave_the_environment_alone():
     code = (
         "import json, os, sys\n"
@@ -22,10 +30,7 @@ def test_imports_leave_the_environment_alone():
         "after = dict(os.environ)\n"
         "print(json.dumps(sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))))\n"
     )
-    env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=120, check=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    assert json.loads(_run_without_mavlink20(code)) == []
 
 
 def test_a_link_speaks_mavlink_2_without_the_variable_set_beforehand():
@@ -39,7 +44,4 @@ def test_a_link_speaks_mavlink_2_without_the_variable_set_beforehand():
         "print(type(link.mav).__module__)\n"
         "link.close()\n"
     )
-    env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=120, check=True)
-    assert out.stdout.strip().splitlines()[-1] == "pymavlink.dialects.v20.common"
+    assert _run_without_mavlink20(code) == "pymavlink.dialects.v20.common"
