@@ -131,6 +131,14 @@ class Endpoint:
                 pass
 
 
+def _host_port(scheme: str, address: str) -> tuple[str, int]:
+    """(host, port) of ``HOST:PORT`` after ``scheme:``; OSError naming the URL otherwise."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise OSError(f"{scheme}:{address}: expected {scheme}:HOST:PORT")
+    return host, int(port)
+
+
 class UdpInConnection:
     """``udpin:HOST:PORT``: a UDP server that answers the peers it knows (``peers``).
 
@@ -141,12 +149,10 @@ class UdpInConnection:
     """
 
     def __init__(self, address: str) -> None:
-        host, _, port = address.rpartition(":")
-        if not host or not port.isdigit():
-            raise OSError(f"udpin:{address}: expected udpin:HOST:PORT")
+        host_port = _host_port("udpin", address)
         self.port = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.port.bind((host, int(port)))
+        self.port.bind(host_port)
         self.port.setblocking(False)
         self.peers: set[Any] = set()
 
@@ -187,12 +193,10 @@ class TcpInConnection:
     max_queue = 1 << 20
 
     def __init__(self, address: str) -> None:
-        host, _, port = address.rpartition(":")
-        if not host or not port.isdigit():
-            raise OSError(f"tcpin:{address}: expected tcpin:HOST:PORT")
+        host_port = _host_port("tcpin", address)
         self.listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.listen.bind((host, int(port)))
+        self.listen.bind(host_port)
         self.listen.listen(1)
         self.listen.setblocking(False)
         self.port: Any = None

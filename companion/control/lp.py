@@ -60,6 +60,8 @@ def max_min_margin_lp(
     nf: np.ndarray, nm: np.ndarray, c: np.ndarray, fmax: float, mmax: float, thrust_cmd_n: float = 0.0
 ) -> MaxMinResult:
     """Exact max over (F, M) in [0, F_max] × [−M_max, M_max] of min_j (nf_j F + nm_j M − c_j). k ≥ 1 rows."""
+    # Over 60 lines on purpose: one simplex loop whose state (the active set W, the vertex x, the multipliers
+    # λ, Bland's choices) must read in one place to check the invariants the module docstring states.
     nf = np.asarray(nf, dtype=float)
     nm = np.asarray(nm, dtype=float)
     c = np.asarray(c, dtype=float)
