@@ -37,25 +37,16 @@ from companion.control.qp import (
     RowArray,
     make_backend,
     max_min_margin,
+    screen_rows,
     solve_without_cbf,
 )
 from companion.control.reference import RefSample
 from companion.control.settings import ControllerConfig, controller_config_problems
+from companion.model.angles import wrap_angle_rad
 from companion.model.params import ModelParams
 
 if TYPE_CHECKING:
     from companion.config.scenario import BarrierConfig
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap to (−π, π]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
-
 
 class StartupError(ValueError):
     """The controller cannot start safely from this state (names the obstacle and the failing value)."""
@@ -129,7 +120,7 @@ class SequentialController:
         self.backend = make_backend(self.backend_name, self._lim, config.qp.osqp)
         self._tol = config.qp.residual_tol
         self._analytic_rate = config.orientation.theta_rate_c_source == "analytic"
-        self._cubic = cb.row_form == "reciprocal" and cb.a == 1.0
+        self._rhs_cubic = cb.row_form == "reciprocal" and cb.a == 1.0  # |ĥ|^(2a+1) sign(ĥ) = ĥ³
         self._pow = 2.0 * cb.a + 1.0
         self._gb_over_a = cb.gamma_b / cb.a
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
@@ -177,7 +168,7 @@ class SequentialController:
     def cbf_rhs(self, h: float, c: float) -> float:
         """The right-hand side of one CBF row: −C − (γ_B/a) sign(ĥ)|ĥ|^(2a+1) (reciprocal) or −C − γ_B ĥ,
         plus ``cbf.robust_margin``."""
-        if self._cubic:
+        if self._rhs_cubic:
             return -c - self._gb_over_a * h * h * h + self._margin
         if self.config.cbf.row_form == "reciprocal":
             return -c - self._gb_over_a * math.copysign(abs(h) ** self._pow, h) + self._margin
@@ -185,7 +176,7 @@ class SequentialController:
 
     def _cbf_rhs_array(self, h: np.ndarray, c: np.ndarray) -> np.ndarray:
         """:meth:`cbf_rhs` on arrays."""
-        if self._cubic:
+        if self._rhs_cubic:
             return -c - self._gb_over_a * (h * h * h) + self._margin
         if self.config.cbf.row_form == "reciprocal":
             return -c - self._gb_over_a * np.copysign(np.abs(h) ** self._pow, h) + self._margin
@@ -203,7 +194,7 @@ class SequentialController:
         if len(obstacles) != len(self.barriers):
             self._check_obstacles(obstacles)
         model = self.model
-        px, py, th, vx, vy, om = x
+        px, py, th, vx, vy, theta_rate = x
         st = math.sin(th)
         ct = math.cos(th)
 
@@ -219,12 +210,12 @@ class SequentialController:
             raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
         bank = self._bank
         if bank is None:
-            terms = [b.terms_sc(px, py, st, ct, vx, vy, om, o) for b, o in zip(self.barriers, obstacles)]
+            terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
             for t, o in zip(terms, obstacles):
                 if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
                     raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
         else:
-            arr = bank.terms_sc(px, py, st, ct, vx, vy, om, obstacles)
+            arr = bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)
             # one product: any NaN or ±inf among the terms makes it NaN or ±inf (none can mask another)
             if not math.isfinite(float((arr.h + arr.c) @ (arr.a_f + arr.a_m))):
                 bad = ~np.isfinite(arr.h + arr.a_f + arr.a_m + arr.c)
@@ -240,7 +231,7 @@ class SequentialController:
             prev_t = self._prev_t
             if prev_t is not None and t_s > prev_t:
                 dt = t_s - prev_t
-                raw = wrap_angle(theta_c - self._prev_theta_c) / dt
+                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
                 self._theta_rate_c += dt / (self.config.orientation.theta_rate_filter_tau_s + dt) * (raw - self._theta_rate_c)
             theta_rate_c = self._theta_rate_c
         self._prev_t = t_s
@@ -248,8 +239,8 @@ class SequentialController:
 
         og = self.config.orientation
         J = model.inertia_kg_m2
-        e = wrap_angle(th - theta_c)
-        ed = om - theta_rate_c
+        e = wrap_angle_rad(th - theta_c)
+        ed = theta_rate - theta_rate_c
         v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
         clf_m = -(ed + og.eps2 * e / J)
         clf_rhs = -(og.k2 * e * ed + og.eps2 * ed * ed + og.eta2 * v_theta)
@@ -267,7 +258,7 @@ class SequentialController:
             h_vals = tuple(arr.h.tolist())
             g_vals = tuple(arr.g_hat.tolist())
             if self.cbf_enabled:
-                rows = RowArray._of(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
+                rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
                 qp_rows = screen_rows(rows, lim) if self.screen_rows else rows
             else:
                 rows = qp_rows = ()
@@ -323,33 +314,6 @@ class SequentialController:
 # bench_controller_case side by side, k = 8..24, all three layouts: the scalar path wins up to ~12 (far, near)
 # and ~16 (active), numpy wins everywhere from 24 on; at k = 64 it is ≈ 3-4× faster).
 VECTORIZE_FROM_K = 20
-
-# A row is left out of the QP only if its smallest value over the whole input box exceeds its right-hand side
-# by this much (relative to 1 + |rhs| + |that minimum|, far above the round-off of evaluating the row): it then
-# holds, with room, at whatever input in the box the QP returns.
-_SCREEN_REL = 1e-9
-
-
-def screen_rows(rows: RowArray, lim: QPLimits) -> RowArray:
-    """The rows that might bind somewhere in the box [0, F_max] × [−M_max, M_max]; the others hold for every
-    input in the box (min over the box of a_f F + a_m M exceeds rhs with room) and are left out. Exact: the
-    QP's feasible set, hence its solution, is unchanged. The caller still verifies every row."""
-    af, am, rhs = rows.a_f, rows.a_m, rows.rhs
-    box_min = np.minimum(af, 0.0)
-    box_min *= lim.max_thrust_n
-    t = np.abs(am)
-    t *= lim.max_moment_nm
-    box_min -= t
-    # tolerance ε (1 + |rhs| + |box_min|) ≤ ε (1 + 2|rhs| + |box_min − rhs|): dropping needs box_min − rhs > 0,
-    # so "(1 − ε)(box_min − rhs) > ε (1 + 2|rhs|)" is a sufficient (cheaper) test
-    diff = box_min - rhs
-    np.abs(rhs, out=t)
-    t *= 2.0 * _SCREEN_REL
-    keep = diff * (1.0 - _SCREEN_REL) <= t + _SCREEN_REL
-    if keep.all():
-        return rows
-    return RowArray._of(af[keep], am[keep], rhs[keep])
-
 
 def _worst_margin(rows: Sequence[CbfRow], F: float, M: float) -> float:
     if isinstance(rows, RowArray):
