@@ -72,6 +72,25 @@ def _full_imports(path: pathlib.Path) -> set[str]:
     return names
 
 
+def test_pure_core_imports_nothing_from_the_config_layer():
+    # The core owns its spec types (companion/control/spec.py, settings.py, model/params.py); the config layer
+    # builds them. Every import counts: inside functions and under TYPE_CHECKING too (ast.walk sees them all).
+    offenders = []
+    for d in PURE:
+        for f in sorted((ROOT / d).rglob("*.py")):
+            tree = ast.parse(f.read_text(), filename=str(f))
+            bad = sorted(m for m in _full_imports(f) if m == "companion.config" or m.startswith("companion.config."))
+            # ``from companion import config`` names the package too
+            bad += [f"companion.{a.name}" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                    and node.module == "companion" and node.level == 0 for a in node.names if a.name == "config"]
+            # a string annotation ("companion.config.X") would be duck typing on a config shape by name
+            bad += sorted({n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+                           and "companion.config" in n.value and "\n" not in n.value and len(n.value) < 80})
+            if bad:
+                offenders.append(f"{f.relative_to(ROOT)}: {bad}")
+    assert not offenders, offenders
+
+
 def _product_files():
     """Everything that flies: companion/ without the lab."""
     for f in sorted((ROOT / "companion").rglob("*.py")):

@@ -45,60 +45,15 @@ from pathlib import Path
 from typing import Literal
 
 from companion.config.errors import ConfigError, Section, load_yaml_mapping
-
-
-@dataclass(frozen=True)
-class HarmonicAxis:
-    """p(t) = offset_m + amplitude_m * cos(omega_rad_s * t + phase_rad)."""
-
-    offset_m: float = 0.0
-    amplitude_m: float = 0.0
-    omega_rad_s: float = 0.0
-    phase_rad: float = 0.0
-
-
-@dataclass(frozen=True)
-class HarmonicMotion:
-    x: HarmonicAxis
-    y: HarmonicAxis
-
-
-@dataclass(frozen=True)
-class SetpointReference:
-    x_m: float
-    y_m: float
-    type: Literal["setpoint"] = "setpoint"
-
-
-@dataclass(frozen=True)
-class HarmonicReference:
-    motion: HarmonicMotion
-    type: Literal["harmonic"] = "harmonic"
-
-
-@dataclass(frozen=True)
-class SigmaConfig:
-    kind: Literal["sigma1", "sigma2", "none"]
-    k1: float
-    k2_per_m: float
-    k3: float
-
-
-@dataclass(frozen=True)
-class BarrierConfig:
-    beta: float
-    sigma: SigmaConfig
-
-
-@dataclass(frozen=True)
-class ObstacleConfig:
-    id: str
-    kind: Literal["static", "moving"]
-    radius_m: float
-    barrier: BarrierConfig
-    center_m: tuple[float, float] | None = None  # static obstacles
-    mavlink_sysid: int | None = None  # moving obstacles
-    motion: HarmonicMotion | None = None  # moving obstacles (vehicle world / perfect-information sim)
+from companion.control.spec import (  # the core's spec types, built here
+    BarrierConfig,
+    HarmonicAxis,
+    HarmonicMotion,
+    HarmonicReference,
+    ObstacleConfig,
+    SetpointReference,
+    SigmaConfig,
+)
 
 
 @dataclass(frozen=True)

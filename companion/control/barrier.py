@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 from companion.control.settings import barrier_problems
+from companion.control.spec import BarrierConfig
 from companion.model.params import ModelParams
-
-if TYPE_CHECKING:  # the scenario module reads YAML; the pure core only needs its dataclasses' shape
-    from companion.config.scenario import BarrierConfig
 
 
 @dataclass(frozen=True)
@@ -85,7 +83,7 @@ class AugmentedBarrier:
 
     __slots__ = ("beta", "kind", "k1", "k2", "k3", "gamma_h", "_m", "_J", "_g")
 
-    def __init__(self, barrier: "BarrierConfig", model: ModelParams, gamma_h: float) -> None:
+    def __init__(self, barrier: BarrierConfig, model: ModelParams, gamma_h: float) -> None:
         sig = barrier.sigma
         self.beta = float(barrier.beta)
         self.kind = str(sig.kind)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import TYPE_CHECKING, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -40,11 +40,10 @@ from companion.control.qp import (
     solve_without_cbf,
 )
 from companion.control.reference import RefSample
+from companion.control.spec import BarrierConfig
 from companion.control.settings import ControllerConfig, controller_config_problems
 from companion.model.params import ModelParams
 
-if TYPE_CHECKING:
-    from companion.config.scenario import BarrierConfig
 
 _TWO_PI = 2.0 * math.pi
 
@@ -100,7 +99,7 @@ class SequentialController:
         self,
         model: ModelParams,
         config: ControllerConfig,
-        barriers: Sequence["BarrierConfig"],
+        barriers: Sequence[BarrierConfig],
         cbf_enabled: bool = True,
         *,
         backend: str | None = None,

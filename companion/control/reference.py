@@ -1,18 +1,16 @@
 """References for the position level: a setpoint, and the scenarios' harmonic curves (analytic derivatives).
 
-Built from the scenario dataclasses (``companion.config.scenario.SetpointReference`` /
-``HarmonicReference``), read by shape so that this pure module never imports the YAML-reading loader.
+Built from the core's spec types (``companion.control.spec``), which the configuration layer fills from a
+scenario file.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple, Union
+from typing import NamedTuple, Union
 
 from companion.control.barrier import ObstacleState
-
-if TYPE_CHECKING:
-    from companion.config.scenario import HarmonicAxis, HarmonicMotion, ObstacleConfig
+from companion.control.spec import HarmonicAxis, HarmonicMotion, HarmonicReference, ObstacleConfig, SetpointReference
 
 
 class RefSample(NamedTuple):
@@ -25,12 +23,12 @@ class RefSample(NamedTuple):
     jerk_m_s3: tuple[float, float] = (0.0, 0.0)
 
 
-def _axis(ax: "HarmonicAxis", t_s: float) -> tuple[float, float, float]:
+def _axis(ax: HarmonicAxis, t_s: float) -> tuple[float, float, float]:
     """p = o + A cos(ωt + φ), ṗ = −Aω sin(ωt + φ), p̈ = −Aω² cos(ωt + φ)."""
     return _axis4(ax, t_s)[:3]
 
 
-def _axis4(ax: "HarmonicAxis", t_s: float) -> tuple[float, float, float, float]:
+def _axis4(ax: HarmonicAxis, t_s: float) -> tuple[float, float, float, float]:
     """(p, ṗ, p̈, p⃛) with p⃛ = Aω³ sin(ωt + φ)."""
     ph = ax.omega_rad_s * t_s + ax.phase_rad
     c = math.cos(ph)
@@ -54,7 +52,7 @@ class SetpointRef:
 class HarmonicRef:
     """Per axis p(t) = offset + amplitude · cos(ω t + φ), with its analytic derivatives."""
 
-    def __init__(self, motion: "HarmonicMotion") -> None:
+    def __init__(self, motion: HarmonicMotion) -> None:
         self.motion = motion
         self.is_setpoint = False
 
@@ -67,17 +65,16 @@ class HarmonicRef:
 Reference = Union[SetpointRef, HarmonicRef]
 
 
-def reference_from_scenario(ref: object) -> Reference:
+def reference_from_scenario(ref: SetpointReference | HarmonicReference) -> Reference:
     """A reference from a scenario's ``reference`` (SetpointReference or HarmonicReference)."""
-    kind = getattr(ref, "type", None)
-    if kind == "setpoint":
-        return SetpointRef(ref.x_m, ref.y_m)  # type: ignore[attr-defined]
-    if kind == "harmonic":
-        return HarmonicRef(ref.motion)  # type: ignore[attr-defined]
-    raise ValueError(f"reference type {kind!r}: unknown (allowed: setpoint, harmonic)")
+    if isinstance(ref, SetpointReference):
+        return SetpointRef(ref.x_m, ref.y_m)
+    if isinstance(ref, HarmonicReference):
+        return HarmonicRef(ref.motion)
+    raise ValueError(f"reference {ref!r}: unknown type (allowed: SetpointReference, HarmonicReference)")
 
 
-def obstacle_state_from_scenario(ob: "ObstacleConfig", t_s: float) -> ObstacleState:
+def obstacle_state_from_scenario(ob: ObstacleConfig, t_s: float) -> ObstacleState:
     """The exact state of a scenario obstacle at ``t_s`` (static, or its analytic harmonic motion).
 
     Perfect information, for the in-process simulator and for tests; the companion in flight gets moving
