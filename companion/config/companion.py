@@ -1,44 +1,59 @@
 """``config/companion.yaml``: link, estimator, rate loop, thrust map, session and watchdog settings.
 
-Loaded into frozen dataclasses with :class:`companion.config.errors.Section`, so that every error names
-the file, the key, the value and the allowed range, and unknown keys are errors.
+Every parameter is declared once below (default, bounds, unit, description: :mod:`companion.config.declare`);
+the loader validates a file against the declarations, so that every error names the file, the line, the key,
+the value and the allowed range, and unknown keys are errors. Keys without a default are required in a
+complete file; an override file (``base: companion.yaml``) holds only the keys that differ.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Iterable
 
-from companion.config.errors import ConfigError, Section, load_yaml_mapping
+from companion.config.declare import INTERNAL, ConfigError, Param, Schema, declare, internal, param, section
 from companion.control.outofplane import OutOfPlaneGains
 from companion.estimation.hover import thrust_curve
+
+POS = dict(gt=0.0)  # (0, inf)
 
 
 @dataclass(frozen=True)
 class LinkSettings:
-    connect: str
-    source_system: int
-    source_component: int
-    target_system: int
-    target_component: int
-    heartbeat_rate_hz: float
-    spin_s: float
-    signing_key: bytes | None
-    signing_link_id: int
-    require_signing: bool
+    connect: str = param(doc="pymavlink connection string; --connect overrides it")
+    source_system: int = param(ge=1, le=255, doc="our MAVLink system id (the companion shares the vehicle's)")
+    source_component: int = param(ge=1, le=255, doc="our component id (191: MAV_COMP_ID_ONBOARD_COMPUTER)")
+    target_system: int = param(ge=1, le=255, doc="telemetry is accepted only from this system ...")
+    target_component: int = param(ge=1, le=255, doc="... and component")
+    heartbeat_rate_hz: float = param(1.0, ge=0.2, le=10.0, unit="Hz", doc="our HEARTBEAT rate")
+    spin_s: float = param(0.0, ge=0.0, le=0.1, unit="s",
+                          doc="busy-poll the socket this long before sleeping (0: never spin)")
+    signing_key_file: str | None = param(
+        None, key="signing.key_file",
+        doc="MAVLink 2 signing: a file with the 32-byte secret as 64 hex characters, relative to this file's "
+            "folder (give the vehicle the same file: security.signing_key_file); null: no signing")
+    signing_link_id: int = param(0, ge=0, le=255, key="signing.link_id", doc="the link id in our signatures")
+    require_signing: bool = param(True, key="signing.require",
+                                  doc="with a key: refuse unsigned / badly signed / replayed frames")
+    signing_key: bytes | None = internal(None, repr=False)  # read from signing_key_file by the loader
 
 
 @dataclass(frozen=True)
 class ThrustMap:
-    """Newtons ↔ normalised thrust u: F = scale_n · c(u) with c(u) = (1 - k) u + k u² (k = ``curve_factor``).
+    """Newtons <-> normalised thrust u: F = scale_n * c(u) with c(u) = (1 - k) u + k u^2 (k = ``curve_factor``).
     ``max_thrust``: scale_n = max_thrust_n; ``hover``: scale_n = m g / c(hover_thrust), so that u = hover_thrust
     gives F = m g. ``estimate_hover``: the hover-thrust estimator corrects scale_n in flight."""
 
-    kind: str
-    max_thrust_n: float
-    hover_thrust: float
-    curve_factor: float = 0.0
-    estimate_hover: bool = False
+    kind: str = param(choices=("max_thrust", "hover"),
+                      doc="max_thrust: scale = max_thrust_n; hover: scale = m g / c(hover_thrust)")
+    max_thrust_n: float = param(40.0, **POS, unit="N", doc="(kind max_thrust) F = u * max_thrust_n")
+    hover_thrust: float = param(0.5, gt=0.0, lt=1.0,
+                                doc="(kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)")
+    curve_factor: float = param(0.0, ge=0.0, le=1.0, doc="k above (PX4 THR_MDL_FAC); 0: linear")
+    estimate_hover: bool = param(False, doc="correct the scale in flight from the vertical acceleration "
+                                            "(hover_estimator)")
 
     def scale_n(self, mass_kg: float, gravity_m_s2: float) -> float:
         if self.kind == "max_thrust":
@@ -52,33 +67,62 @@ class ThrustMap:
 
 @dataclass(frozen=True)
 class HoverEstimatorSettings:
-    window_s: float
-    initial_sigma_fraction: float
-    process_noise_fraction_per_sqrt_s: float
-    accel_noise_m_s2: float
-    gate_chi2: float
+    window_s: float = param(0.1, ge=0.01, le=2.0, unit="s",
+                            doc="vertical velocity change measured over this much vehicle time")
+    initial_sigma_fraction: float = param(0.3, gt=0.0, le=1.0,
+                                          doc="1-sigma prior, as a fraction of the configured scale")
+    process_noise_fraction_per_sqrt_s: float = param(0.01, ge=0.0, le=1.0, unit="1/sqrt(s)",
+                                                     doc="random walk of the scale (battery sag)")
+    accel_noise_m_s2: float = param(0.5, gt=0.0, le=100.0, unit="m/s^2",
+                                    doc="unmodelled vertical acceleration (drag, gusts), 1 sigma")
+    gate_chi2: float = param(10.8, ge=1.0, doc="windows whose innovation exceeds this (1 dof, p ~ 1e-3) are rejected")
 
 
 @dataclass(frozen=True)
 class AutopilotSettings:
-    profile: str  # auto | px4 | ardupilot
-    ardupilot_guided_mode: str  # GUIDED | GUIDED_NOGPS
-    ardupilot_hold_mode: str  # LOITER | BRAKE
-    ardupilot_require_thrust_option: bool
+    profile: str = param("auto", choices=("auto", "px4", "ardupilot"),
+                         doc="detected from the HEARTBEAT (auto); a configured one must match")
+    ardupilot_guided_mode: str = param("GUIDED", choices=("GUIDED", "GUIDED_NOGPS"), key="ardupilot.guided_mode",
+                                       doc="the mode our attitude targets are flown in")
+    ardupilot_hold_mode: str = param("LOITER", choices=("LOITER", "BRAKE"), key="ardupilot.hold_mode",
+                                     doc="the hold of the end action and of every safe stop")
+    ardupilot_require_thrust_option: bool = param(
+        True, key="ardupilot.require_thrust_option",
+        doc="read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is set")
 
 
 @dataclass(frozen=True)
 class LatencyCompensationSettings:
-    enabled: bool
-    max_delay_s: float
-    timesync_rate_hz: float
-    window: int
+    enabled: bool = param(True, doc="act on the state the setpoint will meet (Smith predictor); the round trip D "
+                                    "is measured with TIMESYNC in vehicle time (0 in lockstep)")
+    max_delay_s: float = param(0.1, ge=0.0, le=1.0, unit="s",
+                               doc="D is capped here; the state is predicted D ahead with the inputs in flight")
+    timesync_rate_hz: float = param(5.0, ge=0.1, le=100.0, unit="Hz", doc="TIMESYNC requests sent beside setpoints")
+    window: int = param(9, ge=1, le=1000, doc="D is the median of this many recent round trips")
 
 
 @dataclass(frozen=True)
 class PlaneSettings:
-    heading_rad: float
-    offset_m: float
+    heading_rad: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad",
+                               doc="the plane's +x axis is (cos h, sin h) in (north, east)")
+    offset_m: float = param(0.0, ge=-1e4, le=1e4, unit="m", doc="the plane's offset along (-sin h, cos h)")
+
+
+declare(
+    OutOfPlaneGains,
+    lateral_kp_per_s2=Param(6.25, ge=0.0, le=100.0, unit="1/s^2",
+                                        doc="roll_des = -(kp * lateral + kd * lateral_rate) / g, clipped to "
+                                            "max_roll_rad"),
+    lateral_kd_per_s=Param(5.0, ge=0.0, le=100.0, unit="1/s", doc="kd above"),
+    max_roll_rad=Param(0.3, gt=0.0, le=1.0, unit="rad", doc="the roll wanted is clipped to this"),
+    roll_gain_per_s=Param(8.0, gt=0.0, le=100.0, unit="1/s", doc="roll rate = gain * (roll_des - roll)"),
+    yaw_gain_per_s=Param(3.0, gt=0.0, le=100.0, unit="1/s", doc="yaw rate = -gain * (yaw - heading)"),
+    max_rate_rad_s=Param(3.0, gt=0.0, le=30.0, unit="rad/s",
+                                     doc="roll and yaw rate setpoints clipped to this"),
+    max_tilt_compensation=Param(1.2, ge=1.0, le=2.0,
+                                            doc="thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this"),
+    gravity_m_s2=INTERNAL,  # the controller model's, set by the runtime
+)
 
 
 @dataclass(frozen=True)
@@ -86,267 +130,144 @@ class OutOfPlaneSettings:
     """``out_of_plane``: on or off, and the hold's gains (their gravity is the controller model's, set by the
     runtime)."""
 
-    enabled: bool
-    gains: OutOfPlaneGains
+    enabled: bool = param(True, doc="roll, yaw and lateral hold for a 3D vehicle (zero on a planar one)")
+    gains: OutOfPlaneGains = section(OutOfPlaneGains, key="")
 
 
 @dataclass(frozen=True)
 class EstimatorSettings:
-    position_sigma_m: float
-    velocity_sigma_m_s: float
-    angle_sigma_rad: float
-    angle_rate_sigma_rad_s: float
-    accel_noise_m_s2: float
-    angular_accel_noise_rad_s2: float
-    gate_chi2_position: float
-    gate_chi2_attitude: float
-    held_before_mission: bool
+    position_sigma_m: float = param(gt=0.0, le=10.0, unit="m", doc="position measurement noise, 1 sigma")
+    velocity_sigma_m_s: float = param(gt=0.0, le=10.0, unit="m/s", doc="velocity measurement noise, 1 sigma")
+    angle_sigma_rad: float = param(gt=0.0, le=1.0, unit="rad", doc="pitch measurement noise, 1 sigma")
+    angle_rate_sigma_rad_s: float = param(gt=0.0, le=10.0, unit="rad/s", doc="pitch rate measurement noise, 1 sigma")
+    accel_noise_m_s2: float = param(gt=0.0, le=100.0, unit="m/s^2/sqrt(Hz)",
+                                    doc="sqrt spectral density of unmodelled acceleration")
+    angular_accel_noise_rad_s2: float = param(gt=0.0, le=1000.0, unit="rad/s^2/sqrt(Hz)",
+                                              doc="sqrt spectral density of unmodelled angular acceleration")
+    gate_chi2_position: float = param(ge=1.0, doc="Mahalanobis gate, 4 dof (p ~ 1e-4)")
+    gate_chi2_attitude: float = param(ge=1.0, doc="Mahalanobis gate, 2 dof (p ~ 1e-4)")
+    held_before_mission: bool = param(True, doc="the vehicle's state is constant until OFFBOARD (bundled vehicle; "
+                                                "a grounded real vehicle); false: predict kinematically before")
 
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    position_sigma_m: float
-    velocity_sigma_m_s: float
-    jerk_noise_m_s3: float
-    stale_after_s: float
-    gate_chi2: float
-    reacquire_after_gated: int
+    position_sigma_m: float = param(gt=0.0, le=10.0, unit="m", doc="obstacle position measurement noise, 1 sigma")
+    velocity_sigma_m_s: float = param(gt=0.0, le=10.0, unit="m/s", doc="obstacle velocity measurement noise, 1 sigma")
+    jerk_noise_m_s3: float = param(gt=0.0, le=1000.0, unit="m/s^3/sqrt(Hz)",
+                                   doc="sqrt spectral density of the obstacle's jerk")
+    stale_after_s: float = param(gt=0.0, le=10.0, unit="s", doc="vehicle time without a sample: the track is stale "
+                                                                "(an error)")
+    gate_chi2: float = param(ge=1.0, doc="Mahalanobis gate of an obstacle sample")
+    reacquire_after_gated: int = param(ge=1, le=1000, doc="this many gated samples in a row: re-initialise the "
+                                                          "track from the latest")
 
 
 @dataclass(frozen=True)
 class SessionSettings:
-    heartbeat_timeout_s: float
-    command_timeout_s: float
-    command_attempts: int
-    telemetry_timeout_s: float
-    rate_check_s: float
-    min_rate_fraction: float
-    stream_before_offboard_s: float
-    end_action: str
-    land_timeout_s: float
-    hover_s: float = 10.0
+    heartbeat_timeout_s: float = param(gt=0.0, le=600.0, unit="s",
+                                       doc="wait this long (wall) for the vehicle's first heartbeat")
+    command_timeout_s: float = param(gt=0.0, le=60.0, unit="s",
+                                     doc="per attempt: ACK and the HEARTBEAT confirming the change")
+    command_attempts: int = param(ge=1, le=10, doc="attempts per command")
+    telemetry_timeout_s: float = param(gt=0.0, le=600.0, unit="s", doc="wall time to receive the streams at start-up")
+    rate_check_s: float = param(gt=0.0, le=60.0, unit="s",
+                                doc="vehicle time over which the received rates are measured")
+    min_rate_fraction: float = param(gt=0.0, le=1.0, doc="of the requested rate")
+    stream_before_offboard_s: float = param(ge=1.0, le=60.0, unit="s",
+                                            doc="vehicle time of setpoint streaming before asking for OFFBOARD")
+    end_action: str = param(choices=("hold", "land", "hover", "park"),
+                            doc="hover: keep flying the CBF controller at the reference's final point for hover_s, "
+                                "then hold. park: fly (CBF on) for hover_s to the point farthest from every "
+                                "obstacle and every position a moving obstacle was seen at, then hold there")
+    land_timeout_s: float = param(gt=0.0, le=600.0, unit="s", doc="give up waiting for the landing after this")
+    hover_s: float = param(10.0, gt=0.0, le=3600.0, unit="s", doc="vehicle time of the hover or park end action")
 
 
 @dataclass(frozen=True)
 class WatchdogSettings:
-    telemetry_stale_s: float
-    heartbeat_lost_s: float
-    max_consecutive_infeasible: int
-    max_consecutive_gated: int
-    max_position_sigma_m: float
-    max_angle_sigma_rad: float
-    late_step_fraction: float
+    telemetry_stale_s: float = param(gt=0.0, le=60.0, unit="s",
+                                     doc="wall time without ATTITUDE or LOCAL_POSITION_NED in flight "
+                                         "(more than one control period)")
+    heartbeat_lost_s: float = param(gt=0.0, le=60.0, unit="s",
+                                    doc="wall time without a vehicle heartbeat (1 Hz); 3 s aborted a (c) flight at "
+                                        "20 % datagram loss")
+    max_consecutive_infeasible: int = param(ge=1, le=100000, doc="infeasible or fallback steps in a row")
+    max_consecutive_gated: int = param(ge=1, le=100000, doc="measurements rejected in a row by the gate")
+    max_position_sigma_m: float = param(gt=0.0, le=100.0, unit="m", doc="estimator divergence bound (1 sigma)")
+    max_angle_sigma_rad: float = param(gt=0.0, le=10.0, unit="rad", doc="estimator divergence bound (1 sigma)")
+    late_step_fraction: float = param(gt=0.0, le=100.0,
+                                      doc="a step is late when its latency exceeds this fraction of the period")
 
 
 @dataclass(frozen=True)
 class CompanionConfig:
-    link: LinkSettings
-    rate_hz: float
-    tau_s: float
-    thrust_map: ThrustMap
-    estimator: EstimatorSettings
-    tracker: TrackerSettings
-    session: SessionSettings
-    watchdog: WatchdogSettings
-    autopilot: AutopilotSettings = AutopilotSettings("auto", "GUIDED", "LOITER", True)
-    plane: PlaneSettings = PlaneSettings(0.0, 0.0)
-    out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, OutOfPlaneGains(6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2))
-    hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
-    latency: LatencyCompensationSettings = LatencyCompensationSettings(True, 0.1, 5.0, 9)
-    source: str = ""
+    link: LinkSettings = section(LinkSettings, required=True)
+    rate_hz: float = param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz",
+                           doc="telemetry / control rate requested from the vehicle")
+    tau_s: float = param(ge=1e-4, le=1.0, unit="s", key="rate_loop.tau_s",
+                         doc="the vehicle's pitch-rate loop time constant (M = J/tau (q_sp - q))")
+    thrust_map: ThrustMap = section(ThrustMap, required=True, doc="F = scale * c(u), c(u) = (1 - k) u + k u^2, "
+                                                                  "u the normalised thrust sent")
+    estimator: EstimatorSettings = section(EstimatorSettings, required=True)
+    tracker: TrackerSettings = section(TrackerSettings, key="obstacle_tracker", required=True)
+    session: SessionSettings = section(SessionSettings, required=True)
+    watchdog: WatchdogSettings = section(WatchdogSettings, required=True)
+    autopilot: AutopilotSettings = section(AutopilotSettings)
+    plane: PlaneSettings = section(PlaneSettings, doc="where the paper's plane lies in NED")
+    out_of_plane: OutOfPlaneSettings = section(OutOfPlaneSettings)
+    hover_estimator: HoverEstimatorSettings = section(HoverEstimatorSettings,
+                                                      doc="a scalar Kalman filter on the thrust scale")
+    latency: LatencyCompensationSettings = section(LatencyCompensationSettings, key="latency_compensation")
+    source: str = internal("")
 
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
 
 
-def _signing(path: Path, sec: Section) -> dict:
-    """link.signing: {key_file: PATH | null, link_id: 0..255, require: bool}. The key file holds the 32-byte
-    secret as 64 hexadecimal characters; a relative path is taken from the configuration file's folder."""
-    key_file = sec.raw("key_file", None)
-    link_id = int(sec.number("link_id", 0, lo=0, hi=255, integer=True))
-    require = sec.boolean("require", True)
-    sec.finish()
-    key = None
-    if key_file is not None:
-        if not isinstance(key_file, str) or not key_file.strip():
-            raise ConfigError(
-                path, "link.signing.key_file", key_file, "must be a file path or null",
-                "null, or a path to a file holding a 32-byte key in hex",
-            )
-        kp = Path(key_file)
-        if not kp.is_absolute():
-            kp = path.parent / kp
-        try:
-            text = kp.read_text().strip()
-        except OSError as exc:
-            raise ConfigError(
-                path, "link.signing.key_file", key_file, f"cannot read the key file {str(kp)!r}: {exc.strerror or exc}",
-                "null, or a path (relative to the configuration file's folder) to a readable key file",
-            ) from None
-        try:
-            key = bytes.fromhex(text)
-        except ValueError:
-            key = b""
-        if len(key) != 32:
-            raise ConfigError(
-                path, "link.signing.key_file", key_file, "the key file must hold 64 hexadecimal characters",
-                "a 32-byte key in hex",
-            )
-    return {"signing_key": key, "signing_link_id": link_id, "require_signing": require}
+SCHEMA = Schema(CompanionConfig)
 
 
-def _pos(sec: Section, name: str, hi: float | None = None) -> float:
-    return sec.number(name, lo=0.0, lo_open=True, hi=hi)
-
-
-def load_companion_config(path: str | Path) -> CompanionConfig:
-    path = Path(path)
-    top = Section(path, "", load_yaml_mapping(path))
-
-    s = top.section("link")
-    link = LinkSettings(
-        connect=s.string("connect"),
-        source_system=int(s.number("source_system", lo=1, hi=255, integer=True)),
-        source_component=int(s.number("source_component", lo=1, hi=255, integer=True)),
-        target_system=int(s.number("target_system", lo=1, hi=255, integer=True)),
-        target_component=int(s.number("target_component", lo=1, hi=255, integer=True)),
-        heartbeat_rate_hz=s.number("heartbeat_rate_hz", 1.0, lo=0.2, hi=10.0),
-        spin_s=s.number("spin_s", 0.0, lo=0.0, hi=0.1),
-        **_signing(path, s.section("signing", {})),
-    )
-    if not link.connect.strip():
-        raise ConfigError(path, "link.connect", link.connect, "must not be empty", "a pymavlink connection string")
-    s.finish()
-
-    s = top.section("control")
-    rate_hz = s.number("rate_hz", lo=10.0, hi=2000.0)
-    s.finish()
-
-    s = top.section("rate_loop")
-    tau_s = s.number("tau_s", lo=1e-4, hi=1.0)
-    s.finish()
-
-    s = top.section("thrust_map")
-    tm = ThrustMap(
-        kind=s.string("kind", choices=("max_thrust", "hover")),
-        max_thrust_n=s.number("max_thrust_n", 40.0, lo=0.0, lo_open=True),
-        hover_thrust=s.number("hover_thrust", 0.5, lo=0.0, lo_open=True, hi=1.0, hi_open=True),
-        curve_factor=s.number("curve_factor", 0.0, lo=0.0, hi=1.0),
-        estimate_hover=s.boolean("estimate_hover", False),
-    )
-    s.finish()
-
-    s = top.section("hover_estimator", {})
-    he = HoverEstimatorSettings(
-        window_s=s.number("window_s", 0.1, lo=0.01, hi=2.0),
-        initial_sigma_fraction=s.number("initial_sigma_fraction", 0.3, lo=0.0, lo_open=True, hi=1.0),
-        process_noise_fraction_per_sqrt_s=s.number("process_noise_fraction_per_sqrt_s", 0.01, lo=0.0, hi=1.0),
-        accel_noise_m_s2=s.number("accel_noise_m_s2", 0.5, lo=0.0, lo_open=True, hi=100.0),
-        gate_chi2=s.number("gate_chi2", 10.8, lo=1.0),
-    )
-    s.finish()
-
-    s = top.section("autopilot", {})
-    ap_profile = s.string("profile", "auto", choices=("auto", "px4", "ardupilot"))
-    a = s.section("ardupilot", {})
-    ap = AutopilotSettings(
-        profile=ap_profile,
-        ardupilot_guided_mode=a.string("guided_mode", "GUIDED", choices=("GUIDED", "GUIDED_NOGPS")),
-        ardupilot_hold_mode=a.string("hold_mode", "LOITER", choices=("LOITER", "BRAKE")),
-        ardupilot_require_thrust_option=a.boolean("require_thrust_option", True),
-    )
-    a.finish()
-    s.finish()
-
-    s = top.section("latency_compensation", {})
-    lat = LatencyCompensationSettings(
-        enabled=s.boolean("enabled", True),
-        max_delay_s=s.number("max_delay_s", 0.1, lo=0.0, hi=1.0),
-        timesync_rate_hz=s.number("timesync_rate_hz", 5.0, lo=0.1, hi=100.0),
-        window=int(s.number("window", 9, lo=1, hi=1000, integer=True)),
-    )
-    s.finish()
-
-    s = top.section("plane", {})
-    plane = PlaneSettings(
-        heading_rad=s.number("heading_rad", 0.0, lo=-3.141592653589793, hi=3.141592653589793),
-        offset_m=s.number("offset_m", 0.0, lo=-1e4, hi=1e4),
-    )
-    s.finish()
-
-    s = top.section("out_of_plane", {})
-    oop_enabled = s.boolean("enabled", True)
-    oop = OutOfPlaneSettings(oop_enabled, OutOfPlaneGains(
-        lateral_kp_per_s2=s.number("lateral_kp_per_s2", 6.25, lo=0.0, hi=100.0),
-        lateral_kd_per_s=s.number("lateral_kd_per_s", 5.0, lo=0.0, hi=100.0),
-        max_roll_rad=s.number("max_roll_rad", 0.3, lo=0.0, lo_open=True, hi=1.0),
-        roll_gain_per_s=s.number("roll_gain_per_s", 8.0, lo=0.0, lo_open=True, hi=100.0),
-        yaw_gain_per_s=s.number("yaw_gain_per_s", 3.0, lo=0.0, lo_open=True, hi=100.0),
-        max_rate_rad_s=s.number("max_rate_rad_s", 3.0, lo=0.0, lo_open=True, hi=30.0),
-        max_tilt_compensation=s.number("max_tilt_compensation", 1.2, lo=1.0, hi=2.0),
-    ))
-    s.finish()
-
-    s = top.section("estimator")
-    est = EstimatorSettings(
-        position_sigma_m=_pos(s, "position_sigma_m", 10.0),
-        velocity_sigma_m_s=_pos(s, "velocity_sigma_m_s", 10.0),
-        angle_sigma_rad=_pos(s, "angle_sigma_rad", 1.0),
-        angle_rate_sigma_rad_s=_pos(s, "angle_rate_sigma_rad_s", 10.0),
-        accel_noise_m_s2=_pos(s, "accel_noise_m_s2", 100.0),
-        angular_accel_noise_rad_s2=_pos(s, "angular_accel_noise_rad_s2", 1000.0),
-        gate_chi2_position=s.number("gate_chi2_position", lo=1.0),
-        gate_chi2_attitude=s.number("gate_chi2_attitude", lo=1.0),
-        held_before_mission=s.boolean("held_before_mission", True),
-    )
-    s.finish()
-
-    s = top.section("obstacle_tracker")
-    tr = TrackerSettings(
-        position_sigma_m=_pos(s, "position_sigma_m", 10.0),
-        velocity_sigma_m_s=_pos(s, "velocity_sigma_m_s", 10.0),
-        jerk_noise_m_s3=_pos(s, "jerk_noise_m_s3", 1000.0),
-        stale_after_s=_pos(s, "stale_after_s", 10.0),
-        gate_chi2=s.number("gate_chi2", lo=1.0),
-        reacquire_after_gated=int(s.number("reacquire_after_gated", lo=1, hi=1000, integer=True)),
-    )
-    s.finish()
-
-    s = top.section("session")
-    ss = SessionSettings(
-        heartbeat_timeout_s=_pos(s, "heartbeat_timeout_s", 600.0),
-        command_timeout_s=_pos(s, "command_timeout_s", 60.0),
-        command_attempts=int(s.number("command_attempts", lo=1, hi=10, integer=True)),
-        telemetry_timeout_s=_pos(s, "telemetry_timeout_s", 600.0),
-        rate_check_s=_pos(s, "rate_check_s", 60.0),
-        min_rate_fraction=s.number("min_rate_fraction", lo=0.0, lo_open=True, hi=1.0),
-        stream_before_offboard_s=s.number("stream_before_offboard_s", lo=1.0, hi=60.0),
-        end_action=s.string("end_action", choices=("hold", "land", "hover", "park")),
-        land_timeout_s=_pos(s, "land_timeout_s", 600.0),
-        hover_s=s.number("hover_s", 10.0, lo=0.0, lo_open=True, hi=3600.0),
-    )
-    s.finish()
-
-    s = top.section("watchdog")
-    wd = WatchdogSettings(
-        telemetry_stale_s=_pos(s, "telemetry_stale_s", 60.0),
-        heartbeat_lost_s=_pos(s, "heartbeat_lost_s", 60.0),
-        max_consecutive_infeasible=int(s.number("max_consecutive_infeasible", lo=1, hi=100000, integer=True)),
-        max_consecutive_gated=int(s.number("max_consecutive_gated", lo=1, hi=100000, integer=True)),
-        max_position_sigma_m=_pos(s, "max_position_sigma_m", 100.0),
-        max_angle_sigma_rad=_pos(s, "max_angle_sigma_rad", 10.0),
-        late_step_fraction=s.number("late_step_fraction", lo=0.0, lo_open=True, hi=100.0),
-    )
-    s.finish()
-    top.finish()
-    if wd.telemetry_stale_s <= 1.0 / rate_hz:
+def _read_key(path: Path, key_file: str) -> bytes:
+    """The 32-byte secret of link.signing.key_file (64 hexadecimal characters; relative to the file's folder)."""
+    kp = Path(key_file)
+    if not kp.is_absolute():
+        kp = path.parent / kp
+    try:
+        text = kp.read_text().strip()
+    except OSError as exc:
         raise ConfigError(
-            path, "watchdog.telemetry_stale_s", wd.telemetry_stale_s, "must exceed one control period",
-            f"({1.0 / rate_hz:.6g}, 60]",
+            path, "link.signing.key_file", key_file, f"cannot read the key file {str(kp)!r}: {exc.strerror or exc}",
+            "null, or a path (relative to the configuration file's folder) to a readable key file",
+        ) from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ConfigError(path, "link.signing.key_file", key_file, "the key file must hold 64 hexadecimal characters",
+                          "a 32-byte key in hex")
+    return key
+
+
+def load_companion_config(path: str | Path, *, sets: Iterable[str] = ()) -> CompanionConfig:
+    """Read and validate a companion configuration (``sets``: ``key.path=value`` overrides). Raises ConfigError."""
+    path = Path(path)
+    cfg: CompanionConfig = SCHEMA.load(path, sets=sets)
+    f = str(path)
+    link = cfg.link
+    if not link.connect.strip():
+        raise ConfigError(f, "link.connect", link.connect, "must not be empty", "a pymavlink connection string")
+    if link.signing_key_file is not None:
+        if not link.signing_key_file.strip():
+            raise ConfigError(f, "link.signing.key_file", link.signing_key_file, "must be a file path or null",
+                              "null, or a path to a file holding a 32-byte key in hex")
+        link = replace(link, signing_key=_read_key(path, link.signing_key_file))
+    wd = cfg.watchdog
+    if wd.telemetry_stale_s <= 1.0 / cfg.rate_hz:
+        raise ConfigError(
+            f, "watchdog.telemetry_stale_s", wd.telemetry_stale_s, "must exceed one control period",
+            f"({1.0 / cfg.rate_hz:.6g}, 60]",
         )
-    return CompanionConfig(
-        link=link, rate_hz=rate_hz, tau_s=tau_s, thrust_map=tm, estimator=est, tracker=tr, session=ss,
-        watchdog=wd, autopilot=ap, plane=plane, out_of_plane=oop, hover_estimator=he, latency=lat,
-        source=str(path),
-    )
+    return replace(cfg, link=link, source=f)

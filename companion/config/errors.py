@@ -1,4 +1,6 @@
-"""Configuration errors and small typed readers that produce them.
+"""Configuration errors (:class:`ConfigError`, from :mod:`companion.config.declare`), and the typed readers of
+the scenario files (lists of obstacles whose keys depend on their kind; the flat parameter files are declared
+in :mod:`companion.config.declare`'s way instead).
 
 Every reader takes the file path and a dotted key so that an error says exactly where it is:
 ``config/scenarios/a.yaml: obstacles[0].radius_m = -1.0: must be > 0 (allowed: (0, inf))``.
@@ -10,57 +12,12 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-import yaml
+from companion.config.declare import ConfigError, load_yaml_mapping
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing, of the wrong type, unknown or out of range."""
-
-    def __init__(self, file: str | Path, key: str, value: Any, problem: str, allowed: str = "") -> None:
-        self.file = str(file)
-        self.key = key
-        self.value = value
-        self.problem = problem
-        self.allowed = allowed
-        msg = f"{self.file}: {key} = {value!r}: {problem}"
-        if allowed:
-            msg += f" (allowed: {allowed})"
-        super().__init__(msg)
+__all__ = ["ConfigError", "Section", "check_number", "load_yaml_mapping"]
 
 
 _MISSING = object()
-
-
-def _yaml_problem(exc: yaml.YAMLError) -> str:
-    """One line for a YAML parse error: where (1-based line and column) and what."""
-    mark = getattr(exc, "problem_mark", None)
-    problem = getattr(exc, "problem", None)
-    if mark is not None and problem:
-        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
-    first = str(exc).splitlines()
-    return first[0] if first else "parse error"
-
-
-def load_yaml_mapping(path: str | Path) -> dict:
-    """Read a YAML file with ``yaml.safe_load`` and require a mapping at the top."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(path, "<file>", str(path), "file not found", "an existing, readable YAML file") from None
-    except OSError as exc:
-        raise ConfigError(
-            path, "<file>", str(path), f"cannot read: {exc.strerror or exc}", "an existing, readable YAML file"
-        ) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(path, "<file>", str(path), f"not valid YAML: {_yaml_problem(exc)}", "YAML (safe_load)") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(path, "<top>", type(data).__name__, "top level must be a mapping", "a mapping of keys")
-    return data
 
 
 class Section:
