@@ -1,5 +1,9 @@
 """``config/vehicle.yaml`` (the airframe, sensors, autopilot and time) and the scenario's world.
 
+Every parameter of ``config/vehicle.yaml`` is declared once below (default, bounds, unit, description:
+:mod:`sim_vehicle.declare`); every key is optional. An override file (``base: vehicle.yaml``) or
+``--set key.path=value`` changes only the keys given.
+
 The scenario files are the companion's format (documented at the top of ``companion/config/scenario.py``);
 this is sim_vehicle's own reader of the parts the vehicle needs: ``initial_state``, ``obstacles`` (with
 ``motion`` for moving ones), ``world.ground_y_m`` and ``duration_s``. ``reference`` and ``barrier`` are the
@@ -9,47 +13,58 @@ companion's and are only accepted here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Iterable
 
+from sim_vehicle.declare import Schema, internal, param, section
 from sim_vehicle.errors import Section, VehicleConfigError, load_yaml_mapping
 
 INF = math.inf
 DYNAMICS = ("planar", "3d")
 PROFILES = ("px4", "ardupilot")
 GUID_OPTIONS_MAX = 2**24  # an INT32 parameter sent as a float: exact integers up to 2^24
+POS = dict(gt=0.0)  # (0, inf)
+TAU = dict(gt=0.0, le=1.0)  # (0, 1]
 
 
 @dataclass(frozen=True)
 class AirframeConfig:
-    mass_kg: float = 1.0
-    inertia_kg_m2: float = 0.25
-    thrust_max_n: float = 40.0
-    moment_max_nm: float = 20.0
-    gravity_m_s2: float = 9.81
-    rate_loop_tau_s: float = 0.02
+    """The nominal airframe (the paper's values), as the autopilot is tuned for it."""
+
+    mass_kg: float = param(1.0, **POS, unit="kg", doc="nominal mass")
+    inertia_kg_m2: float = param(0.25, **POS, unit="kg m^2", doc="nominal pitch inertia (body y)")
+    thrust_max_n: float = param(40.0, **POS, unit="N", doc="F = thrust * thrust_max_n * mismatch.thrust_scale")
+    moment_max_nm: float = param(20.0, **POS, unit="N m", doc="the rate loop's moment clip")
+    gravity_m_s2: float = param(9.81, **POS, unit="m/s^2", doc="gravity")
+    rate_loop_tau_s: float = param(0.02, **TAU, unit="s", doc="M = clip((J/tau)(q_sp - q), +-moment_max_nm), J nominal")
 
 
 @dataclass(frozen=True)
 class MismatchConfig:
-    mass_scale: float = 1.0
-    inertia_scale: float = 1.0
-    thrust_scale: float = 1.0
+    """The true plant relative to the nominal airframe (1 = no mismatch)."""
+
+    mass_scale: float = param(1.0, ge=0.1, le=10.0, doc="true mass / nominal")
+    inertia_scale: float = param(1.0, ge=0.1, le=10.0, doc="true inertia / nominal")
+    thrust_scale: float = param(1.0, ge=0.1, le=10.0, doc="true thrust / nominal")
 
 
 @dataclass(frozen=True)
 class WindConfig:
-    force_n: tuple[float, float] = (0.0, 0.0)
-    gust_std_n: float = 0.0
-    gust_tau_s: float = 1.0
+    force_n: tuple[float, float] = param((0.0, 0.0), unit="N", doc="constant force in the paper's plane (x north, y up)")
+    gust_std_n: float = param(0.0, ge=0.0, unit="N", doc="stationary std of an Ornstein-Uhlenbeck gust force per axis")
+    gust_tau_s: float = param(1.0, **POS, unit="s", doc="gust correlation time")
 
 
 @dataclass(frozen=True)
 class TimingConfig:
-    control_rate_hz: float = 250.0
-    physics_rate_hz: float = 1000.0
-    lockstep_timeout_s: float = 0.2
-    lockstep_spin_s: float = 0.001
+    control_rate_hz: float = param(250.0, gt=0.0, le=1000.0, unit="Hz", doc="one telemetry period; the lockstep step")
+    physics_rate_hz: float = param(1000.0, gt=0.0, le=100000.0, unit="Hz",
+                                   doc="RK4 grid; an integer multiple of control_rate_hz")
+    lockstep_timeout_s: float = param(0.2, gt=0.0, le=10.0, unit="s",
+                                      doc="wall-clock wait for the answering setpoint in lockstep")
+    lockstep_spin_s: float = param(0.001, ge=0.0, le=0.01, unit="s",
+                                   doc="busy-poll this long before blocking (a blocked wake-up costs ~80 us)")
 
     @property
     def substeps(self) -> int:
@@ -58,32 +73,41 @@ class TimingConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    position_rate_hz: float = 250.0
-    attitude_rate_hz: float = 250.0
-    position_noise_m: float = 0.01
-    velocity_noise_m_s: float = 0.02
-    angle_noise_rad: float = 0.005
-    angular_rate_noise_rad_s: float = 0.02
-    position_bias_m: tuple[float, float] = (0.0, 0.0)
-    velocity_bias_m_s: tuple[float, float] = (0.0, 0.0)
-    angle_bias_rad: float = 0.0
-    angular_rate_bias_rad_s: float = 0.0
+    position_rate_hz: float = param(250.0, gt=0.0, le=1000.0, unit="Hz",
+                                    doc="LOCAL_POSITION_NED; timing.control_rate_hz / rate must be an integer "
+                                        "(absent: the control rate)")
+    attitude_rate_hz: float = param(250.0, gt=0.0, le=1000.0, unit="Hz",
+                                    doc="ATTITUDE and ATTITUDE_QUATERNION; same rule")
+    position_noise_m: float = param(0.01, ge=0.0, unit="m", key="noise.position_m", doc="1 sigma, Gaussian, seeded")
+    velocity_noise_m_s: float = param(0.02, ge=0.0, unit="m/s", key="noise.velocity_m_s", doc="1 sigma")
+    angle_noise_rad: float = param(0.005, ge=0.0, unit="rad", key="noise.angle_rad", doc="1 sigma")
+    angular_rate_noise_rad_s: float = param(0.02, ge=0.0, unit="rad/s", key="noise.angular_rate_rad_s", doc="1 sigma")
+    position_bias_m: tuple[float, float] = param((0.0, 0.0), unit="m", key="bias.position_m",
+                                                 doc="constant, in the paper's frame")
+    velocity_bias_m_s: tuple[float, float] = param((0.0, 0.0), unit="m/s", key="bias.velocity_m_s", doc="constant")
+    angle_bias_rad: float = param(0.0, unit="rad", key="bias.angle_rad", doc="constant")
+    angular_rate_bias_rad_s: float = param(0.0, unit="rad/s", key="bias.angular_rate_rad_s", doc="constant")
 
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    offboard_loss_timeout_s: float = 0.5
-    failsafe_hold_s: float = 3.0
-    max_body_rate_rad_s: float = 30.0
-    land_speed_m_s: float = 1.0
-    disarm_after_land_s: float = 2.0
-    hold_kp_per_s2: float = 4.0
-    hold_kd_per_s: float = 4.0
-    attitude_gain_per_s: float = 10.0
-    max_tilt_rad: float = 0.6
-    profile: str = "px4"  # px4 | ardupilot: the autopilot the vehicle presents itself as
-    ardupilot_guid_options: int = 8  # GUID_OPTIONS (bit 3 = 8: SET_ATTITUDE_TARGET thrust is thrust)
-    ardupilot_guid_timeout_s: float = 3.0  # GUID_TIMEOUT: level after this long without a setpoint
+    offboard_loss_timeout_s: float = param(0.5, gt=0.0, le=60.0, unit="s", doc="PX4 COM_OF_LOSS_T (vehicle time)")
+    failsafe_hold_s: float = param(3.0, ge=0.0, le=600.0, unit="s",
+                                   doc="after offboard loss: hold this long, then land")
+    max_body_rate_rad_s: float = param(30.0, **POS, unit="rad/s", doc="larger setpoint rates are refused and counted")
+    land_speed_m_s: float = param(1.0, gt=0.0, le=10.0, unit="m/s", doc="AUTO.LAND descent rate")
+    disarm_after_land_s: float = param(2.0, ge=0.0, le=60.0, unit="s",
+                                       doc="auto-disarm this long after touchdown (PX4 COM_DISARM_LAND)")
+    hold_kp_per_s2: float = param(4.0, **POS, unit="1/s^2", doc="hold/land position gain (acceleration per metre)")
+    hold_kd_per_s: float = param(4.0, **POS, unit="1/s", doc="hold/land velocity gain")
+    attitude_gain_per_s: float = param(10.0, **POS, unit="1/s", doc="hold/land attitude loop (rate per radian)")
+    max_tilt_rad: float = param(0.6, gt=0.0, le=1.5, unit="rad", doc="hold/land tilt limit")
+    profile: str = param("px4", choices=PROFILES, doc="the autopilot the vehicle presents itself as")
+    ardupilot_guid_options: int = param(8, ge=0, le=GUID_OPTIONS_MAX,
+                                        doc="GUID_OPTIONS (bit 3 = 8: SET_ATTITUDE_TARGET thrust is thrust, else a "
+                                            "climb rate); settable over PARAM_SET")
+    ardupilot_guid_timeout_s: float = param(3.0, gt=0.0, le=60.0, unit="s",
+                                            doc="GUID_TIMEOUT: GUIDED levels after this long without a setpoint")
 
 
 @dataclass(frozen=True)
@@ -91,43 +115,53 @@ class PlaneConfig:
     """Where the scenario's plane lies in NED: +x along u = (cos h, sin h) (north, east), offset along
     e = (−sin h, cos h) (planar dynamics ignore the offset)."""
 
-    heading_rad: float = 0.0
-    offset_m: float = 0.0
+    heading_rad: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad",
+                               doc="the plane's +x is u = (cos h, sin h) in (north, east)")
+    offset_m: float = param(0.0, unit="m", doc="the plane's offset along e = (-sin h, cos h) (right of u)")
 
 
 @dataclass(frozen=True)
 class GustStepConfig:
     """A lateral step force along +e during [start_s, start_s + duration_s) of mission time."""
 
-    force_n: float = 0.0
-    start_s: float = 2.0
-    duration_s: float = 1.0
+    force_n: float = param(0.0, unit="N", doc="the step's force along +e")
+    start_s: float = param(2.0, ge=0.0, unit="s", doc="mission time of the step")
+    duration_s: float = param(1.0, ge=0.0, unit="s", doc="how long it lasts")
 
 
 @dataclass(frozen=True)
 class Dynamics3DConfig:
-    roll_inertia_kg_m2: float = 0.25
-    yaw_inertia_kg_m2: float = 0.45
-    roll_rate_tau_s: float = 0.02
-    yaw_rate_tau_s: float = 0.05
-    roll_moment_max_nm: float = 20.0
-    yaw_moment_max_nm: float = 5.0
-    thrust_curve_factor: float = 0.3
-    lateral_wind_n: float = 0.0
-    gust: GustStepConfig = field(default_factory=GustStepConfig)
-    initial_roll_rad: float = 0.0
-    initial_yaw_error_rad: float = 0.0
-    initial_lateral_m: float = 0.0
+    roll_inertia_kg_m2: float = param(0.25, **POS, unit="kg m^2", doc="body x (pitch: vehicle.inertia_kg_m2, body y)")
+    yaw_inertia_kg_m2: float = param(0.45, **POS, unit="kg m^2", doc="body z")
+    roll_rate_tau_s: float = param(0.02, **TAU, unit="s", doc="roll rate loop (pitch: vehicle.rate_loop_tau_s)")
+    yaw_rate_tau_s: float = param(0.05, **TAU, unit="s", doc="yaw rate loop")
+    roll_moment_max_nm: float = param(20.0, **POS, unit="N m", doc="roll moment clip")
+    yaw_moment_max_nm: float = param(5.0, **POS, unit="N m", doc="yaw moment clip")
+    thrust_curve_factor: float = param(0.3, ge=0.0, le=1.0,
+                                       doc="F = thrust_max_n * thrust_scale * ((1-k) u + k u^2) (planar: linear)")
+    lateral_wind_n: float = param(0.0, unit="N", doc="constant force along +e")
+    gust: GustStepConfig = section(GustStepConfig, doc="lateral step gust along +e")
+    initial_roll_rad: float = param(0.0, ge=-1.5, le=1.5, unit="rad",
+                                    doc="initial errors at mission start (held before it too)")
+    initial_yaw_error_rad: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad", doc="yaw - heading_rad")
+    initial_lateral_m: float = param(0.0, unit="m", doc="offset from the plane along e")
 
 
 @dataclass(frozen=True)
 class SecurityConfig:
     """MAVLink 2 signing (``security``). No key: nothing is signed and nothing is checked."""
 
-    signing_key: bytes | None = field(default=None, repr=False)
-    require_signing: bool = False
-    link_id: int = 0
-    key_file: str | None = None
+    key_file: str | None = param(None, key="signing_key_file", what="a file path",
+                                 doc="file with the 32-byte secret as 64 hex characters (whitespace around it is "
+                                     "ignored; the companion's link.signing.key_file format), relative to this "
+                                     "file's folder; null: sign nothing, check nothing")
+    require_signing_setting: bool | None = param(
+        None, key="require_signing",
+        doc="null = true when a key file is given: refuse and count unsigned frames; badly signed and replayed "
+            "ones are refused either way")
+    link_id: int = param(0, ge=0, le=255, doc="the link id in the vehicle's signatures")
+    signing_key: bytes | None = internal(None, repr=False)  # read from key_file by the loader
+    require_signing: bool = internal(False)  # require_signing_setting resolved
 
     @property
     def enabled(self) -> bool:
@@ -136,182 +170,68 @@ class SecurityConfig:
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    airframe: AirframeConfig = field(default_factory=AirframeConfig)
-    mismatch: MismatchConfig = field(default_factory=MismatchConfig)
-    actuator_delay_s: float = 0.0
-    wind: WindConfig = field(default_factory=WindConfig)
-    ground_impact_speed_m_s: float = 1.0
-    timing: TimingConfig = field(default_factory=TimingConfig)
-    sensors: SensorConfig = field(default_factory=SensorConfig)
-    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
-    security: SecurityConfig = field(default_factory=SecurityConfig)
-    dynamics: str = "planar"  # planar | 3d
-    plane: PlaneConfig = field(default_factory=PlaneConfig)
-    dynamics_3d: Dynamics3DConfig = field(default_factory=Dynamics3DConfig)
-    source: str = field(default="<defaults>", compare=False)
+    airframe: AirframeConfig = section(AirframeConfig, key="vehicle")
+    mismatch: MismatchConfig = section(MismatchConfig)
+    actuator_delay_s: float = param(0.0, ge=0.0, le=1.0, unit="s", key="actuator.delay_s",
+                                    doc="setpoints take effect this long after the period they answer")
+    wind: WindConfig = section(WindConfig)
+    ground_impact_speed_m_s: float = param(1.0, **POS, unit="m/s", key="ground.impact_speed_m_s",
+                                           doc="touching the ground faster than this counts as a collision")
+    timing: TimingConfig = section(TimingConfig)
+    sensors: SensorConfig = section(SensorConfig)
+    autopilot: AutopilotConfig = section(AutopilotConfig)
+    security: SecurityConfig = section(SecurityConfig, doc="MAVLink 2 message signing; off without a key file")
+    dynamics: str = param("planar", choices=DYNAMICS, key="vehicle.dynamics",
+                          doc="planar | 3d (6-DOF, see dynamics_3d and config/vehicle_3d.yaml)")
+    plane: PlaneConfig = section(PlaneConfig, doc="where the scenario's plane lies in NED (planar ignores offset_m)")
+    dynamics_3d: Dynamics3DConfig = section(Dynamics3DConfig, doc="read in 3d only")
+    source: str = internal("<defaults>", compare=False)
 
 
-def load_vehicle_config(path: str | Path | None) -> VehicleConfig:
-    """Read ``config/vehicle.yaml``; None gives the defaults. Raises VehicleConfigError."""
-    if path is None:
+SCHEMA = Schema(VehicleConfig)
+
+
+def load_vehicle_config(path: str | Path | None, *, sets: Iterable[str] = ()) -> VehicleConfig:
+    """Read ``config/vehicle.yaml`` (None: the defaults) with ``sets`` (``key.path=value``) applied.
+    Raises VehicleConfigError."""
+    from sim_vehicle.declare import Document
+
+    if path is None and not sets:
         return VehicleConfig()
-    path = Path(path)
-    f = str(path)
-    top = Section(f, "", load_yaml_mapping(path))
-    d = VehicleConfig()
+    doc = Document.read(path) if path is not None else Document.empty("<defaults>")
+    for s in sets:
+        doc.apply_set(s)
+    f = doc.file
+    # the sensor streams default to the control rate (whatever it is set to)
+    timing = doc.data.get("timing")
+    control = timing.get("control_rate_hz") if isinstance(timing, dict) else None
+    sensors = doc.data.get("sensors")
+    if control is not None and (sensors is None or isinstance(sensors, dict)):
+        for name in ("position_rate_hz", "attitude_rate_hz"):
+            if sensors is None or name not in sensors:
+                sensors = dict(sensors or {}, **{name: control})
+        doc.data["sensors"] = sensors
+    cfg: VehicleConfig = SCHEMA.validate(doc)
 
-    v = top.section("vehicle", {})
-    pos = dict(lo=0.0, lo_open=True)
-    airframe = AirframeConfig(
-        mass_kg=v.number("mass_kg", d.airframe.mass_kg, **pos),
-        inertia_kg_m2=v.number("inertia_kg_m2", d.airframe.inertia_kg_m2, **pos),
-        thrust_max_n=v.number("thrust_max_n", d.airframe.thrust_max_n, **pos),
-        moment_max_nm=v.number("moment_max_nm", d.airframe.moment_max_nm, **pos),
-        gravity_m_s2=v.number("gravity_m_s2", d.airframe.gravity_m_s2, **pos),
-        rate_loop_tau_s=v.number("rate_loop_tau_s", d.airframe.rate_loop_tau_s, lo=0.0, lo_open=True, hi=1.0),
-    )
-    dynamics = v.string("dynamics", d.dynamics, choices=DYNAMICS)
-    v.finish()
-
-    pl = top.section("plane", {})
-    plane = PlaneConfig(
-        heading_rad=pl.number("heading_rad", 0.0, lo=-math.pi, hi=math.pi),
-        offset_m=pl.number("offset_m", 0.0),
-    )
-    pl.finish()
-
-    d3 = top.section("dynamics_3d", {})
-    dd = d.dynamics_3d
-    tau = dict(lo=0.0, lo_open=True, hi=1.0)
-    gs = d3.section("gust", {})
-    gust = GustStepConfig(
-        force_n=gs.number("force_n", dd.gust.force_n),
-        start_s=gs.number("start_s", dd.gust.start_s, lo=0.0),
-        duration_s=gs.number("duration_s", dd.gust.duration_s, lo=0.0),
-    )
-    gs.finish()
-    dynamics_3d = Dynamics3DConfig(
-        roll_inertia_kg_m2=d3.number("roll_inertia_kg_m2", dd.roll_inertia_kg_m2, **pos),
-        yaw_inertia_kg_m2=d3.number("yaw_inertia_kg_m2", dd.yaw_inertia_kg_m2, **pos),
-        roll_rate_tau_s=d3.number("roll_rate_tau_s", dd.roll_rate_tau_s, **tau),
-        yaw_rate_tau_s=d3.number("yaw_rate_tau_s", dd.yaw_rate_tau_s, **tau),
-        roll_moment_max_nm=d3.number("roll_moment_max_nm", dd.roll_moment_max_nm, **pos),
-        yaw_moment_max_nm=d3.number("yaw_moment_max_nm", dd.yaw_moment_max_nm, **pos),
-        thrust_curve_factor=d3.number("thrust_curve_factor", dd.thrust_curve_factor, lo=0.0, hi=1.0),
-        lateral_wind_n=d3.number("lateral_wind_n", dd.lateral_wind_n),
-        gust=gust,
-        initial_roll_rad=d3.number("initial_roll_rad", 0.0, lo=-1.5, hi=1.5),
-        initial_yaw_error_rad=d3.number("initial_yaw_error_rad", 0.0, lo=-math.pi, hi=math.pi),
-        initial_lateral_m=d3.number("initial_lateral_m", 0.0),
-    )
-    d3.finish()
-
-    mm = top.section("mismatch", {})
-    scale = dict(lo=0.1, hi=10.0)
-    mismatch = MismatchConfig(
-        mass_scale=mm.number("mass_scale", 1.0, **scale),
-        inertia_scale=mm.number("inertia_scale", 1.0, **scale),
-        thrust_scale=mm.number("thrust_scale", 1.0, **scale),
-    )
-    mm.finish()
-
-    act = top.section("actuator", {})
-    delay_s = act.number("delay_s", 0.0, lo=0.0, hi=1.0)
-    act.finish()
-
-    w = top.section("wind", {})
-    fx, fy = w.vector("force_n", 2, [0.0, 0.0])
-    wind = WindConfig(
-        force_n=(fx, fy),
-        gust_std_n=w.number("gust_std_n", 0.0, lo=0.0),
-        gust_tau_s=w.number("gust_tau_s", 1.0, **pos),
-    )
-    w.finish()
-
-    g = top.section("ground", {})
-    impact = g.number("impact_speed_m_s", d.ground_impact_speed_m_s, **pos)
-    g.finish()
-
-    t = top.section("timing", {})
-    control_rate_hz = t.number("control_rate_hz", d.timing.control_rate_hz, lo=0.0, lo_open=True, hi=1000.0)
-    physics_rate_hz = t.number("physics_rate_hz", d.timing.physics_rate_hz, lo=0.0, lo_open=True, hi=100000.0)
-    ratio = physics_rate_hz / control_rate_hz
+    t = cfg.timing
+    ratio = t.physics_rate_hz / t.control_rate_hz
     if ratio < 1.0 or abs(ratio - round(ratio)) > 1e-9:
         raise VehicleConfigError(
-            f, t.key("physics_rate_hz"), physics_rate_hz,
-            f"must be an integer multiple of timing.control_rate_hz = {control_rate_hz:g}",
-            f"{control_rate_hz:g} * n, n = 1, 2, ...",
+            f, "timing.physics_rate_hz", t.physics_rate_hz,
+            f"must be an integer multiple of timing.control_rate_hz = {t.control_rate_hz:g}",
+            f"{t.control_rate_hz:g} * n, n = 1, 2, ...",
         )
-    timing = TimingConfig(
-        control_rate_hz=control_rate_hz,
-        physics_rate_hz=physics_rate_hz,
-        lockstep_timeout_s=t.number("lockstep_timeout_s", d.timing.lockstep_timeout_s, lo=0.0, lo_open=True, hi=10.0),
-        lockstep_spin_s=t.number("lockstep_spin_s", d.timing.lockstep_spin_s, lo=0.0, hi=0.01),
-    )
-    t.finish()
-
-    s = top.section("sensors", {})
-
-    def stream_rate(name: str) -> float:
-        rate = s.number(name, control_rate_hz, lo=0.0, lo_open=True, hi=control_rate_hz)
-        k = control_rate_hz / rate
+    for name in ("position_rate_hz", "attitude_rate_hz"):
+        rate = getattr(cfg.sensors, name)
+        if rate > t.control_rate_hz:
+            raise VehicleConfigError(f, f"sensors.{name}", rate, "out of range", f"(0.0, {t.control_rate_hz}]")
+        k = t.control_rate_hz / rate
         if abs(k - round(k)) > 1e-9:
             raise VehicleConfigError(
-                f, s.key(name), rate, f"timing.control_rate_hz / rate must be an integer (control rate "
-                f"{control_rate_hz:g} Hz)", f"{control_rate_hz:g} / n, n = 1, 2, ...",
+                f, f"sensors.{name}", rate, f"timing.control_rate_hz / rate must be an integer (control rate "
+                f"{t.control_rate_hz:g} Hz)", f"{t.control_rate_hz:g} / n, n = 1, 2, ...",
             )
-        return rate
-
-    pos_rate = stream_rate("position_rate_hz")
-    att_rate = stream_rate("attitude_rate_hz")
-    n = s.section("noise", {})
-    nonneg = dict(lo=0.0)
-    noise = dict(
-        position_noise_m=n.number("position_m", 0.01, **nonneg),
-        velocity_noise_m_s=n.number("velocity_m_s", 0.02, **nonneg),
-        angle_noise_rad=n.number("angle_rad", 0.005, **nonneg),
-        angular_rate_noise_rad_s=n.number("angular_rate_rad_s", 0.02, **nonneg),
-    )
-    n.finish()
-    b = s.section("bias", {})
-    pb = b.vector("position_m", 2, [0.0, 0.0])
-    vb = b.vector("velocity_m_s", 2, [0.0, 0.0])
-    bias = dict(
-        position_bias_m=(pb[0], pb[1]),
-        velocity_bias_m_s=(vb[0], vb[1]),
-        angle_bias_rad=b.number("angle_rad", 0.0),
-        angular_rate_bias_rad_s=b.number("angular_rate_rad_s", 0.0),
-    )
-    b.finish()
-    sensors = SensorConfig(position_rate_hz=pos_rate, attitude_rate_hz=att_rate, **noise, **bias)
-    s.finish()
-
-    a = top.section("autopilot", {})
-    da = d.autopilot
-    autopilot = AutopilotConfig(
-        offboard_loss_timeout_s=a.number("offboard_loss_timeout_s", da.offboard_loss_timeout_s, lo=0.0, lo_open=True, hi=60.0),
-        failsafe_hold_s=a.number("failsafe_hold_s", da.failsafe_hold_s, lo=0.0, hi=600.0),
-        max_body_rate_rad_s=a.number("max_body_rate_rad_s", da.max_body_rate_rad_s, **pos),
-        land_speed_m_s=a.number("land_speed_m_s", da.land_speed_m_s, lo=0.0, lo_open=True, hi=10.0),
-        disarm_after_land_s=a.number("disarm_after_land_s", da.disarm_after_land_s, lo=0.0, hi=60.0),
-        hold_kp_per_s2=a.number("hold_kp_per_s2", da.hold_kp_per_s2, **pos),
-        hold_kd_per_s=a.number("hold_kd_per_s", da.hold_kd_per_s, **pos),
-        attitude_gain_per_s=a.number("attitude_gain_per_s", da.attitude_gain_per_s, **pos),
-        max_tilt_rad=a.number("max_tilt_rad", da.max_tilt_rad, lo=0.0, lo_open=True, hi=1.5),
-        profile=a.string("profile", da.profile, choices=PROFILES),
-        ardupilot_guid_options=int(a.number("ardupilot_guid_options", da.ardupilot_guid_options, lo=0,
-                                            hi=GUID_OPTIONS_MAX, integer=True)),
-        ardupilot_guid_timeout_s=a.number("ardupilot_guid_timeout_s", da.ardupilot_guid_timeout_s, lo=0.0,
-                                          lo_open=True, hi=60.0),
-    )
-    a.finish()
-    security = _security(path, top.section("security", {}))
-    top.finish()
-    return VehicleConfig(
-        airframe=airframe, mismatch=mismatch, actuator_delay_s=delay_s, wind=wind,
-        ground_impact_speed_m_s=impact, timing=timing, sensors=sensors, autopilot=autopilot,
-        security=security, dynamics=dynamics, plane=plane, dynamics_3d=dynamics_3d, source=f,
-    )
+    return replace(cfg, security=_security(f, cfg.security), source=f)
 
 
 def with_overrides(cfg: VehicleConfig, *, dynamics: str | None = None, profile: str | None = None) -> VehicleConfig:
@@ -351,28 +271,20 @@ def read_signing_key(key_file: str | Path, *, config_file: str | Path, key: str)
                                  "64 hexadecimal characters (a 32-byte key)") from None
 
 
-def _security(path: Path, sec: Section) -> SecurityConfig:
-    """security: {signing_key_file: PATH | null, require_signing: bool (default: true with a key), link_id}."""
-    f = str(path)
-    key_file = sec.raw("signing_key_file", None)
-    link_id = int(sec.number("link_id", 0, lo=0, hi=255, integer=True))
-    require_raw = sec.raw("require_signing", None)
-    sec.finish()
-    if require_raw is not None and not isinstance(require_raw, bool):
-        raise VehicleConfigError(f, sec.key("require_signing"), require_raw, "must be a boolean",
-                                 "true, false, or absent (true with a key)")
-    if key_file is None:
+def _security(f: str, sec: SecurityConfig) -> SecurityConfig:
+    """security: the key read from signing_key_file; require_signing resolved (null: true with a key)."""
+    require_raw = sec.require_signing_setting
+    if sec.key_file is None:
         if require_raw:
-            raise VehicleConfigError(f, sec.key("require_signing"), require_raw,
+            raise VehicleConfigError(f, "security.require_signing", require_raw,
                                      "signing cannot be required without security.signing_key_file",
                                      "false without a key file")
-        return SecurityConfig(link_id=link_id)
-    if not isinstance(key_file, str) or not key_file.strip():
-        raise VehicleConfigError(f, sec.key("signing_key_file"), key_file, "must be a file path or null",
+        return replace(sec, require_signing=False)
+    if not sec.key_file.strip():
+        raise VehicleConfigError(f, "security.signing_key_file", sec.key_file, "must be a file path or null",
                                  "a path (relative to this file's folder) or null")
-    key = read_signing_key(key_file, config_file=f, key=sec.key("signing_key_file"))
-    return SecurityConfig(signing_key=key, require_signing=True if require_raw is None else require_raw,
-                          link_id=link_id, key_file=key_file)
+    key = read_signing_key(sec.key_file, config_file=f, key="security.signing_key_file")
+    return replace(sec, signing_key=key, require_signing=True if require_raw is None else require_raw)
 
 
 # ---------------------------------------------------------------------------------------------- scenario

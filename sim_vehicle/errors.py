@@ -1,6 +1,7 @@
-"""The bundled vehicle's own configuration errors and typed YAML readers.
+"""The bundled vehicle's configuration error and the typed readers of the scenario world.
 
-sim_vehicle never imports ``companion``, so it keeps its own small reader. Every error names the file,
+sim_vehicle never imports ``companion``: its parameter files are declared with :mod:`sim_vehicle.declare`
+(the same file as ``companion/config/declare.py``); the scenario's world is read with :class:`Section`. Every error names the file,
 the dotted key, the value and the allowed range, in one line:
 ``config/vehicle.yaml: vehicle.mass_kg = -1.0: out of range (allowed: (0, inf))``.
 """
@@ -11,51 +12,13 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-import yaml
+from sim_vehicle.declare import ConfigError, load_yaml_mapping
+
+__all__ = ["VehicleConfigError", "Section", "check_number", "load_yaml_mapping"]
 
 
-class VehicleConfigError(ValueError):
-    """A vehicle or scenario configuration value is missing, mistyped, unknown or out of range."""
-
-    def __init__(self, file: str | Path, key: str, value: Any, problem: str, allowed: str = "") -> None:
-        self.file = str(file)
-        self.key = key
-        self.value = value
-        self.problem = problem
-        self.allowed = allowed
-        msg = f"{self.file}: {key} = {value!r}: {problem}"
-        if allowed:
-            msg += f" (allowed: {allowed})"
-        super().__init__(msg)
-
-
+VehicleConfigError = ConfigError  # the one error class of sim_vehicle.declare (named for this package)
 _MISSING = object()
-
-
-def load_yaml_mapping(path: str | Path) -> dict:
-    """Read a YAML file with ``yaml.safe_load``; the top level must be a mapping."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise VehicleConfigError(path, "<file>", str(path), "file not found", "an existing, readable YAML file") from None
-    except OSError as exc:
-        raise VehicleConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror or exc}",
-                                 "an existing, readable YAML file") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
-        if mark is not None and problem:
-            first = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
-        else:
-            first = str(exc).splitlines()[0] if str(exc) else "parse error"
-        raise VehicleConfigError(path, "<file>", str(path), f"not valid YAML: {first}", "YAML (safe_load)") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise VehicleConfigError(path, "<top>", type(data).__name__, "top level must be a mapping")
-    return data
 
 
 def check_number(

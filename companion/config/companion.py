@@ -31,7 +31,7 @@ class LinkSettings:
     spin_s: float = param(0.0, ge=0.0, le=0.1, unit="s",
                           doc="busy-poll the socket this long before sleeping (0: never spin)")
     signing_key_file: str | None = param(
-        None, key="signing.key_file",
+        None, key="signing.key_file", what="a file path",
         doc="MAVLink 2 signing: a file with the 32-byte secret as 64 hex characters, relative to this file's "
             "folder (give the vehicle the same file: security.signing_key_file); null: no signing")
     signing_link_id: int = param(0, ge=0, le=255, key="signing.link_id", doc="the link id in our signatures")

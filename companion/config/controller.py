@@ -1,16 +1,18 @@
 """``config/controller.yaml`` → :class:`companion.control.settings.ControllerConfig`, validated.
 
-Every error is a ``ConfigError`` naming the file, the dotted key, the value and the allowed range; unknown
-keys are errors. The dataclasses live in the pure ``companion.control.settings`` so that the controller
-never imports YAML.
+The dataclasses live in the pure ``companion.control.settings`` so that the controller never imports YAML;
+their parameters (bounds, unit, description) are declared here, once. Every error is a ``ConfigError``
+naming the file, the line, the dotted key, the value and the allowed range; unknown keys are errors.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
+from typing import Iterable
 
-from companion.config.errors import ConfigError, Section, load_yaml_mapping
+from companion.config.declare import INTERNAL, ConfigError, Param, Schema, Section, declare
 from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
@@ -22,98 +24,88 @@ from companion.control.settings import (
 )
 from companion.model.params import ModelParams
 
-__all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG"]
+__all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG", "SCHEMA"]
 
 DEFAULT_CONTROLLER_CONFIG = Path(__file__).resolve().parents[2] / "config" / "controller.yaml"
 
+# The core's spec types (companion/control/settings.py, companion/model/params.py) are declared here, from
+# outside: the pure core knows nothing of files. Every key of config/controller.yaml is required.
+POS = dict(gt=0.0)
 
-def _pos(sec: Section, name: str) -> float:
-    return sec.number(name, lo=0.0, lo_open=True)
+declare(
+    ModelParams,
+    mass_kg=Param(**POS, unit="kg", doc="m"),
+    inertia_kg_m2=Param(**POS, unit="kg m^2", doc="J"),
+    max_thrust_n=Param(**POS, unit="N", doc="F_max"),
+    max_moment_nm=Param(**POS, unit="N m", doc="M_max"),
+    gravity_m_s2=Param(**POS, unit="m/s^2", doc="g"),
+)
+declare(
+    PositionGains,
+    k1=Param(**POS, unit="N/m", doc="position gain of V"),
+    eps1=Param(**POS, unit="N s/m", doc="cross term of V; eps1^2 < m k1"),
+    eta1=Param(**POS, unit="1/s", doc="decay rate of V; eta1 <= 2 eps1 / m"),
+    q_diag=Param(**POS, doc="Q = diag(q) in 1/2 f'Qf"),
+    objective=Param(choices=("min_norm", "feedforward"),
+                    doc="feedforward: 1/2 (f - m a_d)'Q(f - m a_d) (tracks b, c to ~1 cm); min_norm: 1/2 f'Qf "
+                        "(the paper)"),
+    max_tilt_rad=Param(gt=0.0, lt=math.pi / 2, unit="rad", doc="tilt guard on theta_c"),
+)
+declare(
+    OrientationGains,
+    k2=Param(**POS, unit="N m/rad", doc="angle gain of V_th"),
+    eps2=Param(**POS, unit="N m s/rad", doc="cross term of V_th; eps2^2 < J k2"),
+    eta2=Param(**POS, unit="1/s", doc="decay rate of V_th"),
+    lambda1=Param(**POS, doc="QP weight of the thrust"),
+    lambda2=Param(**POS, doc="QP weight of the slack"),
+    theta_rate_c_source=Param(choices=("filtered_difference", "analytic"), doc="d(theta_c)/dt"),
+    theta_rate_filter_tau_s=Param(ge=0.0, le=1.0, unit="s", doc="low-pass of the filtered_difference estimate"),
+)
+declare(
+    CbfSettings,
+    gamma_h=Param(**POS, unit="1/s", doc="h = gamma_h g_hat + d(g_hat)/dt"),
+    a=Param(gt=0.0, le=10.0, doc="B = h^-a"),
+    gamma_b=Param(**POS, doc="class-K gain of the barrier row"),
+    row_form=Param(choices=("reciprocal", "zeroing"), doc="the barrier row's right-hand side"),
+    robust_margin=Param(0.0, ge=0.0, le=1.0e6, unit="h/s",
+                        doc="added to every row's right-hand side: the QP asks for dh/dt >= -alpha(h) + margin on "
+                            "the estimate; 0 = the paper's row (optional)"),
+)
+declare(
+    OsqpSettings,
+    eps_abs=Param(gt=0.0, le=1e-3, doc="absolute tolerance"),
+    eps_rel=Param(gt=0.0, le=1e-3, doc="relative tolerance"),
+    max_iter=Param(ge=1, le=1_000_000, doc="iteration limit"),
+    polish=Param(doc="polish the solution"),
+    polish_refine_iter=Param(ge=0, le=1000, doc="refinement iterations of the polish"),
+    rho=Param(**POS, doc="ADMM step"),
+    adaptive_rho=Param(doc="adapt rho"),
+)
+declare(
+    QpSettings,
+    backend=Param(choices=("daqp", "osqp"),
+                  doc="daqp: exact dense active set (default: fastest to meet the residual bar) | osqp"),
+    residual_tol=Param(gt=0.0, le=1e-3, doc="every CBF row must hold to this on the input returned"),
+    osqp=Section(doc="used when backend = osqp"),
+)
+declare(
+    ControllerConfig,
+    model=Section(doc="nominal model used by the controller (the vehicle's true parameters may differ)"),
+    position=Section(), orientation=Section(), cbf=Section(),
+    qp=Section(),
+    rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz", doc="control rate"),
+    source=INTERNAL,
+)
+SCHEMA = Schema(ControllerConfig)
 
 
-def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> ControllerConfig:
+def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG, *,
+                           sets: Iterable[str] = ()) -> ControllerConfig:
+    """Read and validate a controller configuration (``sets``: ``key.path=value``). Raises ConfigError."""
     path = Path(path)
     f = str(path)
-    top = Section(path, "", load_yaml_mapping(path))
-
-    ms = top.section("model")
-    model = ModelParams(
-        mass_kg=_pos(ms, "mass_kg"),
-        inertia_kg_m2=_pos(ms, "inertia_kg_m2"),
-        max_thrust_n=_pos(ms, "max_thrust_n"),
-        max_moment_nm=_pos(ms, "max_moment_nm"),
-        gravity_m_s2=_pos(ms, "gravity_m_s2"),
-    )
-    ms.finish()
-
-    ps = top.section("position")
-    q = ps.vector("q_diag", 2)
-    for i, v in enumerate(q):
-        if not v > 0.0:
-            raise ConfigError(f, f"position.q_diag[{i}]", v, "out of range", "(0, inf)")
-    position = PositionGains(
-        k1=_pos(ps, "k1"),
-        eps1=_pos(ps, "eps1"),
-        eta1=_pos(ps, "eta1"),
-        q_diag=(q[0], q[1]),
-        objective=ps.string("objective", choices=("min_norm", "feedforward")),  # type: ignore[arg-type]
-        max_tilt_rad=ps.number("max_tilt_rad", lo=0.0, lo_open=True, hi=math.pi / 2, hi_open=True),
-    )
-    ps.finish()
-
-    os_ = top.section("orientation")
-    orientation = OrientationGains(
-        k2=_pos(os_, "k2"),
-        eps2=_pos(os_, "eps2"),
-        eta2=_pos(os_, "eta2"),
-        lambda1=_pos(os_, "lambda1"),
-        lambda2=_pos(os_, "lambda2"),
-        theta_rate_c_source=os_.string("theta_rate_c_source", choices=("filtered_difference", "analytic")),  # type: ignore[arg-type]
-        theta_rate_filter_tau_s=os_.number("theta_rate_filter_tau_s", lo=0.0, hi=1.0),
-    )
-    os_.finish()
-
-    cs = top.section("cbf")
-    cbf = CbfSettings(
-        gamma_h=_pos(cs, "gamma_h"),
-        a=cs.number("a", lo=0.0, lo_open=True, hi=10.0),
-        gamma_b=_pos(cs, "gamma_b"),
-        row_form=cs.string("row_form", choices=("reciprocal", "zeroing")),  # type: ignore[arg-type]
-        # optional (older files without it keep the paper's row); units of ĥ̇
-        robust_margin=cs.number("robust_margin", 0.0, lo=0.0, hi=1.0e6),
-    )
-    cs.finish()
-
-    ctl = top.section("control")
-    rate_hz = ctl.number("rate_hz", lo=10.0, hi=2000.0)
-    ctl.finish()
-
-    qs = top.section("qp")
-    backend = qs.string("backend", choices=("daqp", "osqp"))
-    residual_tol = qs.number("residual_tol", lo=0.0, lo_open=True, hi=1e-3)
-    oq = qs.section("osqp")
-    osqp = OsqpSettings(
-        eps_abs=oq.number("eps_abs", lo=0.0, lo_open=True, hi=1e-3),
-        eps_rel=oq.number("eps_rel", lo=0.0, lo_open=True, hi=1e-3),
-        max_iter=int(oq.number("max_iter", lo=1, hi=1_000_000, integer=True)),
-        polish=oq.boolean("polish"),
-        polish_refine_iter=int(oq.number("polish_refine_iter", lo=0, hi=1000, integer=True)),
-        rho=_pos(oq, "rho"),
-        adaptive_rho=oq.boolean("adaptive_rho"),
-    )
-    oq.finish()
-    qs.finish()
-    top.finish()
-
-    cfg = ControllerConfig(
-        model=model,
-        position=position,
-        orientation=orientation,
-        cbf=cbf,
-        qp=QpSettings(backend=backend, residual_tol=residual_tol, osqp=osqp),  # type: ignore[arg-type]
-        rate_hz=rate_hz,
-        source=f,
-    )
+    cfg: ControllerConfig = SCHEMA.load(path, sets=sets)
+    cfg = replace(cfg, source=f)
     for key, value, problem, allowed in controller_config_problems(cfg):
         raise ConfigError(f, key, value, problem, allowed)
     return cfg

@@ -35,7 +35,12 @@ from typing import Any, Iterable, Literal, Mapping, get_args, get_origin
 
 import yaml
 
-REQUIRED: Any = dataclasses.MISSING  # a param without a default: the key is required
+class _Required:
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()  # a param without a default: the key is required
 BASE_KEY = "base"  # an override file names the file it is layered over
 _PARAM = "declare.param"
 _SECTION = "declare.section"
@@ -99,6 +104,7 @@ class Param:
     unit: str = ""
     doc: str = ""
     key: str | None = None
+    what: str = ""  # what a string names ("a file path"), for messages
 
     @property
     def required(self) -> bool:
@@ -122,9 +128,9 @@ INTERNAL = _Internal()
 
 def param(default: Any = REQUIRED, *, ge: float | None = None, gt: float | None = None, le: float | None = None,
           lt: float | None = None, choices: Iterable[str] | None = None, unit: str = "", doc: str = "",
-          key: str | None = None) -> Any:
+          key: str | None = None, what: str = "") -> Any:
     """A dataclass field declared as a configuration parameter (see the module docstring)."""
-    p = Param(default, ge, gt, le, lt, tuple(choices) if choices is not None else None, unit, doc, key)
+    p = Param(default, ge, gt, le, lt, tuple(choices) if choices is not None else None, unit, doc, key, what)
     if default is REQUIRED:
         return dataclasses.field(metadata={_PARAM: p})
     return dataclasses.field(default=default, metadata={_PARAM: p})
@@ -221,7 +227,7 @@ class Leaf:
         elif kind == "boolean":
             text = "true, false"
         elif kind == "string":
-            text = "a string"
+            text = self.param.what or "a string"
         elif kind == "vector":
             text = f"[x0, ..., x{n - 1}] with each x in {self.range_text()}"
         else:
@@ -299,7 +305,10 @@ class Schema:
         all_optional = True
         for k, v in node.items():
             if isinstance(v, Leaf):
-                fields[k] = (v.pydantic_type(), Field(... if v.param.required else v.param.default))
+                default = v.param.default
+                if isinstance(default, tuple):
+                    default = list(default)  # validated as a YAML list
+                fields[k] = (v.pydantic_type(), Field(... if v.param.required else default))
                 all_optional &= not v.param.required
             else:
                 sub, opt = self._build(v, f"{name}_{k}")
@@ -422,7 +431,7 @@ class Schema:
 
 
 def _problem_text(kind: str, leaf: Leaf, e: Mapping) -> str:
-    k, item, _, n = leaf._kind()
+    k, item, optional, n = leaf._kind()
     if leaf.choices is not None:
         return "unknown choice" if isinstance(e.get("input"), str) else "must be a string"
     if kind in ("list_type", "too_short", "too_long", "tuple_type"):
@@ -438,7 +447,8 @@ def _problem_text(kind: str, leaf: Leaf, e: Mapping) -> str:
     if kind.startswith("bool"):
         return "must be a boolean"
     if kind.startswith("string"):
-        return "must be a string"
+        what = leaf.param.what or "a string"
+        return f"must be {what} or null" if optional else f"must be {what}"
     return str(e.get("msg", kind))
 
 
