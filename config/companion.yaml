@@ -1,93 +1,110 @@
 # Companion process configuration (companion fly). Every key is validated; unknown keys are errors.
 link:
-  connect: "udpin:127.0.0.1:14540"   # pymavlink connection string; --connect overrides it
-  source_system: 1                   # the companion shares the vehicle's system id ...
-  source_component: 191              # ... as MAV_COMP_ID_ONBOARD_COMPUTER
-  target_system: 1                   # telemetry is accepted only from this system ...
-  target_component: 1                # ... and component
-  heartbeat_rate_hz: 1.0
-  spin_s: 0.0                        # busy-poll the socket this long before sleeping (0: never spin)
+  connect: "udpin:127.0.0.1:14540"   # a string: pymavlink connection string; --connect overrides it
+  source_system: 1                   # [1, 255]: our MAVLink system id (the companion shares the vehicle's)
+  source_component: 191              # [1, 255]: our component id (191: MAV_COMP_ID_ONBOARD_COMPUTER)
+  target_system: 1                   # [1, 255]: telemetry is accepted only from this system ...
+  target_component: 1                # [1, 255]: ... and component
+  heartbeat_rate_hz: 1.0             # [Hz] [0.2, 10.0]: our HEARTBEAT rate
+  spin_s: 0.0                        # [s] [0.0, 0.1]: busy-poll the socket this long before sleeping (0: never spin)
   signing:                           # MAVLink 2 signing, off by default; give the vehicle the same key file (security.signing_key_file)
-    key_file: null                   # a file with the 32-byte secret key as 64 hex characters; null: no signing
-    link_id: 0
-    require: true                    # with a key: refuse unsigned / badly signed / replayed frames
+    key_file: null                   # a file path | null: MAVLink 2 signing: a file with the 32-byte secret as 64 hex
+                                     #   characters, relative to this file's folder (give the vehicle the same file:
+                                     #   security.signing_key_file); null: no signing
+    link_id: 0                       # [0, 255]: the link id in our signatures
+    require: true                    # true | false: with a key: refuse unsigned / badly signed / replayed frames
 control:
-  rate_hz: 250.0                     # telemetry / control rate requested from the vehicle
+  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: telemetry / control rate requested from the vehicle
 rate_loop:
-  tau_s: 0.02                        # the vehicle's pitch-rate loop time constant (M = J/tau (q_sp - q))
+  tau_s: 0.02                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
+                                     #   - q))
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
-  kind: max_thrust                   # max_thrust: scale = max_thrust_n | hover: scale = m g / c(hover_thrust)
-  max_thrust_n: 40.0                 # (kind max_thrust) the bundled vehicle: F = thrust * F_max
-  hover_thrust: 0.5                  # (kind hover) (0, 1): normalised thrust that holds hover (PX4 MPC_THR_HOVER)
-  curve_factor: 0.0                  # [0, 1]: k above (PX4 THR_MDL_FAC); 0: linear
-  estimate_hover: false              # correct the scale in flight from the vertical acceleration (hover_estimator)
+  kind: max_thrust                   # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
+                                     #   c(hover_thrust)
+  max_thrust_n: 40.0                 # [N] (0.0, inf): (kind max_thrust) F = u * max_thrust_n
+  hover_thrust: 0.5                  # (0.0, 1.0): (kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)
+  curve_factor: 0.0                  # [0.0, 1.0]: k above (PX4 THR_MDL_FAC); 0: linear
+  estimate_hover: false              # true | false: correct the scale in flight from the vertical acceleration
+                                     #   (hover_estimator)
 hover_estimator:                     # optional section; a scalar Kalman filter on the thrust scale
-  window_s: 0.1                      # [0.01, 2]: vertical velocity change measured over this much vehicle time
-  initial_sigma_fraction: 0.3        # (0, 1]: 1-sigma prior, as a fraction of the configured scale
-  process_noise_fraction_per_sqrt_s: 0.01  # [0, 1]: random walk of the scale (battery sag)
-  accel_noise_m_s2: 0.5              # (0, 100]: unmodelled vertical acceleration (drag, gusts), 1 sigma
-  gate_chi2: 10.8                    # windows whose innovation exceeds this (1 dof, p ~ 1e-3) are rejected
+  window_s: 0.1                      # [s] [0.01, 2.0]: vertical velocity change measured over this much vehicle time
+  initial_sigma_fraction: 0.3        # (0.0, 1.0]: 1-sigma prior, as a fraction of the configured scale
+  process_noise_fraction_per_sqrt_s: 0.01  # [1/sqrt(s)] [0.0, 1.0]: random walk of the scale (battery sag)
+  accel_noise_m_s2: 0.5              # [m/s^2] (0.0, 100.0]: unmodelled vertical acceleration (drag, gusts), 1 sigma
+  gate_chi2: 10.8                    # [1.0, inf): windows whose innovation exceeds this (1 dof, p ~ 1e-3) are
+                                     #   rejected
 autopilot:                           # optional section
-  profile: auto                      # auto | px4 | ardupilot: detected from the HEARTBEAT; a configured one must match
+  profile: auto                      # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
+                                     #   must match
   ardupilot:
     guided_mode: GUIDED              # GUIDED | GUIDED_NOGPS: the mode our attitude targets are flown in
     hold_mode: LOITER                # LOITER | BRAKE: the hold of the end action and of every safe stop
-    require_thrust_option: true      # read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is set
+    require_thrust_option: true      # true | false: read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is
+                                     #   set
 latency_compensation:                # optional section: act on the state the setpoint will meet (Smith predictor)
-  enabled: true                      # the round trip D is measured with TIMESYNC in vehicle time (0 in lockstep)
-  max_delay_s: 0.1                   # [0, 1]: D is capped here; the state is predicted D ahead with the inputs in flight
-  timesync_rate_hz: 5.0              # [0.1, 100]: TIMESYNC requests sent beside setpoints
-  window: 9                          # D is the median of this many recent round trips
+  enabled: true                      # true | false: act on the state the setpoint will meet (Smith predictor); the
+                                     #   round trip D is measured with TIMESYNC in vehicle time (0 in lockstep)
+  max_delay_s: 0.1                   # [s] [0.0, 1.0]: D is capped here; the state is predicted D ahead with the
+                                     #   inputs in flight
+  timesync_rate_hz: 5.0              # [Hz] [0.1, 100.0]: TIMESYNC requests sent beside setpoints
+  window: 9                          # [1, 1000]: D is the median of this many recent round trips
 plane:                               # optional section: where the paper's plane lies in NED
-  heading_rad: 0.0                   # [-pi, pi]: the plane's +x axis is (cos h, sin h) in (north, east)
-  offset_m: 0.0                      # the plane's offset along (-sin h, cos h)
+  heading_rad: 0.0                   # [rad] [-3.141592653589793, 3.141592653589793]: the plane's +x axis is (cos h,
+                                     #   sin h) in (north, east)
+  offset_m: 0.0                      # [m] [-10000.0, 10000.0]: the plane's offset along (-sin h, cos h)
 out_of_plane:                        # optional section: roll, yaw and lateral hold for a 3D vehicle (zero on a planar one)
-  enabled: true
-  lateral_kp_per_s2: 6.25            # roll_des = -(kp * lateral + kd * lateral_rate) / g, clipped to max_roll_rad
-  lateral_kd_per_s: 5.0
-  max_roll_rad: 0.3
-  roll_gain_per_s: 8.0               # roll rate = gain * (roll_des - roll)
-  yaw_gain_per_s: 3.0                # yaw rate = -gain * (yaw - heading)
-  max_rate_rad_s: 3.0                # roll and yaw rate setpoints clipped to this
-  max_tilt_compensation: 1.2         # [1, 2]: thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this
+  enabled: true                      # true | false: roll, yaw and lateral hold for a 3D vehicle (zero on a planar
+                                     #   one)
+  lateral_kp_per_s2: 6.25            # [1/s^2] [0.0, 100.0]: roll_des = -(kp * lateral + kd * lateral_rate) / g,
+                                     #   clipped to max_roll_rad
+  lateral_kd_per_s: 5.0              # [1/s] [0.0, 100.0]: kd above
+  max_roll_rad: 0.3                  # [rad] (0.0, 1.0]: the roll wanted is clipped to this
+  roll_gain_per_s: 8.0               # [1/s] (0.0, 100.0]: roll rate = gain * (roll_des - roll)
+  yaw_gain_per_s: 3.0                # [1/s] (0.0, 100.0]: yaw rate = -gain * (yaw - heading)
+  max_rate_rad_s: 3.0                # [rad/s] (0.0, 30.0]: roll and yaw rate setpoints clipped to this
+  max_tilt_compensation: 1.2         # [1.0, 2.0]: thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this
 estimator:                           # tuned for the bundled vehicle's default sensor noise (1 sigma)
-  position_sigma_m: 0.01
-  velocity_sigma_m_s: 0.02
-  angle_sigma_rad: 0.005
-  angle_rate_sigma_rad_s: 0.02
-  accel_noise_m_s2: 0.5              # sqrt spectral density of unmodelled acceleration
-  angular_accel_noise_rad_s2: 5.0    # sqrt spectral density of unmodelled angular acceleration
-  gate_chi2_position: 23.5           # Mahalanobis gate, 4 dof (p ~ 1e-4)
-  gate_chi2_attitude: 18.4           # Mahalanobis gate, 2 dof (p ~ 1e-4)
-  held_before_mission: true          # the vehicle's state is constant until OFFBOARD (bundled vehicle; a grounded
-                                     # real vehicle); false: predict kinematically before mission start
+  position_sigma_m: 0.01             # [m] (0.0, 10.0]: position measurement noise, 1 sigma
+  velocity_sigma_m_s: 0.02           # [m/s] (0.0, 10.0]: velocity measurement noise, 1 sigma
+  angle_sigma_rad: 0.005             # [rad] (0.0, 1.0]: pitch measurement noise, 1 sigma
+  angle_rate_sigma_rad_s: 0.02       # [rad/s] (0.0, 10.0]: pitch rate measurement noise, 1 sigma
+  accel_noise_m_s2: 0.5              # [m/s^2/sqrt(Hz)] (0.0, 100.0]: sqrt spectral density of unmodelled acceleration
+  angular_accel_noise_rad_s2: 5.0    # [rad/s^2/sqrt(Hz)] (0.0, 1000.0]: sqrt spectral density of unmodelled angular
+                                     #   acceleration
+  gate_chi2_position: 23.5           # [1.0, inf): Mahalanobis gate, 4 dof (p ~ 1e-4)
+  gate_chi2_attitude: 18.4           # [1.0, inf): Mahalanobis gate, 2 dof (p ~ 1e-4)
+  held_before_mission: true          # true | false: the vehicle's state is constant until OFFBOARD (bundled vehicle;
+                                     #   a grounded real vehicle); false: predict kinematically before mission start
 obstacle_tracker:
-  position_sigma_m: 0.01
-  velocity_sigma_m_s: 0.02
-  jerk_noise_m_s3: 0.5
-  stale_after_s: 0.5                 # vehicle time without a sample: the track is stale (an error)
-  gate_chi2: 23.5
-  reacquire_after_gated: 3           # this many gated samples in a row: re-initialise the track from the latest
+  position_sigma_m: 0.01             # [m] (0.0, 10.0]: obstacle position measurement noise, 1 sigma
+  velocity_sigma_m_s: 0.02           # [m/s] (0.0, 10.0]: obstacle velocity measurement noise, 1 sigma
+  jerk_noise_m_s3: 0.5               # [m/s^3/sqrt(Hz)] (0.0, 1000.0]: sqrt spectral density of the obstacle's jerk
+  stale_after_s: 0.5                 # [s] (0.0, 10.0]: vehicle time without a sample: the track is stale (an error)
+  gate_chi2: 23.5                    # [1.0, inf): Mahalanobis gate of an obstacle sample
+  reacquire_after_gated: 3           # [1, 1000]: this many gated samples in a row: re-initialise the track from the
+                                     #   latest
 session:
-  heartbeat_timeout_s: 10.0          # wait this long (wall) for the vehicle's first heartbeat
-  command_timeout_s: 2.0             # per attempt: ACK and the HEARTBEAT confirming the change
-  command_attempts: 3
-  telemetry_timeout_s: 5.0           # wall time to receive the streams at start-up
-  rate_check_s: 0.5                  # vehicle time over which the received rates are measured
-  min_rate_fraction: 0.8             # of the requested rate
-  stream_before_offboard_s: 1.0      # vehicle time of setpoint streaming before asking for OFFBOARD (>= 1)
-  end_action: hold                   # hold | land | hover | park. hover: keep flying the CBF controller at the
-                                     # reference's final point for hover_s, then hold. park: fly (CBF on) for hover_s
-                                     # to the point farthest from every obstacle and every position a moving obstacle
-                                     # was seen at, then hold there (the autopilot's hold knows no obstacle)
-  land_timeout_s: 30.0
-  hover_s: 10.0                      # (0, 3600]: vehicle time of the hover or park end action
+  heartbeat_timeout_s: 10.0          # [s] (0.0, 600.0]: wait this long (wall) for the vehicle's first heartbeat
+  command_timeout_s: 2.0             # [s] (0.0, 60.0]: per attempt: ACK and the HEARTBEAT confirming the change
+  command_attempts: 3                # [1, 10]: attempts per command
+  telemetry_timeout_s: 5.0           # [s] (0.0, 600.0]: wall time to receive the streams at start-up
+  rate_check_s: 0.5                  # [s] (0.0, 60.0]: vehicle time over which the received rates are measured
+  min_rate_fraction: 0.8             # (0.0, 1.0]: of the requested rate
+  stream_before_offboard_s: 1.0      # [s] [1.0, 60.0]: vehicle time of setpoint streaming before asking for OFFBOARD
+  end_action: hold                   # hold | land | hover | park: hover: keep flying the CBF controller at the
+                                     #   reference's final point for hover_s, then hold. park: fly (CBF on) for hover_s
+                                     #   to the point farthest from every obstacle and every position a moving obstacle
+                                     #   was seen at, then hold there (the autopilot's hold knows no obstacle)
+  land_timeout_s: 30.0               # [s] (0.0, 600.0]: give up waiting for the landing after this
+  hover_s: 10.0                      # [s] (0.0, 3600.0]: vehicle time of the hover or park end action
 watchdog:
-  telemetry_stale_s: 0.5             # wall time without ATTITUDE or LOCAL_POSITION_NED in flight
-  heartbeat_lost_s: 10.0             # wall time without a vehicle heartbeat (1 Hz): a dead vehicle shows first as stale
-                                     # telemetry; 3 s aborted a (c) flight at 20 % datagram loss (3 heartbeats lost in a row)
-  max_consecutive_infeasible: 10     # infeasible or fallback steps in a row
-  max_consecutive_gated: 50          # measurements rejected in a row by the gate
-  max_position_sigma_m: 0.5          # estimator divergence bounds (1 sigma)
-  max_angle_sigma_rad: 0.3
-  late_step_fraction: 1.0            # a step is late when its latency exceeds this fraction of the period
+  telemetry_stale_s: 0.5             # [s] (0.0, 60.0]: wall time without ATTITUDE or LOCAL_POSITION_NED in flight
+                                     #   (more than one control period)
+  heartbeat_lost_s: 10.0             # [s] (0.0, 60.0]: wall time without a vehicle heartbeat (1 Hz); 3 s aborted a
+                                     #   (c) flight at 20 % datagram loss
+  max_consecutive_infeasible: 10     # [1, 100000]: infeasible or fallback steps in a row
+  max_consecutive_gated: 50          # [1, 100000]: measurements rejected in a row by the gate
+  max_position_sigma_m: 0.5          # [m] (0.0, 100.0]: estimator divergence bound (1 sigma)
+  max_angle_sigma_rad: 0.3           # [rad] (0.0, 10.0]: estimator divergence bound (1 sigma)
+  late_step_fraction: 1.0            # (0.0, 100.0]: a step is late when its latency exceeds this fraction of the
+                                     #   period

@@ -3,55 +3,56 @@
 
 # Nominal model used by the controller (the vehicle's true parameters may differ).
 model:
-  mass_kg: 1.0            # m, (0, inf)
-  inertia_kg_m2: 0.25     # J, (0, inf)
-  max_thrust_n: 40.0      # F_max, (0, inf)
-  max_moment_nm: 20.0     # M_max, (0, inf)
-  gravity_m_s2: 9.81      # g, (0, inf)
+  mass_kg: 1.0                       # [kg] (0.0, inf): m
+  inertia_kg_m2: 0.25                # [kg m^2] (0.0, inf): J
+  max_thrust_n: 40.0                 # [N] (0.0, inf): F_max
+  max_moment_nm: 20.0                # [N m] (0.0, inf): M_max
+  gravity_m_s2: 9.81                 # [m/s^2] (0.0, inf): g
 
 # Position level: V = 1/2 m|e_v|^2 + 1/2 k1|e_x|^2 + eps1 e_x.e_v; condition dV/dt + eta1 V <= 0.
 # Rules: eps1^2 < m k1 (V positive definite), eta1 <= 2 eps1 / m (feasible where a = 0).
 position:
-  k1: 6.0                 # N/m, (0, inf)
-  eps1: 2.0               # N s/m, (0, inf)
-  eta1: 2.0               # 1/s, (0, inf)
-  q_diag: [1.0, 1.0]      # Q = diag(q) in 1/2 f'Qf, each (0, inf)
-  objective: feedforward  # feedforward: 1/2 (f - m a_d)'Q(f - m a_d) (tracks b, c to ~1 cm) | min_norm: 1/2 f'Qf (the paper)
-  max_tilt_rad: 1.4       # tilt guard on theta_c, (0, pi/2)
+  k1: 6.0                            # [N/m] (0.0, inf): position gain of V
+  eps1: 2.0                          # [N s/m] (0.0, inf): cross term of V; eps1^2 < m k1
+  eta1: 2.0                          # [1/s] (0.0, inf): decay rate of V; eta1 <= 2 eps1 / m
+  q_diag: [1.0, 1.0]                 # 2 numbers, each in (0.0, inf): Q = diag(q) in 1/2 f'Qf
+  objective: feedforward             # min_norm | feedforward: feedforward: 1/2 (f - m a_d)'Q(f - m a_d) (tracks b, c
+                                     #   to ~1 cm); min_norm: 1/2 f'Qf (the paper)
+  max_tilt_rad: 1.4                  # [rad] (0.0, 1.5707963267948966): tilt guard on theta_c
 
 # Orientation level: V_th = 1/2 J de^2 + 1/2 k2 e^2 + eps2 e de; QP weights lambda1 (thrust), lambda2 (slack).
 # Rule: eps2^2 < J k2.
 orientation:
-  k2: 40.0                # N m/rad, (0, inf)
-  eps2: 1.0               # N m s/rad, (0, inf)
-  eta2: 4.0               # 1/s, (0, inf)
-  lambda1: 1.0            # (0, inf)
-  lambda2: 100.0          # (0, inf)
-  theta_rate_c_source: filtered_difference   # d(theta_c)/dt: filtered_difference | analytic
-  theta_rate_filter_tau_s: 0.02   # s, low-pass of the filtered_difference estimate, [0, 1]
+  k2: 40.0                           # [N m/rad] (0.0, inf): angle gain of V_th
+  eps2: 1.0                          # [N m s/rad] (0.0, inf): cross term of V_th; eps2^2 < J k2
+  eta2: 4.0                          # [1/s] (0.0, inf): decay rate of V_th
+  lambda1: 1.0                       # (0.0, inf): QP weight of the thrust
+  lambda2: 100.0                     # (0.0, inf): QP weight of the slack
+  theta_rate_c_source: filtered_difference  # filtered_difference | analytic: d(theta_c)/dt
+  theta_rate_filter_tau_s: 0.02      # [s] [0.0, 1.0]: low-pass of the filtered_difference estimate
 
 # Barrier rows: h = gamma_h g_hat + d(g_hat)/dt; B = h^-a.
 # reciprocal: A_F F + A_M M >= -C - (gamma_b / a) sign(h)|h|^(2a+1);  zeroing: >= -C - gamma_b h.
 cbf:
-  gamma_h: 2.0            # 1/s, (0, inf)
-  a: 1.0                  # (0, 10]
-  gamma_b: 1.0            # (0, inf)
-  row_form: reciprocal    # reciprocal | zeroing
-  robust_margin: 0.0      # units of ĥ̇ (ĥ per second), [0, 1e6]: added to every row's right-hand side, so the
-                          # QP asks for ĥ̇ >= -alpha(ĥ) + margin on the estimate (room for estimation error and
-                          # model mismatch); 0 = the paper's row. Optional (absent = 0). Effect: README/campaign
+  gamma_h: 2.0                       # [1/s] (0.0, inf): h = gamma_h g_hat + d(g_hat)/dt
+  a: 1.0                             # (0.0, 10.0]: B = h^-a
+  gamma_b: 1.0                       # (0.0, inf): class-K gain of the barrier row
+  row_form: reciprocal               # reciprocal | zeroing: the barrier row's right-hand side
+  robust_margin: 0.0                 # [h/s] [0.0, 1000000.0]: added to every row's right-hand side: the QP asks for
+                                     #   dh/dt >= -alpha(h) + margin on the estimate; 0 = the paper's row (optional)
 
 control:
-  rate_hz: 250.0          # control rate, [10, 2000]
+  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: control rate
 
 qp:
-  backend: daqp           # daqp (exact dense active set; default: fastest to meet the residual bar) | osqp
-  residual_tol: 1.0e-9    # every CBF row must hold to this on the input returned, (0, 1e-3]
+  backend: daqp                      # daqp | osqp: daqp: exact dense active set (default: fastest to meet the
+                                     #   residual bar) | osqp
+  residual_tol: 1.0e-9               # (0.0, 0.001]: every CBF row must hold to this on the input returned
   osqp:                   # used when backend = osqp
-    eps_abs: 1.0e-12      # (0, 1e-3]
-    eps_rel: 1.0e-12      # (0, 1e-3]
-    max_iter: 20000       # [1, 1000000]
-    polish: true
-    polish_refine_iter: 10   # [0, 1000]
-    rho: 0.1              # (0, inf)
-    adaptive_rho: true
+    eps_abs: 1.0e-12                 # (0.0, 0.001]: absolute tolerance
+    eps_rel: 1.0e-12                 # (0.0, 0.001]: relative tolerance
+    max_iter: 20000                  # [1, 1000000]: iteration limit
+    polish: true                     # true | false: polish the solution
+    polish_refine_iter: 10           # [0, 1000]: refinement iterations of the polish
+    rho: 0.1                         # (0.0, inf): ADMM step
+    adaptive_rho: true               # true | false: adapt rho

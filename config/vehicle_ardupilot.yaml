@@ -2,11 +2,12 @@
 # --connect tcpin:127.0.0.1:5760, like ArduPilot SITL). Every key not given here has the default of
 # config/vehicle.yaml and config/vehicle_3d.yaml.
 vehicle:
-  dynamics: 3d
+  dynamics: 3d                       # planar | 3d: 3d: a 6-DOF rigid body (dynamics_3d, config/vehicle_3d.yaml)
 dynamics_3d:
-  thrust_curve_factor: 0.3       # ArduPilot's MOT_THST_EXPO (read-only parameter)
+  thrust_curve_factor: 0.3           # [0.0, 1.0]: ArduPilot's MOT_THST_EXPO (read-only parameter)
 autopilot:
-  profile: ardupilot             # HEARTBEAT autopilot 3, ArduCopter mode numbers, GUIDED / GUIDED_NOGPS
-  ardupilot_guid_options: 8      # [0, 2^24] integer: GUID_OPTIONS (bit 3 = 8: thrust is thrust, else a
-                                 # climb rate: 0.5 holds altitude); settable over PARAM_SET
-  ardupilot_guid_timeout_s: 3.0  # (0, 60]: GUID_TIMEOUT: GUIDED levels after this long without a setpoint
+  profile: ardupilot                 # px4 | ardupilot: HEARTBEAT autopilot 3, ArduCopter mode numbers, GUIDED /
+                                     #   GUIDED_NOGPS
+  ardupilot_guid_options: 8          # [0, 16777216]: GUID_OPTIONS (bit 3 = 8: thrust is thrust, else a climb rate:
+                                     #   0.5 holds altitude); settable over PARAM_SET
+  ardupilot_guid_timeout_s: 3.0      # [s] (0.0, 60.0]: GUID_TIMEOUT: GUIDED levels after this long without a setpoint

@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planar (the paper's vehicle) or 3d (6-DOF); overrides vehicle.dynamics of --config")
     p.add_argument("--autopilot", choices=PROFILES, default=None,
                    help="present the vehicle as PX4 or ArduCopter; overrides autopilot.profile of --config")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
+                   help="change one key of --config (or of the defaults; validated like the file; repeatable), "
+                        "e.g. mismatch.mass_scale=1.2")
     p.add_argument("--inject", action="append", default=[], metavar="KEY[=VALUE]", help="fault injection")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -114,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="%(asctime)s sim-vehicle %(levelname)s %(message)s")
     try:
-        cfg = with_overrides(load_vehicle_config(args.config), dynamics=args.dynamics, profile=args.autopilot)
+        cfg = with_overrides(load_vehicle_config(args.config, sets=args.sets), dynamics=args.dynamics, profile=args.autopilot)
         scenario = load_scenario_world(args.scenario)
     except VehicleConfigError as exc:
         print(f"sim-vehicle: configuration error: {exc}", file=sys.stderr)

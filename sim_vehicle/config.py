@@ -182,13 +182,14 @@ class VehicleConfig:
     autopilot: AutopilotConfig = section(AutopilotConfig)
     security: SecurityConfig = section(SecurityConfig, doc="MAVLink 2 message signing; off without a key file")
     dynamics: str = param("planar", choices=DYNAMICS, key="vehicle.dynamics",
-                          doc="planar | 3d (6-DOF, see dynamics_3d and config/vehicle_3d.yaml)")
+                          doc="3d: a 6-DOF rigid body (dynamics_3d, config/vehicle_3d.yaml)")
     plane: PlaneConfig = section(PlaneConfig, doc="where the scenario's plane lies in NED (planar ignores offset_m)")
     dynamics_3d: Dynamics3DConfig = section(Dynamics3DConfig, doc="read in 3d only")
     source: str = internal("<defaults>", compare=False)
 
 
-SCHEMA = Schema(VehicleConfig)
+DEFAULT_VEHICLE_CONFIG = Path(__file__).resolve().parents[1] / "config" / "vehicle.yaml"
+SCHEMA = Schema(VehicleConfig, search=[DEFAULT_VEHICLE_CONFIG.parent])
 
 
 def load_vehicle_config(path: str | Path | None, *, sets: Iterable[str] = ()) -> VehicleConfig:
@@ -198,7 +199,7 @@ def load_vehicle_config(path: str | Path | None, *, sets: Iterable[str] = ()) ->
 
     if path is None and not sets:
         return VehicleConfig()
-    doc = Document.read(path) if path is not None else Document.empty("<defaults>")
+    doc = Document.read(path, SCHEMA.search) if path is not None else Document.empty("<defaults>")
     for s in sets:
         doc.apply_set(s)
     f = doc.file

@@ -218,21 +218,22 @@ class Leaf:
         hi_s, hi_b = ("inf", ")") if hi is None else (fmt(hi), ")" if hi_open else "]")
         return f"{lo_b}{lo_s}, {hi_s}{hi_b}"
 
-    def allowed(self) -> str:
-        """The allowed values, as error messages and the documentation write them."""
+    def allowed(self, sep: str = ", ") -> str:
+        """The allowed values, as error messages (``sep`` ", ") and the documentation (" | ") write them."""
         kind, item, optional, n = self._kind()
         choices = self.choices
         if choices is not None:
-            text = ", ".join(choices)
+            text = sep.join(choices)
         elif kind == "boolean":
-            text = "true, false"
+            text = sep.join(("true", "false"))
         elif kind == "string":
             text = self.param.what or "a string"
         elif kind == "vector":
-            text = f"[x0, ..., x{n - 1}] with each x in {self.range_text()}"
+            text = (f"[x0, ..., x{n - 1}] with each x in {self.range_text()}" if sep == ", "
+                    else f"{n} numbers, each in {self.range_text()}")
         else:
             text = self.range_text()
-        return f"{text}, or null" if optional else text
+        return f"{text}{sep}null" if optional and sep != ", " else (f"{text}, or null" if optional else text)
 
     def pydantic_type(self) -> Any:
         from pydantic import Field
@@ -258,8 +259,9 @@ def _hints(cls: type) -> dict[str, Any]:
 class Schema:
     """The YAML shape of a dataclass tree: its leaves, their keys, and a pydantic model to validate them."""
 
-    def __init__(self, root: type, *, ignore: Iterable[str] = ()) -> None:
+    def __init__(self, root: type, *, ignore: Iterable[str] = (), search: Iterable[str | Path] = ()) -> None:
         self.root = root
+        self.search = tuple(Path(p) for p in search)  # folders a relative ``base:`` is also looked up in
         self.leaves: list[Leaf] = []
         self.sections: dict[tuple[str, ...], Section] = {}
         self.ignored = tuple(ignore)  # top-level keys that belong to another reader
@@ -361,7 +363,7 @@ class Schema:
         """Validate ``path`` (layered over its ``base:``, then ``--set``) into the root dataclass.
 
         ``path`` None: the declared defaults with ``sets`` applied. Raises ConfigError."""
-        doc = Document.read(path) if path is not None else Document.empty(label or "<defaults>")
+        doc = Document.read(path, self.search) if path is not None else Document.empty(label or "<defaults>")
         if data is not None:
             doc = Document(doc.file, dict(data), {})
         for s in sets:
@@ -468,7 +470,8 @@ class Document:
         return cls(label, {}, {})
 
     @classmethod
-    def read(cls, path: str | Path, _seen: tuple[str, ...] = ()) -> "Document":
+    def read(cls, path: str | Path, search: tuple[Path, ...] = (), _seen: tuple[str, ...] = ()) -> "Document":
+        """Read ``path``; a relative ``base:`` is looked up in its folder, then in the ``search`` folders."""
         path = Path(path)
         f = str(path)
         data, marks = read_yaml_mapping(path)
@@ -480,9 +483,19 @@ class Document:
             raise ConfigError(f, BASE_KEY, base, "must be a file path", "a YAML file of the same kind, relative to "
                               "this file's folder, that this file is layered over")
         bp = Path(base) if Path(base).is_absolute() else path.parent / base
+        for folder in search:
+            if not bp.exists() and not Path(base).is_absolute() and (folder / base).exists():
+                bp = folder / base
         if str(bp.resolve()) in _seen + (str(path.resolve()),):
             raise ConfigError(f, BASE_KEY, base, "files name each other as base", "a chain of files without a loop")
-        under = cls.read(bp, _seen + (str(path.resolve()),))
+        try:
+            under = cls.read(bp, search, _seen + (str(path.resolve()),))
+        except ConfigError as exc:
+            if exc.key != "<file>":
+                raise
+            raise ConfigError(f, BASE_KEY, base, f"the base file: {exc.problem}",
+                              "a YAML file of the same kind, relative to this file's folder or "
+                              + ", ".join(map(str, search or ("-",)))) from None
         under.layer(doc)
         under.file = f
         return under
@@ -588,3 +601,121 @@ def read_yaml_mapping(path: str | Path) -> tuple[dict, dict]:
 def load_yaml_mapping(path: str | Path) -> dict:
     """Read a YAML file with ``yaml.safe_load`` and require a mapping at the top."""
     return read_yaml_mapping(path)[0]
+
+
+# ------------------------------------------------------------------------------------- documentation
+
+
+def doc_head(leaf: Leaf) -> str:
+    """What the comment of a key must say: ``[unit] allowed`` (``allowed`` alone without a unit)."""
+    return f"[{leaf.param.unit}] {leaf.allowed(' | ')}" if leaf.param.unit else leaf.allowed(" | ")
+
+
+def _split_comment(rest: str) -> tuple[str, str | None]:
+    """``value  # comment`` -> (value, comment); a # inside quotes is part of the value."""
+    quote = None
+    for i, ch in enumerate(rest):
+        if quote:
+            if ch == quote:
+                quote = None
+        elif ch in "'\"":
+            quote = ch
+        elif ch == "#" and (i == 0 or rest[i - 1] in " \t"):
+            return rest[:i].rstrip(), rest[i + 1:].strip()
+    return rest.rstrip(), None
+
+
+def key_lines(text: str) -> list[tuple[int, tuple[str, ...], str, str | None]]:
+    """(line index, key path, value text, comment) of every ``key: value`` line of a block-style YAML file."""
+    import re
+
+    out = []
+    stack: list[tuple[int, str]] = []
+    for i, line in enumerate(text.splitlines()):
+        m = re.match(r"^(\s*)([A-Za-z_][\w-]*):(\s.*|)$", line)
+        if not m:
+            continue
+        indent = len(m.group(1))
+        while stack and stack[-1][0] >= indent:
+            stack.pop()
+        path = tuple(k for _, k in stack) + (m.group(2),)
+        value, comment = _split_comment(m.group(3))
+        out.append((i, path, value.strip(), comment))
+        stack.append((indent, m.group(2)))
+    return out
+
+
+def undocumented(schema: Schema, text: str, *, complete: bool) -> list[str]:
+    """Keys of ``text`` whose comment lacks ``[unit] allowed`` (and, if ``complete``, leaves missing from it)."""
+    problems = []
+    seen = set()
+    for _, path, _, comment in key_lines(text):
+        leaf = schema.by_path.get(path)
+        if leaf is None:
+            continue
+        seen.add(path)
+        if comment is None or doc_head(leaf) not in comment:
+            problems.append(f"{leaf.dotted}: comment {comment!r} lacks {doc_head(leaf)!r}")
+    if complete:
+        problems += [f"{lf.dotted}: not in the file" for lf in schema.leaves if lf.path not in seen]
+    return problems
+
+
+def document(schema: Schema, text: str, *, width: int = 118, column: int = 37) -> str:
+    """``text`` with the comment of every declared key rewritten from its declaration (values untouched;
+    comment lines that continued a rewritten comment are dropped, other comments kept)."""
+    import textwrap
+
+    lines = text.splitlines()
+    by_line = {i: (path, value) for i, path, value, _ in key_lines(text)}
+    out: list[str] = []
+    key_indent: int | None = None  # the indentation of the key line just rewritten
+    for i, line in enumerate(lines):
+        stripped = line.lstrip()
+        if key_indent is not None and stripped.startswith("#") and len(line) - len(stripped) > key_indent:
+            continue  # a continuation of the comment we rewrote
+        key_indent = None
+        hit = by_line.get(i)
+        leaf = schema.by_path.get(hit[0]) if hit else None
+        if leaf is None:
+            out.append(line)
+            continue
+        indent = line[: len(line) - len(stripped)]
+        code = f"{indent}{hit[0][-1]}: {hit[1]}".rstrip()
+        col = max(column, len(code) + 2)
+        comment = doc_head(leaf) + (f": {leaf.param.doc}" if leaf.param.doc else "")
+        chunks = textwrap.wrap(comment, max(40, width - col - 2)) or [""]
+        out.append(code.ljust(col) + "# " + chunks[0])
+        out += [" " * col + "#   " + c for c in chunks[1:]]
+        key_indent = len(indent)
+    return "\n".join(out) + ("\n" if text.endswith("\n") else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m <package>.declare MODULE:SCHEMA FILE... [--check]``: rewrite (or check) the key comments."""
+    import argparse
+    import importlib
+    import sys
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("schema", help="module:attribute of a Schema, e.g. companion.config.companion:SCHEMA")
+    p.add_argument("files", nargs="+", type=Path)
+    p.add_argument("--check", action="store_true", help="only report keys whose comment lacks [unit] range")
+    p.add_argument("--complete", action="store_true", help="with --check: every declared key must be in the file")
+    args = p.parse_args(argv)
+    mod, _, attr = args.schema.partition(":")
+    schema = getattr(importlib.import_module(mod), attr or "SCHEMA")
+    bad = 0
+    for f in args.files:
+        text = f.read_text()
+        if args.check:
+            for line in undocumented(schema, text, complete=args.complete):
+                print(f"{f}: {line}")
+                bad += 1
+        else:
+            f.write_text(document(schema, text))
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

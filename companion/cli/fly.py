@@ -33,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", default=str(DEFAULT_COMPANION_CONFIG), help="companion YAML")
     p.add_argument("--controller-config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
+                   help="change one key of --config (validated like the file; repeatable), e.g. session.hover_s=5")
+    p.add_argument("--set-controller", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   dest="controller_sets", help="change one key of --controller-config, e.g. cbf.gamma_b=2")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the controller without its CBF rows")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
@@ -53,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     from companion.runtime.flight import FlightRunner
 
     try:
-        cfg = load_companion_config(args.config)
-        ccfg = load_controller_config(args.controller_config)
+        cfg = load_companion_config(args.config, sets=args.sets)
+        ccfg = load_controller_config(args.controller_config, sets=args.controller_sets)
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)

@@ -17,6 +17,7 @@ from companion.config.declare import INTERNAL, ConfigError, Param, Schema, decla
 from companion.control.outofplane import OutOfPlaneGains
 from companion.estimation.hover import thrust_curve
 
+DEFAULT_COMPANION_CONFIG = Path(__file__).resolve().parents[2] / "config" / "companion.yaml"
 POS = dict(gt=0.0)  # (0, inf)
 
 
@@ -147,7 +148,7 @@ class EstimatorSettings:
     gate_chi2_position: float = param(ge=1.0, doc="Mahalanobis gate, 4 dof (p ~ 1e-4)")
     gate_chi2_attitude: float = param(ge=1.0, doc="Mahalanobis gate, 2 dof (p ~ 1e-4)")
     held_before_mission: bool = param(True, doc="the vehicle's state is constant until OFFBOARD (bundled vehicle; "
-                                                "a grounded real vehicle); false: predict kinematically before")
+                                                "a grounded real vehicle); false: predict kinematically before mission start")
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,8 @@ class SessionSettings:
     end_action: str = param(choices=("hold", "land", "hover", "park"),
                             doc="hover: keep flying the CBF controller at the reference's final point for hover_s, "
                                 "then hold. park: fly (CBF on) for hover_s to the point farthest from every "
-                                "obstacle and every position a moving obstacle was seen at, then hold there")
+                                "obstacle and every position a moving obstacle was seen at, then hold there (the "
+                                "autopilot's hold knows no obstacle)")
     land_timeout_s: float = param(gt=0.0, le=600.0, unit="s", doc="give up waiting for the landing after this")
     hover_s: float = param(10.0, gt=0.0, le=3600.0, unit="s", doc="vehicle time of the hover or park end action")
 
@@ -226,7 +228,7 @@ class CompanionConfig:
         return 1.0 / self.rate_hz
 
 
-SCHEMA = Schema(CompanionConfig)
+SCHEMA = Schema(CompanionConfig, search=[DEFAULT_COMPANION_CONFIG.parent])
 
 
 def _read_key(path: Path, key_file: str) -> bytes:

@@ -96,7 +96,7 @@ declare(
     rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz", doc="control rate"),
     source=INTERNAL,
 )
-SCHEMA = Schema(ControllerConfig)
+SCHEMA = Schema(ControllerConfig, search=[DEFAULT_CONTROLLER_CONFIG.parent])
 
 
 def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG, *,

@@ -34,6 +34,7 @@ from companion.lab.metrics import (
 import argparse
 from companion.config import ConfigError, load_scenario
 from companion.exit_codes import ExitCode
+from sim_vehicle.errors import VehicleConfigError
 
 log = logging.getLogger(__name__)
 
@@ -405,6 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="companion configuration YAML")
     p.add_argument("--controller-config", type=Path, default=None, help="controller configuration YAML")
     p.add_argument("--vehicle-config", type=Path, default=None, help="bundled vehicle configuration YAML")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
+                   help="change one key of the companion configuration (companion fly --set; repeatable)")
+    p.add_argument("--set-controller", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   dest="controller_sets", help="change one key of the controller configuration")
+    p.add_argument("--set-vehicle", action="append", default=[], metavar="KEY.PATH=VALUE", dest="vehicle_sets",
+                   help="change one key of the vehicle configuration (sim-vehicle --set)")
     p.add_argument("--tcp", action="store_true",
                    help="the vehicle serves TCP (tcpin, like ArduPilot SITL) and the companion connects to it")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -460,12 +467,27 @@ def format_table(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_sets(args: argparse.Namespace) -> None:
+    """Validate the --set* assignments here, with the files they change, before any process starts."""
+    from companion.config.companion import DEFAULT_COMPANION_CONFIG, load_companion_config
+    from companion.config.controller import DEFAULT_CONTROLLER_CONFIG, load_controller_config
+    from sim_vehicle.config import load_vehicle_config
+
+    if args.sets:
+        load_companion_config(args.config or DEFAULT_COMPANION_CONFIG, sets=args.sets)
+    if args.controller_sets:
+        load_controller_config(args.controller_config or DEFAULT_CONTROLLER_CONFIG, sets=args.controller_sets)
+    if args.vehicle_sets:
+        load_vehicle_config(args.vehicle_config, sets=args.vehicle_sets)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         scenario = load_scenario(args.scenario)
-    except ConfigError as exc:
+        _check_sets(args)
+    except (ConfigError, VehicleConfigError) as exc:
         print(f"companion demo: {exc}", file=sys.stderr)
         return ExitCode.CONFIG
     out = args.out or Path("runs") / f"demo-{scenario.name}{'' if not args.no_cbf else '-nocbf'}"
@@ -481,6 +503,9 @@ def main(argv: list[str] | None = None) -> int:
         controller_config=args.controller_config,
         vehicle_config=args.vehicle_config,
         transport="tcp" if args.tcp else "udp",
+        extra_companion_args=[a for s in args.sets for a in ("--set", s)]
+        + [a for s in args.controller_sets for a in ("--set-controller", s)],
+        extra_vehicle_args=[a for s in args.vehicle_sets for a in ("--set", s)],
     )
     try:
         result = run_demo(opts, scenario)

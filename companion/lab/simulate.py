@@ -224,6 +224,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the same two levels without the CBF rows")
     p.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
+                   help="change one key of --config (validated like the file; repeatable), e.g. cbf.gamma_b=2")
     p.add_argument("--backend", choices=("daqp", "osqp"), default=None, help="override qp.backend")
     p.add_argument("--physics-rate-hz", type=float, default=1000.0, help="RK4 rate (>= 1000, multiple of the control rate)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -238,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.control.controller import StartupError
 
     try:
-        config = load_controller_config(args.config)
+        config = load_controller_config(args.config, sets=args.sets)
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"companion simulate: configuration error: {exc}", file=sys.stderr)
