@@ -1,5 +1,6 @@
 """One declaration per parameter: default, bounds, unit and description, from which a YAML file is validated
-(with pydantic v2), its errors are written and its documentation is checked.
+(by pydantic-core, the validation engine of pydantic v2), its errors are written and its documentation is
+checked.
 
 A settings class is a frozen dataclass; each field is declared once::
 
@@ -235,29 +236,41 @@ class Leaf:
             text = self.range_text()
         return f"{text}{sep}null" if optional and sep != ", " else (f"{text}, or null" if optional else text)
 
-    def pydantic_type(self) -> Any:
-        from pydantic import Field
-
+    def core_schema(self) -> dict:
+        """The pydantic-core schema of this key's value (strict: no string-to-number coercion)."""
         p = self.param
         kind, item, optional, n = self._kind()
-        bounds = Field(ge=p.ge, gt=p.gt, le=p.le, lt=p.lt)
-        if self.param.choices is not None:
-            t: Any = Literal[self.param.choices]  # type: ignore[valid-type]
+        bounds = {k: v for k, v in (("ge", p.ge), ("gt", p.gt), ("le", p.le), ("lt", p.lt)) if v is not None}
+
+        def number(t: Any) -> dict:
+            if t is int:
+                return {"type": "int", "strict": True, **bounds}
+            return {"type": "float", "strict": True, "allow_inf_nan": False, **bounds}
+
+        if self.choices is not None:
+            schema: dict = {"type": "literal", "expected": list(self.choices)}
         elif kind == "vector":
-            t = typing.Annotated[list[typing.Annotated[item, bounds]], Field(min_length=n, max_length=n)]
+            schema = {"type": "list", "items_schema": number(item), "min_length": n, "max_length": n, "strict": True}
         elif kind in ("number", "integer"):
-            t = typing.Annotated[item, bounds]
+            schema = number(item)
+        elif kind in ("boolean", "string"):
+            schema = {"type": {"boolean": "bool", "string": "str"}[kind], "strict": True}
         else:
-            t = item
-        return typing.Optional[t] if optional else t
+            schema = {"type": "any"}
+        return {"type": "nullable", "schema": schema} if optional else schema
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
 
 
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
 
 
 class Schema:
-    """The YAML shape of a dataclass tree: its leaves, their keys, and a pydantic model to validate them."""
+    """The YAML shape of a dataclass tree: its leaves, their keys, and a validator for them."""
 
     def __init__(self, root: type, *, ignore: Iterable[str] = (), search: Iterable[str | Path] = ()) -> None:
         self.root = root
@@ -267,6 +280,7 @@ class Schema:
         self.ignored = tuple(ignore)  # top-level keys that belong to another reader
         self._walk(root, (), ())
         self.by_path = {lf.path: lf for lf in self.leaves}
+        self.by_attr = {lf.attrs: lf for lf in self.leaves}
         if len(self.by_path) != len(self.leaves):
             raise TypeError(f"{root.__name__}: two parameters at one YAML key")
         self.tree: dict = {}
@@ -277,7 +291,7 @@ class Schema:
                 if not isinstance(node, dict):
                     raise TypeError(f"{root.__name__}: {lf.dotted} is below a parameter")
             node[lf.path[-1]] = lf
-        self._model: Any = None
+        self._validator: Any = None
 
     def _walk(self, cls: type, path: tuple[str, ...], attrs: tuple[str, ...]) -> None:
         hints = _hints(cls)
@@ -299,34 +313,37 @@ class Schema:
             key = f.name if decl.key is None else decl.key
             self.leaves.append(Leaf(path + tuple(key.split(".")), attrs + (f.name,), decl, t))
 
-    # -- pydantic, built on first use (import and build cost only when a file is read)
-    def _build(self, node: dict, name: str) -> tuple[Any, bool]:
-        from pydantic import ConfigDict, Field, create_model
-
+    # -- the pydantic-core validator, built on first use
+    def _schema(self, node: dict) -> tuple[dict, bool]:
+        """(typed-dict schema of one YAML mapping, whether every key under it is optional)."""
         fields: dict[str, Any] = {}
         all_optional = True
         for k, v in node.items():
             if isinstance(v, Leaf):
-                default = v.param.default
-                if isinstance(default, tuple):
-                    default = list(default)  # validated as a YAML list
-                fields[k] = (v.pydantic_type(), Field(... if v.param.required else default))
+                schema = v.core_schema()
+                if not v.param.required:
+                    default = list(v.param.default) if isinstance(v.param.default, tuple) else v.param.default
+                    schema = {"type": "default", "schema": schema, "default": default}
+                fields[k] = {"type": "typed-dict-field", "schema": schema, "required": v.param.required}
                 all_optional &= not v.param.required
             else:
-                sub, opt = self._build(v, f"{name}_{k}")
-                fields[k] = (sub, Field(default_factory=sub) if opt else Field(...))
+                sub, opt = self._schema(v)
+                if opt:  # an absent section is an empty one: every key its default
+                    sub = {"type": "default", "schema": sub, "default_factory": dict, "validate_default": True}
+                fields[k] = {"type": "typed-dict-field", "schema": sub, "required": not opt}
                 all_optional &= opt
-        cfg = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-        return create_model(name, __config__=cfg, **fields), all_optional
+        return {"type": "typed-dict", "fields": fields, "extra_behavior": "forbid", "strict": True}, all_optional
 
     @property
-    def model(self) -> Any:
-        if self._model is None:
+    def validator(self) -> Any:
+        if self._validator is None:
+            from pydantic_core import SchemaValidator
+
             tree = dict(self.tree)
             for k in self.ignored:
                 tree.setdefault(k, Leaf((k,), (), Param(None), Any))
-            self._model = self._build(tree, self.root.__name__)[0]
-        return self._model
+            self._validator = SchemaValidator(self._schema(tree)[0])
+        return self._validator
 
     # -- reading
     def known_keys(self, path: tuple[str, ...]) -> list[str]:
@@ -345,7 +362,7 @@ class Schema:
     def build(self, values: Mapping[tuple[str, ...], Any], cls: type | None = None, attrs: tuple[str, ...] = ()) -> Any:
         """The dataclass tree from validated leaf values (by YAML path)."""
         cls = cls or self.root
-        by_attr = {lf.attrs: lf for lf in self.leaves}
+        by_attr = self.by_attr
         hints = _hints(cls)
         kw: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
@@ -371,14 +388,13 @@ class Schema:
         return self.validate(doc)
 
     def validate(self, doc: "Document") -> Any:
-        from pydantic import ValidationError
+        from pydantic_core import ValidationError
 
         data = self._normalise(doc.data, self.tree)
         try:
-            m = self.model.model_validate(data)
+            dump = self.validator.validate_python(data)
         except ValidationError as exc:
             raise ConfigError(doc.file, problems=self._problems(doc, exc)) from None
-        dump = m.model_dump()
         values: dict[tuple[str, ...], Any] = {}
         for lf in self.leaves:
             node: Any = dump
