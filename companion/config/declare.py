@@ -715,12 +715,18 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("schema", help="module:attribute of a Schema, e.g. companion.config.companion:SCHEMA")
-    p.add_argument("files", nargs="+", type=Path)
+    p.add_argument("files", nargs="*", type=Path)
+    p.add_argument("--list", action="store_true", help="print every declared key: default, allowed, unit, doc")
     p.add_argument("--check", action="store_true", help="only report keys whose comment lacks [unit] range")
     p.add_argument("--complete", action="store_true", help="with --check: every declared key must be in the file")
     args = p.parse_args(argv)
     mod, _, attr = args.schema.partition(":")
     schema = getattr(importlib.import_module(mod), attr or "SCHEMA")
+    if args.list:
+        for lf in schema.leaves:
+            default = "required" if lf.param.required else repr(lf.param.default)
+            unit = f" [{lf.param.unit}]" if lf.param.unit else ""
+            print(f"{lf.dotted} = {default}{unit}  {lf.allowed(' | ')}  {lf.param.doc}")
     bad = 0
     for f in args.files:
         text = f.read_text()
