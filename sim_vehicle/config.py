@@ -329,6 +329,7 @@ class ScenarioWorld:
 
 
 _SCENARIO_KEYS_OF_THE_COMPANION = ("reference", "barrier", "description")
+_AXIS_KEYS = ("offset_m", "amplitude_m", "omega_rad_s", "phase_rad")
 
 
 def _harmonic(sec: Section) -> Harmonic:
@@ -346,11 +347,11 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
     """Read the vehicle's part of a scenario file. Raises VehicleConfigError."""
     path = Path(path)
     f = str(path)
-    top = Section(f, "", load_yaml_mapping(path))
+    top = Section(f, "", load_yaml_mapping(path), ("name", "duration_s", "initial_state", "obstacles", "world"))
     name = top.string("name")
     top.ignore(*_SCENARIO_KEYS_OF_THE_COMPANION)
     duration_s = top.number("duration_s", lo=0.0, lo_open=True, hi=3600.0)
-    ini = top.section("initial_state")
+    ini = top.section("initial_state", keys=("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s"))
     initial = (
         ini.number("x_m"),
         ini.number("y_m"),
@@ -365,7 +366,8 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
     sysids: set[int] = set()
     for i, raw in enumerate(top.items("obstacles", [])):
         key = f"obstacles[{i}]"
-        o = Section(f, key, raw)
+        o = Section(f, key, raw, ("id", "kind", "radius_m"))
+        o.expected.update({"static": ("center_m",), "moving": ("mavlink_sysid", "motion")}.get(o.data.get("kind"), ()))
         oid = o.string("id")
         if oid in ids:
             raise VehicleConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
@@ -381,12 +383,12 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
             if sysid in sysids:
                 raise VehicleConfigError(f, f"{key}.mavlink_sysid", sysid, "duplicate sysid")
             sysids.add(sysid)
-            m = o.section("motion")
-            mx, my = _harmonic(m.section("x")), _harmonic(m.section("y"))
+            m = o.section("motion", keys=("x", "y"))
+            mx, my = _harmonic(m.section("x", keys=_AXIS_KEYS)), _harmonic(m.section("y", keys=_AXIS_KEYS))
             m.finish()
             obstacles.append(WorldObstacle(oid, kind, radius, mavlink_sysid=sysid, motion_x=mx, motion_y=my))
         o.finish()
-    world = top.section("world", {})
+    world = top.section("world", {}, keys=("ground_y_m",))
     ground_y_m = world.optional_number("ground_y_m")
     world.finish()
     top.finish()

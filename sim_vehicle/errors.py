@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from sim_vehicle.declare import ConfigError, load_yaml_mapping
+from sim_vehicle.declare import ConfigError, Problem, load_yaml_mapping
 
 __all__ = ["VehicleConfigError", "Section", "check_number", "load_yaml_mapping"]
 
@@ -53,9 +53,10 @@ def check_number(
 class Section:
     """One mapping of a YAML file that remembers where it is; ``finish()`` rejects unknown keys."""
 
-    def __init__(self, file: str | Path, prefix: str, data: Any) -> None:
+    def __init__(self, file: str | Path, prefix: str, data: Any, keys: Iterable[str] = ()) -> None:
         self.file = str(file)
         self.prefix = prefix
+        self.expected = set(keys)  # the keys this mapping may hold (a missing one reports the unknown ones too)
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
@@ -73,12 +74,21 @@ class Section:
         self._used.add(name)
         if name not in self.data:
             if default is _MISSING:
-                raise VehicleConfigError(self.file, self.key(name), None, "required key is missing")
+                missing = Problem(self.file, self.key(name), None, "required key is missing")
+                raise VehicleConfigError(self.file, problems=self._unknown() + [missing])
             return default
         return self.data[name]
 
-    def section(self, name: str, default: Any = _MISSING) -> "Section":
-        return Section(self.file, self.key(name), self.raw(name, default))
+    def _unknown(self) -> list[Problem]:
+        known = self._used | self.expected
+        if not self.expected:
+            return []
+        allowed = ", ".join(sorted(known))
+        return [Problem(self.file, self.key(str(k)), self.data[k], "unknown key", allowed)
+                for k in sorted(map(str, set(map(str, self.data)) - known))]
+
+    def section(self, name: str, default: Any = _MISSING, keys: Iterable[str] = ()) -> "Section":
+        return Section(self.file, self.key(name), self.raw(name, default), keys)
 
     def number(self, name: str, default: Any = _MISSING, **limits: Any) -> float:
         return check_number(self.file, self.key(name), self.raw(name, default), **limits)
@@ -120,9 +130,11 @@ class Section:
         self._used.update(names)
 
     def finish(self) -> None:
-        unknown = sorted(set(map(str, self.data)) - self._used)
+        """Fail on keys nobody asked for (all of them, in one error): a typo must not silently fall back to a
+        default."""
+        known = self._used | self.expected
+        unknown = sorted(set(map(str, self.data)) - known)
         if unknown:
-            k = unknown[0]
-            raise VehicleConfigError(
-                self.file, self.key(k), self.data[k], "unknown key", ", ".join(sorted(self._used))
-            )
+            allowed = ", ".join(sorted(map(str, known)))
+            problems = [Problem(self.file, self.key(k), self.data[k], "unknown key", allowed) for k in unknown]
+            raise VehicleConfigError(self.file, problems=problems)

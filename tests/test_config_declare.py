@@ -357,3 +357,30 @@ def test_the_core_spec_types_are_declared_from_the_config_layer():
     cfg = load_controller_config()
     assert isinstance(cfg.model, ModelParams) and isinstance(cfg.position, PositionGains)
     assert ctrl_cfg.SCHEMA.by_path[("position", "max_tilt_rad")].param.lt == pytest.approx(math.pi / 2)
+
+
+# --------------------------------------------------------------------------------- scenarios, both readers
+
+
+def test_a_scenario_with_a_misspelt_key_reports_unknown_and_missing_on_both_sides(tmp_path):
+    from companion.config.scenario import load_scenario
+    from sim_vehicle.config import load_scenario_world
+
+    text = SCEN_A.read_text()
+    assert "    radius_m: 1.5" in text
+    p = _write(tmp_path, text.replace("    radius_m: 1.5", "    radus_m: 1.5"), "s.yaml")
+    for load, error in ((load_scenario, ConfigError), (load_scenario_world, VehicleConfigError)):
+        with pytest.raises(error) as ei:
+            load(p)
+        assert [(q.key, q.problem) for q in ei.value.problems] == [
+            ("obstacles[0].radus_m", "unknown key"), ("obstacles[0].radius_m", "required key is missing")], load
+        assert "radius_m" in ei.value.problems[0].allowed
+
+
+def test_every_unknown_key_of_a_scenario_section_in_one_error(tmp_path):
+    from companion.config.scenario import load_scenario
+
+    text = SCEN_A.read_text().replace("duration_s: 12.0", "duration_s: 12.0\nduraton_s: 1\nnmae: x")
+    with pytest.raises(ConfigError) as ei:
+        load_scenario(_write(tmp_path, text, "s.yaml"))
+    assert [q.key for q in ei.value.problems] == ["duraton_s", "nmae"]

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from companion.config.declare import ConfigError, load_yaml_mapping
+from companion.config.declare import ConfigError, Problem, load_yaml_mapping
 
 __all__ = ["ConfigError", "Section", "check_number", "load_yaml_mapping"]
 
@@ -23,9 +23,10 @@ _MISSING = object()
 class Section:
     """A view on one mapping of a YAML file that remembers where it is, for error messages."""
 
-    def __init__(self, file: str | Path, prefix: str, data: Any) -> None:
+    def __init__(self, file: str | Path, prefix: str, data: Any, keys: Iterable[str] = ()) -> None:
         self.file = str(file)
         self.prefix = prefix
+        self.expected = set(keys)  # the keys this mapping may hold (a missing one reports the unknown ones too)
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
@@ -43,12 +44,21 @@ class Section:
         self._used.add(name)
         if name not in self.data:
             if default is _MISSING:
-                raise ConfigError(self.file, self.key(name), None, "required key is missing")
+                missing = Problem(self.file, self.key(name), None, "required key is missing")
+                raise ConfigError(self.file, problems=self._unknown() + [missing])
             return default
         return self.data[name]
 
-    def section(self, name: str, default: Any = _MISSING) -> "Section":
-        return Section(self.file, self.key(name), self.raw(name, default))
+    def _unknown(self) -> list[Problem]:
+        known = self._used | self.expected
+        if not self.expected:
+            return []
+        allowed = ", ".join(sorted(known))
+        return [Problem(self.file, self.key(str(k)), self.data[k], "unknown key", allowed)
+                for k in sorted(map(str, set(map(str, self.data)) - known))]
+
+    def section(self, name: str, default: Any = _MISSING, keys: Iterable[str] = ()) -> "Section":
+        return Section(self.file, self.key(name), self.raw(name, default), keys)
 
     def number(
         self,
@@ -99,13 +109,14 @@ class Section:
         return value
 
     def finish(self) -> None:
-        """Fail on keys nobody asked for: a typo must not silently fall back to a default."""
-        unknown = sorted(set(self.data) - self._used)
+        """Fail on keys nobody asked for (all of them, in one error): a typo must not silently fall back to a
+        default."""
+        known = self._used | self.expected
+        unknown = sorted(set(map(str, self.data)) - known)
         if unknown:
-            k = unknown[0]
-            raise ConfigError(
-                self.file, self.key(str(k)), self.data[k], "unknown key", ", ".join(sorted(map(str, self._used)))
-            )
+            allowed = ", ".join(sorted(map(str, known)))
+            problems = [Problem(self.file, self.key(k), self.data[k], "unknown key", allowed) for k in unknown]
+            raise ConfigError(self.file, problems=problems)
 
 
 def check_number(

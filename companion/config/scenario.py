@@ -100,8 +100,17 @@ def _axis(sec: Section) -> HarmonicAxis:
     return ax
 
 
+AXIS_KEYS = ("offset_m", "amplitude_m", "omega_rad_s", "phase_rad")
+SIGMA_KEYS = ("kind", "k1", "k2_per_m", "k3")
+TOP_KEYS = ("name", "description", "duration_s", "initial_state", "reference", "barrier", "obstacles", "world")
+INITIAL_KEYS = ("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s")
+REFERENCE_KEYS = {"setpoint": ("type", "x_m", "y_m"), "harmonic": ("type", "x", "y")}
+OBSTACLE_KEYS = {"static": ("id", "kind", "radius_m", "beta", "sigma", "center_m"),
+                 "moving": ("id", "kind", "radius_m", "beta", "sigma", "mavlink_sysid", "motion")}
+
+
 def _motion(sec: Section) -> HarmonicMotion:
-    m = HarmonicMotion(x=_axis(sec.section("x")), y=_axis(sec.section("y")))
+    m = HarmonicMotion(x=_axis(sec.section("x", keys=AXIS_KEYS)), y=_axis(sec.section("y", keys=AXIS_KEYS)))
     sec.finish()
     return m
 
@@ -122,7 +131,7 @@ def _barrier(sec: Section, default: BarrierConfig | None) -> BarrierConfig:
     beta = (
         sec.number("beta", lo=1.0, lo_open=True) if (default is None or sec.has("beta")) else default.beta
     )
-    sigma = _sigma(sec.section("sigma")) if (default is None or sec.has("sigma")) else default.sigma
+    sigma = _sigma(sec.section("sigma", keys=SIGMA_KEYS)) if (default is None or sec.has("sigma")) else default.sigma
     return BarrierConfig(beta=beta, sigma=sigma)
 
 
@@ -143,13 +152,13 @@ def check_barrier_rules(file: str, key: str, barrier: BarrierConfig, radius_m: f
 def load_scenario(path: str | Path) -> Scenario:
     """Parse and validate a scenario file. Raises ConfigError naming file, key, value and range."""
     path = Path(path)
-    top = Section(path, "", load_yaml_mapping(path))
+    top = Section(path, "", load_yaml_mapping(path), TOP_KEYS)
     f = str(path)
     name = top.string("name")
     description = top.string("description", "")
     duration_s = top.number("duration_s", lo=0.0, lo_open=True, hi=3600.0)
 
-    ini = top.section("initial_state")
+    ini = top.section("initial_state", keys=INITIAL_KEYS)
     initial = InitialState(
         x_m=ini.number("x_m"),
         y_m=ini.number("y_m"),
@@ -160,24 +169,27 @@ def load_scenario(path: str | Path) -> Scenario:
     )
     ini.finish()
 
-    ref = top.section("reference")
+    ref = top.section("reference", keys=("type",))
     rtype = ref.string("type", choices=("setpoint", "harmonic"))
+    ref.expected.update(REFERENCE_KEYS[rtype])
     if rtype == "setpoint":
         reference: SetpointReference | HarmonicReference = SetpointReference(
             x_m=ref.number("x_m"), y_m=ref.number("y_m")
         )
     else:
-        reference = HarmonicReference(motion=HarmonicMotion(x=_axis(ref.section("x")), y=_axis(ref.section("y"))))
+        reference = HarmonicReference(motion=_motion(ref))
     ref.finish()
 
-    default_barrier = _barrier(top.section("barrier"), None)
+    default_barrier = _barrier(top.section("barrier", keys=("beta", "sigma")), None)
 
     obstacles: list[ObstacleConfig] = []
     ids: set[str] = set()
     sysids: set[int] = set()
     for i, raw in enumerate(top.items("obstacles", [])):
         key = f"obstacles[{i}]"
-        o = Section(path, key, raw)
+        o = Section(path, key, raw, ("id", "kind"))
+        if isinstance(o.data.get("kind"), str) and o.data["kind"] in OBSTACLE_KEYS:
+            o.expected.update(OBSTACLE_KEYS[o.data["kind"]])
         oid = o.string("id")
         if oid in ids:
             raise ConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
@@ -194,11 +206,11 @@ def load_scenario(path: str | Path) -> Scenario:
             if sysid in sysids:
                 raise ConfigError(f, f"{key}.mavlink_sysid", sysid, "duplicate sysid")
             sysids.add(sysid)
-            motion = _motion(o.section("motion"))
+            motion = _motion(o.section("motion", keys=("x", "y")))
             obstacles.append(ObstacleConfig(oid, "moving", radius, barrier, mavlink_sysid=sysid, motion=motion))
         o.finish()
 
-    world = top.section("world", {})
+    world = top.section("world", {}, keys=("ground_y_m",))
     ground = world.raw("ground_y_m", None)
     ground_y_m = None if ground is None else world.number("ground_y_m")
     world.finish()
