@@ -72,6 +72,22 @@ def _full_imports(path: pathlib.Path) -> set[str]:
     return names
 
 
+def _resolved_imports(path: pathlib.Path, root: pathlib.Path = ROOT) -> set[str]:
+    """Every module a file imports, relative imports resolved against its package, ``from X import y`` also
+    counted as ``X.y`` (y may be a module), everywhere in the file (functions, TYPE_CHECKING blocks)."""
+    pkg = list(path.relative_to(root).with_suffix("").parts[:-1])
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = pkg[: len(pkg) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            names.add(mod)
+            names.update(f"{mod}.{a.name}" for a in node.names)
+    return names
+
+
 def test_pure_core_imports_nothing_from_the_config_layer():
     # The core owns its spec types (companion/control/spec.py, settings.py, model/params.py); the config layer
     # builds them. Every import counts: inside functions and under TYPE_CHECKING too (ast.walk sees them all).
@@ -79,16 +95,22 @@ def test_pure_core_imports_nothing_from_the_config_layer():
     for d in PURE:
         for f in sorted((ROOT / d).rglob("*.py")):
             tree = ast.parse(f.read_text(), filename=str(f))
-            bad = sorted(m for m in _full_imports(f) if m == "companion.config" or m.startswith("companion.config."))
-            # ``from companion import config`` names the package too
-            bad += [f"companion.{a.name}" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
-                    and node.module == "companion" and node.level == 0 for a in node.names if a.name == "config"]
-            # a string annotation ("companion.config.X") would be duck typing on a config shape by name
+            bad = sorted(m for m in _resolved_imports(f) if m == "companion.config" or m.startswith("companion.config."))
+            # a string annotation naming the config layer would be duck typing on a config shape by name
             bad += sorted({n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
-                           and "companion.config" in n.value and "\n" not in n.value and len(n.value) < 80})
+                           and "companion.config" in n.value and len(n.value) < 80})
             if bad:
                 offenders.append(f"{f.relative_to(ROOT)}: {bad}")
     assert not offenders, offenders
+
+
+def test_the_config_rule_sees_relative_and_type_checking_imports(tmp_path):
+    f = tmp_path / "companion" / "control" / "probe.py"
+    f.parent.mkdir(parents=True)
+    f.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from ..config import scenario\n"
+                 "def g():\n    from companion import config\n")
+    found = _resolved_imports(f, tmp_path)
+    assert "companion.config.scenario" in found and "companion.config" in found
 
 
 def _product_files():
