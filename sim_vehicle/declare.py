@@ -509,7 +509,7 @@ class Document:
         except ConfigError as exc:
             if exc.key != "<file>":
                 raise
-            raise ConfigError(f, BASE_KEY, base, f"the base file: {exc.problem}",
+            raise ConfigError(f, BASE_KEY, base, f"the base file {str(bp)!r}: {exc.problem}",
                               "a YAML file of the same kind, relative to this file's folder or "
                               + ", ".join(map(str, search or ("-",)))) from None
         under.layer(doc)

@@ -1,6 +1,7 @@
-"""YAML -> frozen dataclasses, validated with errors that name file, key, value and allowed range.
+"""YAML -> frozen dataclasses, validated with errors that name file, line, key, value and allowed range.
 
-Only this package (and the CLIs) read YAML; control/, model/ and estimation/ receive dataclasses.
+Every parameter is declared once (:mod:`companion.config.declare`; docs/configuration.md). Only this package
+(and the CLIs) read YAML; control/, model/ and estimation/ receive the core's own dataclasses, built here.
 """
 
 from companion.config.errors import ConfigError
