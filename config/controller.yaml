@@ -41,6 +41,22 @@ cbf:
                           # QP asks for ĥ̇ >= -alpha(ĥ) + margin on the estimate (room for estimation error and
                           # model mismatch); 0 = the paper's row. Optional (absent = 0). Effect: README/campaign
 
+# Deadlock detection and escape (companion/control/escape.py, docs/deadlock.md). Changes only the reference of the
+# position level (the CBF rows and their residual check are untouched). Optional: absent keys take these values.
+# Stall: over window_s, the distance to the reference shrank by < min_progress_m, it is > min_distance_m, and a CBF
+# row bound on >= half the steps, and the reference moved no faster than max_reference_speed_m_s. Escape: follow the boundary of the disks inflated to sqrt(beta b^2 + k1_sigma) +
+# clearance_m, aiming lead_m ahead, in the sense with the shorter way round (not below ground + clearance_m),
+# until the straight way to the reference is free (at least window_s, at most max_duration_s).
+escape:
+  enabled: true           # resolve stalls (false: detect and log them only)
+  window_s: 1.0           # s, [0.05, 60]: stall window, and the shortest escape
+  min_progress_m: 0.05    # m, [0, 10]: less progress than this over the window is a stall
+  min_distance_m: 0.2     # m, [0, 100]: no stall is declared this close to the reference
+  clearance_m: 0.4        # m, (0, 10]: distance kept outside the augmented safe disk while escaping
+  lead_m: 1.0             # m, (0, 10]: how far ahead along the boundary the escape's reference point is
+  max_duration_s: 30.0    # s, (0, 3600]: an escape that has not freed the way by then gives up
+  max_reference_speed_m_s: 0.5   # m/s, [0, 100]: a faster reference comes out from behind an obstacle by itself
+
 control:
   rate_hz: 250.0          # control rate, [10, 2000]
 

@@ -14,6 +14,7 @@ from companion.config.errors import ConfigError, Section, load_yaml_mapping
 from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
+    EscapeSettings,
     OrientationGains,
     OsqpSettings,
     PositionGains,
@@ -84,6 +85,21 @@ def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> Cont
     )
     cs.finish()
 
+    # deadlock detection and escape (docs/deadlock.md); optional: an absent section or key takes the default
+    es = top.section("escape", {})
+    d = EscapeSettings()
+    escape = EscapeSettings(
+        enabled=es.boolean("enabled", d.enabled),
+        window_s=es.number("window_s", d.window_s, lo=0.05, hi=60.0),
+        min_progress_m=es.number("min_progress_m", d.min_progress_m, lo=0.0, hi=10.0),
+        min_distance_m=es.number("min_distance_m", d.min_distance_m, lo=0.0, hi=100.0),
+        clearance_m=es.number("clearance_m", d.clearance_m, lo=0.0, lo_open=True, hi=10.0),
+        lead_m=es.number("lead_m", d.lead_m, lo=0.0, lo_open=True, hi=10.0),
+        max_duration_s=es.number("max_duration_s", d.max_duration_s, lo=0.0, lo_open=True, hi=3600.0),
+        max_reference_speed_m_s=es.number("max_reference_speed_m_s", d.max_reference_speed_m_s, lo=0.0, hi=100.0),
+    )
+    es.finish()
+
     ctl = top.section("control")
     rate_hz = ctl.number("rate_hz", lo=10.0, hi=2000.0)
     ctl.finish()
@@ -111,6 +127,7 @@ def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> Cont
         orientation=orientation,
         cbf=cbf,
         qp=QpSettings(backend=backend, residual_tol=residual_tol, osqp=osqp),  # type: ignore[arg-type]
+        escape=escape,
         rate_hz=rate_hz,
         source=f,
     )

@@ -28,6 +28,7 @@ import numpy as np
 
 from companion.control.barrier import AugmentedBarrier, BarrierTerms, ObstacleState
 from companion.control.barrier_vec import BarrierBank
+from companion.control.escape import BIND_TOL, Escape
 from companion.control.position import PositionResult, solve_position_qp
 from companion.control.qp import (
     CbfRow,
@@ -87,6 +88,7 @@ class StepResult(NamedTuple):
     orientation_clf: float  # V_θ
     qp_iterations: int
     qp_raw_status: str
+    stall: int = 0  # 1 while a stall of the position level is being handled (control.escape)
 
 
 class SequentialController:
@@ -106,6 +108,7 @@ class SequentialController:
         backend: str | None = None,
         vectorize_from_k: int | None = None,
         screen_rows: bool = True,
+        ground_y_m: float | None = None,
     ) -> None:
         problems = controller_config_problems(config)
         if problems:
@@ -134,6 +137,9 @@ class SequentialController:
         self._gb_over_a = cb.gamma_b / cb.a
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
         self._margin = float(cb.robust_margin)
+        # deadlock detection and escape: changes only the reference of the position level (docs/deadlock.md)
+        self.escape = Escape(config.escape, [(b.beta, b.k1 if b.kind != "none" else 0.0) for b in self.barriers],
+                             ground_y_m)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -144,6 +150,7 @@ class SequentialController:
         self._theta_rate_c = 0.0
         self._prev_thrust_n = 0.0  # the thrust last returned (the analytic θ̇_c assumes it is being applied)
         self.counts = {"steps": 0, "solved": 0, "infeasible": 0, "unverified": 0, "fallback": 0, "tilt_clipped": 0}
+        self.escape.reset()  # its counters: escape.stall_events, escape.stall_steps
 
     # -- checks --------------------------------------------------------------------------------------
     def _check_obstacles(self, obstacles: Sequence[ObstacleState]) -> None:
@@ -213,6 +220,8 @@ class SequentialController:
             acc = (a_thr * st, a_thr * ct - model.gravity_m_s2)
         else:
             acc = None
+        if self.cbf_enabled:
+            ref = self.escape.reference(t_s, px, py, ref, obstacles)
         pos: PositionResult = solve_position_qp(px, py, vx, vy, st, ct, ref, self.config.position, model, acc)
         theta_c = pos.theta_c_rad
         if not math.isfinite(pos.thrust_cmd_n + theta_c + pos.clf_value):
@@ -305,6 +314,8 @@ class SequentialController:
                 slack = 0.0
         residual = -worst if worst < 0.0 else 0.0
         self._prev_thrust_n = F
+        esc = self.escape
+        esc.observe(worst <= BIND_TOL)
 
         c = self.counts
         c["steps"] += 1
@@ -315,7 +326,7 @@ class SequentialController:
             c["tilt_clipped"] += 1
         return StepResult(
             F, M, status, fallback, h_vals, g_vals, residual, worst, slack, theta_c, theta_rate_c,
-            pos.thrust_cmd_n, pos.tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status,
+            pos.thrust_cmd_n, pos.tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status, int(esc.stalled),
         )
 
 

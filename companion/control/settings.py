@@ -79,12 +79,28 @@ class QpSettings:
 
 
 @dataclass(frozen=True)
+class EscapeSettings:
+    """Deadlock detection and escape (``companion.control.escape``; ``escape:`` of config/controller.yaml).
+    Only the position level's reference changes; the CBF rows and their verification do not."""
+
+    enabled: bool = True  # resolve a stall (detection runs and is logged either way)
+    window_s: float = 1.0  # stall window, and the shortest escape
+    min_progress_m: float = 0.05  # less progress towards the reference than this over the window: no progress
+    min_distance_m: float = 0.2  # no stall is declared this close to the reference
+    clearance_m: float = 0.4  # the escape keeps this far outside every augmented safe disk
+    lead_m: float = 1.0  # carrot distance ahead along the boundary
+    max_duration_s: float = 30.0  # an escape longer than this gives up (the detector re-arms)
+    max_reference_speed_m_s: float = 0.5  # no stall is declared while the reference moves faster than this
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     model: ModelParams = field(default_factory=ModelParams)
     position: PositionGains = field(default_factory=PositionGains)
     orientation: OrientationGains = field(default_factory=OrientationGains)
     cbf: CbfSettings = field(default_factory=CbfSettings)
     qp: QpSettings = field(default_factory=QpSettings)
+    escape: EscapeSettings = field(default_factory=EscapeSettings)
     rate_hz: float = 250.0
     source: str = field(default="", compare=False)
 

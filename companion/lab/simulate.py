@@ -64,7 +64,8 @@ def run_scenario(
     model = config.model
     obstacles_cfg = scenario.obstacles
     ids = [o.id for o in obstacles_cfg]
-    ctrl = SequentialController(model, config, [o.barrier for o in obstacles_cfg], cbf_enabled, backend=backend)
+    ctrl = SequentialController(model, config, [o.barrier for o in obstacles_cfg], cbf_enabled, backend=backend,
+                                ground_y_m=scenario.ground_y_m)
     ref = reference_from_scenario(scenario.reference)
     dt = 1.0 / rate_hz
     h_dt = dt / substeps
@@ -86,7 +87,7 @@ def run_scenario(
     rows: list[dict[str, Any]] = []
     columns = (["t_s", "x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s", "x_ref_m", "y_ref_m",
                 "thrust_n", "moment_nm", "thrust_cmd_n", "theta_c_rad", "theta_rate_c_rad_s", "status", "fallback",
-                "tilt_clipped", "clf_slack", "max_cbf_residual", "min_cbf_margin"]
+                "tilt_clipped", "clf_slack", "max_cbf_residual", "min_cbf_margin", "stall"]
                + [f"h_{i}" for i in ids] + [f"g_hat_{i}" for i in ids] + ["step_time_us"])
     barriers = ctrl.barriers
 
@@ -123,7 +124,7 @@ def run_scenario(
         rows.append(dict(zip(columns, [
             t, *x, rs.position_m[0], rs.position_m[1], F, M, res.thrust_cmd_n, res.theta_c_rad,
             res.theta_rate_c_rad_s, res.status.value, int(res.fallback), int(res.tilt_clipped), res.clf_slack,
-            res.max_cbf_residual, res.min_cbf_margin, *res.h, *res.g_hat, step_us,
+            res.max_cbf_residual, res.min_cbf_margin, res.stall, *res.h, *res.g_hat, step_us,
         ])))
         record(gi, t, x, F, M, res.theta_c_rad)
         for j in range(substeps):
@@ -161,6 +162,8 @@ def run_scenario(
         "unverified_steps": c["unverified"],
         "solved_steps": c["solved"],
         "tilt_clipped_steps": c["tilt_clipped"],
+        "stall_events": ctrl.escape.stall_events,  # stalls of the position level detected (control.escape)
+        "stall_steps": ctrl.escape.stall_steps,  # steps spent in them (escaping, with escape.enabled)
         "backend": ctrl.backend_name,
         "control_rate_hz": rate_hz,
         "physics_rate_hz": float(physics_rate_hz),
