@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return int(ExitCode.CONFIG)
     try:
-        ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf)
+        ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf,
+                                    ground_y_m=scenario.ground_y_m)
     except ValueError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)

@@ -562,7 +562,7 @@ class FlightRunner:
             row += [h, g, ob.center_m[0], ob.center_m[1], clr]
         row += [ctrl_ns / 1000.0, ekf_ns / 1000.0, queue_us, send_us, latency_us, int(late)]
         row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, self.thrust.scale_n,
-                self._hover_thrust_of(self.thrust.scale_n), comp_s]
+                self._hover_thrust_of(self.thrust.scale_n), comp_s, res.stall]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
         # --- watchdogs on this step
         if res.status is not StepStatus.SOLVED or res.fallback:
@@ -890,6 +890,7 @@ class FlightRunner:
             "infeasible_steps": int(sum(s == StepStatus.INFEASIBLE.value for s in status)),
             "unverified_steps": int(sum(s == StepStatus.UNVERIFIED.value for s in status)),
             "fallback_steps": int(fallback.sum()) if n else 0,
+            "stall_events": self.ctrl.escape.stall_events, "stall_steps": self.ctrl.escape.stall_steps,
             "max_cbf_residual": float(sl.column("max_cbf_residual")[sel].max()) if n else 0.0,
             "final_error_m": float(err[-1]) if n else None,
             "settle_time_s": (settle_time_s(t[sel], err, SETTLE_RADIUS_M) if (is_sp and n) else None),

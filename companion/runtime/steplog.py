@@ -45,6 +45,7 @@ def step_columns(obstacle_ids: Sequence[str]) -> list[str]:
     cols += ["lateral_m", "roll_rad", "yaw_error_rad", "thrust_scale_n", "hover_thrust_est"]
     # the dead time the step was computed across (0: none measured, or lockstep)
     cols += ["compensated_delay_s"]
+    cols += ["stall"]  # 1 while the controller handles a stall of the position level (control/escape.py)
     return cols
 
 
