@@ -20,7 +20,8 @@ stall. Disk j is inflated to ``R_j = sqrt(β_j b_j² + k1σ_j) + clearance_m`` (
 {ĝ ≥ 0} lies inside the disk of radius sqrt(β b² + k1σ), since |σ| ≤ k1σ). The reference becomes a
 *carrot*: the point ``lead_m`` ahead of the vehicle along that union's boundary (velocity and acceleration
 those of the disk it lies on, zero jerk). The sense is the one with the shorter way round to a point that sees
-the goal, where a way that passes below ``ground_y_m + clearance_m`` is not allowed; other disks met on the way
+the goal (searched along the whole boundary at most), where a way that passes below ``ground_y_m + clearance_m`` is
+not allowed; other disks met on the way
 (a pocket) are followed in the same sense, like a bug algorithm. The escape ends as soon as the straight
 segment from the vehicle to the *true* reference clears every disk of radius ``sqrt(β b² + k1σ) +
 clearance_m / 2`` (so also when a moving reference comes out from behind the obstacle), but not before
@@ -110,7 +111,9 @@ class Escape:
         self.reset()
 
     def reset(self) -> None:
-        self._hist: deque[tuple[float, float, bool, float]] = deque()  # (t, distance, binding, ref speed)
+        self._hist: deque[tuple[float, float, bool, bool]] = deque()  # (t, distance, binding, reference fast)
+        self._n_binding = 0  # entries of _hist with a binding row
+        self._n_fast = 0  # entries of _hist with the reference faster than max_reference_speed_m_s
         self._pending: tuple[float, float, float] | None = None
         self.stalled = False  # a stall is being handled (escape on) or was detected (escape off)
         self.escaping = False  # the reference handed out is the carrot
@@ -167,10 +170,15 @@ class Escape:
         t, d, v = self._pending
         self._pending = None
         h = self._hist
-        h.append((t, d, bool(binding), v))
+        e = (t, d, bool(binding), v > self.settings.max_reference_speed_m_s)
+        h.append(e)
+        self._n_binding += e[2]
+        self._n_fast += e[3]
         w = self.settings.window_s
         while len(h) > 2 and h[1][0] <= t - w:
-            h.popleft()
+            old = h.popleft()
+            self._n_binding -= old[2]
+            self._n_fast -= old[3]
 
     # -- detection -------------------------------------------------------------------------------
     def _stall_now(self, t_s: float) -> bool:
@@ -184,11 +192,9 @@ class Escape:
         d = self._pending[1]
         if d <= s.min_distance_m or d0 - d >= s.min_progress_m:
             return False
-        vmax = s.max_reference_speed_m_s
-        if self._pending[2] > vmax or any(e[3] > vmax for e in h):
+        if self._pending[2] > s.max_reference_speed_m_s or self._n_fast:
             return False
-        binding = sum(1 for e in h if e[2])
-        return 2 * binding >= len(h)
+        return 2 * self._n_binding >= len(h)
 
     def _progress_resumed(self) -> bool:
         h = self._hist
@@ -201,6 +207,7 @@ class Escape:
         self.stalled = False
         self.escaping = False
         self._hist.clear()  # the detector starts afresh: a new window must fill
+        self._n_binding = self._n_fast = 0
 
     # -- geometry --------------------------------------------------------------------------------
     def _disks(self, obstacles: Sequence[ObstacleState]) -> list[_Disk]:
@@ -260,9 +267,11 @@ class Escape:
         """The sense with the shorter way round to a point that sees the goal, plus the straight rest; a way that
         goes below the ground (plus clearance) or never sees the goal within _MAX_WAY_M is not taken."""
         best = (math.inf, 1)
+        # the union's boundary is no longer than the sum of the circles: beyond that the way only repeats
+        longest = min(_MAX_WAY_M, 1.05 * sum(2.0 * math.pi * k.R for k in disks))
         for sense in (1, -1):
-            x, y, _, way, hit = self._march(px, py, disks, self._disk, sense, _MAX_WAY_M, (gx, gy))
-            cost = math.inf if hit or way >= _MAX_WAY_M else way + math.hypot(gx - x, gy - y)
+            x, y, _, way, hit = self._march(px, py, disks, self._disk, sense, longest, (gx, gy))
+            cost = math.inf if hit or way >= longest else way + math.hypot(gx - x, gy - y)
             if cost < best[0]:
                 best = (cost, sense)
         return best[1]

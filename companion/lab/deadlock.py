@@ -178,6 +178,8 @@ def _stats(family: Sequence[Layout], runs: Sequence[dict], free: Sequence[dict])
         "infeasible_steps": sum(r["infeasible_steps"] for r in runs),
         "max_residual": max(r["max_cbf_residual"] for r in runs),
         "stall_events": sum(r["stall_events"] for r in runs),
+        "stalled_layouts": sum(r["stall_events"] > 0 for r in runs),
+        "infeasible_layouts": sum(r["infeasible_steps"] > 0 for r in runs),
     }
 
 
@@ -198,7 +200,7 @@ def table(config: ControllerConfig, seed: int = 16) -> tuple[str, dict]:
              "(error within 5 cm to the end) over the same layout with the obstacles removed, over the runs that "
              "reached the goal.", "",
              "| layouts | escape | reached (5 cm) | time ratio median | time ratio worst | min clearance (m) | "
-             "infeasible steps | max CBF residual | stalls detected |",
+             "infeasible steps (layouts) | max CBF residual | layouts with a stall (stalls) |",
              "|---|---|---|---|---|---|---|---|---|"]
     stats = {}
     for gname, idx in groups.items():
@@ -206,15 +208,23 @@ def table(config: ControllerConfig, seed: int = 16) -> tuple[str, dict]:
             st = _stats([fam[i] for i in idx], [runs[i] for i in idx], [free[i] for i in idx])
             stats[(gname, label)] = st
             lines.append(f"| {gname} | {label} | {st['reached']}/{st['n']} | {f(st['ratio_median'], '.2f')} | "
-                         f"{f(st['ratio_worst'], '.2f')} | {st['min_clearance_m']:.3f} | {st['infeasible_steps']} | "
-                         f"{st['max_residual']:.1e} | {st['stall_events']} |")
-    lines += ["", "Per layout (direction of the goal in degrees from +x, distance, AFTER's time to goal / free time):", "",
-              "| layout | kind | dir (deg) | dist (m) | BEFORE reached | AFTER reached | AFTER t (s) | free t (s) | "
-              "AFTER min clearance (m) |", "|---|---|---|---|---|---|---|---|---|"]
+                         f"{f(st['ratio_worst'], '.2f')} | {st['min_clearance_m']:.3f} | {st['infeasible_steps']} "
+                         f"({st['infeasible_layouts']}) | {st['max_residual']:.1e} | {st['stalled_layouts']} "
+                         f"({st['stall_events']}) |")
+    lines += ["", "Per layout (dir: direction of the goal from the start, degrees counter-clockwise from +x, 90 = "
+              "straight up; t: time to goal; free: the same layout without obstacles; BEFORE's final error where it "
+              "missed):", "",
+              "| layout | kind | dir (deg) | dist (m) | BEFORE | AFTER | AFTER t (s) | free t (s) | ratio | "
+              "min clearance BEFORE / AFTER (m) | infeasible steps BEFORE / AFTER | stalls AFTER |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lay, b, a, fr in zip(fam, before, after, free):
-        lines.append(f"| {lay.name} | {lay.kind} | {lay.direction_deg:.0f} | {lay.distance_m:.2f} | {'yes' if b['reached'] else 'no'} | "
-                     f"{'yes' if a['reached'] else 'no'} | {f(a['time_to_goal_s'], '.2f')} | "
-                     f"{f(fr['time_to_goal_s'], '.2f')} | {a['min_clearance_m']:.3f} |")
+        ratio = (a["time_to_goal_s"] / fr["time_to_goal_s"]) if a["reached"] and fr["reached"] else None
+        lines.append(f"| {lay.name} | {lay.kind} | {lay.direction_deg:.0f} | {lay.distance_m:.2f} | "
+                     f"{'reached' if b['reached'] else 'missed by %.2f m' % b['final_error_m']} | "
+                     f"{'reached' if a['reached'] else 'missed by %.2f m' % a['final_error_m']} | "
+                     f"{f(a['time_to_goal_s'], '.2f')} | {f(fr['time_to_goal_s'], '.2f')} | {f(ratio, '.2f')} | "
+                     f"{b['min_clearance_m']:.3f} / {a['min_clearance_m']:.3f} | {b['infeasible_steps']} / "
+                     f"{a['infeasible_steps']} | {a['stall_events']} |")
     return "\n".join(lines) + "\n", {"before": before, "after": after, "free": free, "stats": stats}
 
 
