@@ -371,3 +371,20 @@ def test_escape_config_section_is_optional_and_checked(tmp_path):
     assert "escape.gain" in str(e.value)
     with pytest.raises(ValueError, match="escape.window_s"):
         Escape(EscapeSettings(window_s=0.0), [])
+
+
+def test_a_non_finite_obstacle_is_left_to_the_controller_to_reject(config):
+    from companion.control.controller import SequentialController
+
+    sc = _deadlock()
+    ctrl = SequentialController(config.model, config, [o.barrier for o in sc.obstacles])
+    ref = RefSample((0.0, 5.0), (0.0, 0.0), (0.0, 0.0))
+    good = [ObstacleState("disk", (0.05, 2.5), radius_m=1.0)]
+    t = 0.0
+    while not ctrl.escape.escaping:  # hold the vehicle in the stall until the escape engages
+        ctrl.step(t, (-0.2, 1.15, 0.0, 0.0, 0.0, 0.0), ref, good)
+        t += 0.004
+        assert t < 5.0
+    bad = [ObstacleState("disk", (math.nan, 2.5), radius_m=1.0)]
+    with pytest.raises(ValueError, match="obstacle 'disk'"):
+        ctrl.step(t, (-0.2, 1.15, 0.0, 0.0, 0.0, 0.0), ref, bad)

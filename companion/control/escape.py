@@ -135,8 +135,8 @@ class Escape:
             return ref  # the controller rejects this step
         vr = ref.velocity_m_s
         self._pending = (t_s, d, math.hypot(vr[0], vr[1]))
-        if not obstacles:
-            return ref
+        if not obstacles or not self._finite(obstacles):
+            return ref  # nothing to go round, or a bad obstacle state (the controller rejects the step)
         if self.stalled:
             disks = self._disks(obstacles)
             elapsed = t_s - self._t_start
@@ -213,6 +213,11 @@ class Escape:
     def _disks(self, obstacles: Sequence[ObstacleState]) -> list[_Disk]:
         c = self.settings.clearance_m
         return [_Disk(o, k1, beta, c) for o, (beta, k1) in zip(obstacles, self._params)]
+
+    @staticmethod
+    def _finite(obstacles: Sequence[ObstacleState]) -> bool:
+        return all(math.isfinite(o.center_m[0] + o.center_m[1] + o.velocity_m_s[0] + o.velocity_m_s[1]
+                                 + o.accel_m_s2[0] + o.accel_m_s2[1] + o.radius_m) for o in obstacles)
 
     def _march(self, px: float, py: float, disks: list[_Disk], j: int, sense: int, length_m: float,
                goal: tuple[float, float] | None = None) -> tuple[float, float, int, float, bool]:
