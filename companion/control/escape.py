@@ -20,9 +20,9 @@ stall. Disk j is inflated to ``R_j = sqrt(β_j b_j² + k1σ_j) + clearance_m`` (
 {ĝ ≥ 0} lies inside the disk of radius sqrt(β b² + k1σ), since |σ| ≤ k1σ). The reference becomes a
 *carrot*: the point ``lead_m`` ahead of the vehicle along that union's boundary (velocity and acceleration
 those of the disk it lies on, zero jerk). The sense is the one with the shorter way round to a point that sees
-the goal (searched along the whole boundary at most), where a way that passes below ``ground_y_m + clearance_m`` is
-not allowed; other disks met on the way
-(a pocket) are followed in the same sense, like a bug algorithm. The escape ends as soon as the straight
+the goal (searched along the whole boundary at most), where a way that passes below ``ground_y_m +
+clearance_m`` is not allowed; other disks met on the way (a pocket) are followed in the same sense, like a bug
+algorithm. The escape ends as soon as the straight
 segment from the vehicle to the *true* reference clears every disk of radius ``sqrt(β b² + k1σ) +
 clearance_m / 2`` (so also when a moving reference comes out from behind the obstacle), but not before
 ``window_s`` has passed, or after ``max_duration_s`` (then the stall detector starts afresh).
