@@ -135,9 +135,11 @@ class Escape:
             return ref  # the controller rejects this step
         vr = ref.velocity_m_s
         self._pending = (t_s, d, math.hypot(vr[0], vr[1]))
-        if not obstacles or not self._finite(obstacles):
-            return ref  # nothing to go round, or a bad obstacle state (the controller rejects the step)
+        if not obstacles:
+            return ref
         if self.stalled:
+            if not self._finite(obstacles):
+                return ref  # a bad obstacle state: the controller rejects the step
             disks = self._disks(obstacles)
             elapsed = t_s - self._t_start
             clear = not any(segment_blocked(px, py, gx, gy, k.cx, k.cy, k.R_leave) for k in disks)
@@ -149,7 +151,7 @@ class Escape:
                 if not s.enabled:
                     return ref
                 return self._carrot(px, py, disks)
-        elif self._stall_now(t_s):
+        elif self._stall_now(t_s) and self._finite(obstacles):
             self.stalled = True
             self.stall_events += 1
             self.stall_steps += 1
