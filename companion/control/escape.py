@@ -16,8 +16,8 @@ comes out by itself, as in the paper's scenarios (b) and (c); the undesired equi
 of a fixed or slow goal.)
 
 Resolution (``enabled``): boundary following round the union of inflated disks, in one sense chosen at the
-stall. Disk j is inflated to ``R_j = sqrt(β_j b_j² + k1σ_j) + clearance_m`` (the augmented safe set
-{ĝ ≥ 0} lies inside the disk of radius sqrt(β b² + k1σ), since |σ| ≤ k1σ). The reference becomes a
+stall. Disk j is inflated to ``R_j = sqrt(β_j b_j² + k1σ_j) + clearance_m`` (the set the barrier excludes,
+{ĝ < 0}, lies inside the disk of radius sqrt(β b² + k1σ), since |σ| ≤ k1σ). The reference becomes a
 *carrot*: the point ``lead_m`` ahead of the vehicle along that union's boundary (velocity and acceleration
 those of the disk it lies on, zero jerk). The sense is the one with the shorter way round to a point that sees
 the goal (searched along the whole boundary at most), where a way that passes below ``ground_y_m +

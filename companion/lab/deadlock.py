@@ -7,11 +7,11 @@ setpoint 4-6 m away in every direction of the plane (``n_single`` directions eve
 circle, so straight up, straight down, horizontal and oblique, where gravity makes them differ), with
 
 * ``single``: one disk of radius 0.5-1.5 m whose centre is 0-0.2 m off the segment (either side), between
-  the two ends, with both ends at least 0.3 m outside its augmented safe disk (so for radii above ~1.3 m the
-  distance is drawn from [2 (sqrt(1.9) b + 0.3), 6] m rather than [4, 6] m);
+  the two ends, with both ends at least 0.3 m outside its augmented safe disk, whatever the offset (so for
+  radii above ~1.09 m the distance is drawn from [2 (sqrt(1.9) b + 0.5), 6] m rather than [4, 6] m);
 * ``pocket``: two disks side by side across the segment whose safe disks overlap (a notch the line runs
   into), or three (a cup opening towards the start: one on the segment, two wings beside it and nearer the
-  start), radii 0.5-0.8 m, distance 5-6 m.
+  start), radii 0.5-0.8 m (two) or 0.5-0.7 m (three), distance 5-6 m.
 
 Every obstacle uses β = 1.5, σ1 with k1σ = 0.8 (β − 1) b², k2σ = 1 /m, k3σ = 0 (math.md's starting values).
 The ground is 10 m below the start.
