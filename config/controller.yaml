@@ -41,6 +41,24 @@ cbf:
   robust_margin: 0.0                 # [h/s] [0.0, 1000000.0]: added to every row's right-hand side: the QP asks for
                                      #   dh/dt >= -alpha(h) + margin on the estimate; 0 = the paper's row (optional)
 
+# Deadlock detection and escape (companion/control/escape.py, docs/deadlock.md). Changes only the reference of the
+# position level (the CBF rows and their residual check are untouched). Optional: absent keys take these values.
+# Stall: over window_s, the distance to the reference shrank by < min_progress_m, it is > min_distance_m, and a CBF
+# row bound on >= half the steps, and the reference moved no faster than max_reference_speed_m_s. Escape: follow the boundary of the disks inflated to sqrt(beta b^2 + k1_sigma) +
+# clearance_m, aiming lead_m ahead, in the sense with the shorter way round (not below ground + clearance_m),
+# until the straight way to the reference is free (at least window_s, at most max_duration_s).
+escape:
+  enabled: true                      # true | false: resolve a stall (detection runs and is logged either way)
+  window_s: 1.0                      # [s] [0.05, 60.0]: stall window, and the shortest escape
+  min_progress_m: 0.05               # [m] [0.0, 10.0]: less progress towards the reference than this over the window:
+                                     #   no progress
+  min_distance_m: 0.2                # [m] [0.0, 100.0]: no stall is declared this close to the reference
+  clearance_m: 0.4                   # [m] (0.0, 10.0]: the escape keeps this far outside every augmented safe disk
+  lead_m: 1.0                        # [m] (0.0, 10.0]: carrot distance ahead along the boundary
+  max_duration_s: 30.0               # [s] (0.0, 3600.0]: an escape longer than this gives up (the detector re-arms)
+  max_reference_speed_m_s: 0.5       # [m/s] [0.0, 100.0]: no stall is declared while the reference moves faster than
+                                     #   this
+
 control:
   rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: control rate
 

@@ -16,6 +16,7 @@ from companion.config.declare import INTERNAL, ConfigError, Param, Schema, Secti
 from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
+    EscapeSettings,
     OrientationGains,
     OsqpSettings,
     PositionGains,
@@ -89,10 +90,24 @@ declare(
     osqp=Section(doc="used when backend = osqp"),
 )
 declare(
+    EscapeSettings,
+    enabled=Param(True, doc="resolve a stall (detection runs and is logged either way)"),
+    window_s=Param(1.0, ge=0.05, le=60.0, unit="s", doc="stall window, and the shortest escape"),
+    min_progress_m=Param(0.05, ge=0.0, le=10.0, unit="m",
+                         doc="less progress towards the reference than this over the window: no progress"),
+    min_distance_m=Param(0.2, ge=0.0, le=100.0, unit="m", doc="no stall is declared this close to the reference"),
+    clearance_m=Param(0.4, gt=0.0, le=10.0, unit="m", doc="the escape keeps this far outside every augmented safe disk"),
+    lead_m=Param(1.0, gt=0.0, le=10.0, unit="m", doc="carrot distance ahead along the boundary"),
+    max_duration_s=Param(30.0, gt=0.0, le=3600.0, unit="s", doc="an escape longer than this gives up (the detector re-arms)"),
+    max_reference_speed_m_s=Param(0.5, ge=0.0, le=100.0, unit="m/s",
+                                  doc="no stall is declared while the reference moves faster than this"),
+)
+declare(
     ControllerConfig,
     model=Section(doc="nominal model used by the controller (the vehicle's true parameters may differ)"),
     position=Section(), orientation=Section(), cbf=Section(),
     qp=Section(),
+    escape=Section(doc="deadlock detection and escape (docs/deadlock.md); optional: absent keys take the defaults"),
     rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz", doc="control rate"),
     source=INTERNAL,
 )
