@@ -128,7 +128,7 @@ class SequentialController:
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
         self._margin = float(cb.robust_margin)
         # deadlock detection and escape: changes only the reference of the position level (docs/deadlock.md)
-        self.escape = Escape(config.escape, [(b.beta, b.k1 if b.kind != "none" else 0.0) for b in self.barriers],
+        self.escape = Escape(config.escape, [(b.beta, b.sigma_k1 if b.kind != "none" else 0.0) for b in self.barriers],
                              ground_y_m)
         self.reset()
 
