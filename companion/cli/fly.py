@@ -19,9 +19,10 @@ import sys
 from pathlib import Path
 
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_COMPANION_CONFIG = REPO_ROOT / "config" / "companion.yaml"
+DEFAULT_COMPANION_CONFIG = config_path("companion.yaml")
 
 
 def _parser() -> argparse.ArgumentParser:

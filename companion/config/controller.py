@@ -21,10 +21,11 @@ from companion.control.settings import (
     controller_config_problems,
 )
 from companion.model.params import ModelParams
+from companion.resources import config_path
 
 __all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG"]
 
-DEFAULT_CONTROLLER_CONFIG = Path(__file__).resolve().parents[2] / "config" / "controller.yaml"
+DEFAULT_CONTROLLER_CONFIG = config_path("controller.yaml")
 
 
 def _pos(sec: Section, name: str) -> float:

@@ -39,10 +39,12 @@ from pathlib import Path
 import numpy as np
 import argparse
 
+from companion.resources import config_dir
+
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-SCEN = REPO_ROOT / "config" / "scenarios"
+SCEN = config_dir() / "scenarios"
 
 
 def _stats_us(samples_ns) -> dict:
@@ -334,15 +336,15 @@ def _short_scenario(tmp: Path, name: str, duration_s: float) -> Path:
 def _rate_configs(tmp: Path, rate_hz: float, spin_s: float = 0.0) -> tuple[Path, Path, Path]:
     import yaml
 
-    veh = yaml.safe_load((REPO_ROOT / "config" / "vehicle.yaml").read_text())
+    veh = yaml.safe_load((SCEN.parent / "vehicle.yaml").read_text())
     veh["timing"]["control_rate_hz"] = rate_hz
     veh["timing"]["physics_rate_hz"] = max(1000.0, rate_hz * 2)
     veh["sensors"]["position_rate_hz"] = rate_hz
     veh["sensors"]["attitude_rate_hz"] = rate_hz
-    comp = yaml.safe_load((REPO_ROOT / "config" / "companion.yaml").read_text())
+    comp = yaml.safe_load((SCEN.parent / "companion.yaml").read_text())
     comp["control"]["rate_hz"] = rate_hz
     comp["link"]["spin_s"] = spin_s
-    ctl = yaml.safe_load((REPO_ROOT / "config" / "controller.yaml").read_text())
+    ctl = yaml.safe_load((SCEN.parent / "controller.yaml").read_text())
     ctl["control"]["rate_hz"] = rate_hz
     tag = f"{rate_hz:g}_{spin_s:g}"
     paths = (tmp / f"vehicle_{tag}.yaml", tmp / f"companion_{tag}.yaml", tmp / f"controller_{tag}.yaml")

@@ -51,13 +51,14 @@ import numpy as np
 import yaml
 import argparse
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-BASE_SCENARIO = REPO_ROOT / "config" / "scenarios" / "a.yaml"
-BASE_VEHICLE = REPO_ROOT / "config" / "vehicle.yaml"
-BASE_CONTROLLER = REPO_ROOT / "config" / "controller.yaml"
+BASE_SCENARIO = config_path("scenarios/a.yaml")
+BASE_VEHICLE = config_path("vehicle.yaml")
+BASE_CONTROLLER = config_path("controller.yaml")
 
 
 @dataclass(frozen=True)

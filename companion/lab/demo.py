@@ -34,11 +34,12 @@ from companion.lab.metrics import (
 import argparse
 from companion.config import ConfigError, load_scenario
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SCENARIO = REPO_ROOT / "config" / "scenarios" / "a.yaml"
+DEFAULT_SCENARIO = config_path("scenarios/a.yaml")
 
 
 class DemoError(RuntimeError):

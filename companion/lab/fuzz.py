@@ -58,6 +58,7 @@ import threading
 from pathlib import Path
 import yaml
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 TARGETS = ("vehicle", "companion")
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
@@ -570,8 +571,8 @@ class FuzzSender:
 # ---- command line
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SCENARIO = {"vehicle": REPO_ROOT / "config/scenarios/c.yaml", "companion": REPO_ROOT / "config/scenarios/a.yaml"}
-VEHICLE_CONFIG = REPO_ROOT / "config/vehicle.yaml"  # the vehicle's built-in defaults (a test checks they agree)
+DEFAULT_SCENARIO = {"vehicle": config_path("scenarios/c.yaml"), "companion": config_path("scenarios/a.yaml")}
+VEHICLE_CONFIG = config_path("vehicle.yaml")  # the vehicle's built-in defaults (a test checks they agree)
 THRUST_TOL = 1e-6  # truth.csv prints thrust_n with 9 significant digits
 
 
@@ -867,7 +868,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(ExitCode.USAGE)
     classes = tuple(c.strip() for c in args.only.split(",")) if args.only else None
     name = f"fuzz-{args.target}-{args.seed}" + ("-" + "-".join(classes) if classes else "")
-    out = Path(args.out) if args.out else REPO_ROOT / "runs" / name
+    out = Path(args.out) if args.out else Path("runs") / name
     try:
         rep = run(args.target, args.frames, args.seed, out, args.scenario, args.start_timeout_s, classes)
     except ValueError as exc:

@@ -46,6 +46,7 @@ from companion.lab.demo import DemoError, DemoOptions, run_demo
 import argparse
 from companion.config import ConfigError, load_scenario
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +138,7 @@ def campaign_companion_config(opts: CampaignOptions) -> Path | None:
         return opts.companion_config
     import yaml
 
-    src = opts.companion_config or Path(__file__).resolve().parents[2] / "config" / "companion.yaml"
+    src = opts.companion_config or config_path("companion.yaml")
     data = yaml.safe_load(src.read_text())
     data.setdefault("session", {})["min_rate_fraction"] = float(opts.min_rate_fraction)
     opts.out_dir.mkdir(parents=True, exist_ok=True)
@@ -341,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion impair", description=__doc__.split("\n\n")[0])
     p.add_argument("--levels", nargs="+", default=list(DEFAULT_LEVELS),
                    help=f"impairment levels (default: {' '.join(DEFAULT_LEVELS)})")
-    p.add_argument("--scenario", nargs="+", type=Path, default=[REPO_ROOT / "config" / "scenarios" / "a.yaml"],
+    p.add_argument("--scenario", nargs="+", type=Path, default=[config_path("scenarios/a.yaml")],
                    help="scenario file(s) (default: (a))")
     p.add_argument("--out", type=Path, default=Path("runs") / "impair", help="output folder (default runs/impair)")
     p.add_argument("--seed", type=int, default=1, help="relay and vehicle seed (default 1)")
