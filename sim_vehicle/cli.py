@@ -68,6 +68,12 @@ def parse_injections(items: list[str]) -> Injections:
     return Injections(**kw)  # type: ignore[arg-type]
 
 
+def _version() -> str:
+    from sim_vehicle import DISTRIBUTION, __version__
+
+    return f"sim-vehicle {__version__} ({DISTRIBUTION}, Python {sys.version.split()[0]})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle",
@@ -75,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="faults for --inject: " + "; ".join(f"{k} ({v})" for k, v in INJECT_KEYS.items())
         + ". Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration.",
     )
+    p.add_argument("-V", "--version", action="version", version=_version())
     p.add_argument("--scenario", required=True, help="scenario YAML (config/scenarios/*.yaml)")
     p.add_argument("--connect", required=True, help="pymavlink connection string, e.g. udpout:127.0.0.1:14540")
     p.add_argument("--out", required=True, help="directory for truth.csv and truth_summary.json")

@@ -104,3 +104,21 @@ def test_missing_config_file_names_the_folder():
 
     with pytest.raises(FileNotFoundError, match=r"scenarios/zz\.yaml: not among the shipped configuration files in .*config"):
         config_path("scenarios/zz.yaml")
+
+
+def test_wheel_carries_the_license(wheel):
+    z = zipfile.ZipFile(wheel)
+    lic = [n for n in z.namelist() if n.endswith(".dist-info/LICENSE") or "/licenses/LICENSE" in n]
+    assert lic, "LICENSE missing from the wheel's dist-info"
+    assert z.read(lic[0]).decode().startswith("MIT License")
+    meta = next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+    assert "License: MIT" in z.read(meta).decode() or "License-Expression: MIT" in z.read(meta).decode()
+
+
+@pytest.mark.parametrize("cmd, prog", [(["-m", "companion", "--version"], "companion"),
+                                       (["-m", "sim_vehicle.cli", "--version"], "sim-vehicle")])
+def test_version_option_prints_the_project_version(cmd, prog):
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    proc = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"{prog} {version} (planar-cbf-companion, Python ")

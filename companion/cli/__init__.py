@@ -22,7 +22,7 @@ SUBCOMMANDS = {
 def _usage() -> str:
     lines = ["usage: companion <command> [options]", "", "commands:"]
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
-    lines += ["", "companion <command> --help shows a command's options."]
+    lines += ["", "companion <command> --help shows a command's options; companion --version the installed version."]
     return "\n".join(lines)
 
 
@@ -31,6 +31,11 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] in ("-V", "--version"):
+        from companion import DISTRIBUTION, __version__
+
+        print(f"companion {__version__} ({DISTRIBUTION}, Python {sys.version.split()[0]})")
+        return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
         print(f"companion: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
