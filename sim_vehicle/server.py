@@ -88,6 +88,9 @@ MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, angular rate / attitude / xy control, motors, AHRS, pre-arm
 _SENSORS = 1 | 2 | 4 | 8 | 1024 | 2048 | 4096 | 16384 | 32768 | 2097152
 PREARM_CHECK_BIT = 268435456  # MAV_SYS_STATUS_PREARM_CHECK
+# MAV_SYS_STATUS_GEOFENCE: no fence, so not present and not enabled, but healthy (a clear health bit is a
+# breach: MAVProxy says "fence breach" on connect, whatever the present bit says)
+GEOFENCE_BIT = 1048576
 
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED = 1, 30, 31, 32
 MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE = 0, 148, 242, 245
@@ -786,7 +789,7 @@ class VehicleServer:
 
     def _send_sys_status(self) -> None:
         bits = _SENSORS | PREARM_CHECK_BIT
-        self.mav.sys_status_send(bits, bits, bits, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+        self.mav.sys_status_send(bits, bits, bits | GEOFENCE_BIT, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def _send_home(self) -> None:
         x, y = self.scenario.initial_state[0], self.scenario.initial_state[1]
