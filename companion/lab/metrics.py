@@ -1,7 +1,7 @@
 """Run metrics computed from logged arrays (pure: no I/O).
 
 Used by the demo on the vehicle's ground truth and by the tests; the definitions follow
-``../shared/design/scenarios.md`` and the end-to-end issue.
+``docs/scenarios.md`` and the end-to-end issue.
 """
 
 from __future__ import annotations
