@@ -18,9 +18,11 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -33,7 +35,7 @@ from companion.lab.metrics import (
 )
 import argparse
 from companion.config import ConfigError, load_scenario
-from companion.exit_codes import ExitCode
+from companion.exit_codes import ExitCode, help_epilog
 from companion.resources import config_path
 
 log = logging.getLogger(__name__)
@@ -43,7 +45,21 @@ DEFAULT_SCENARIO = config_path("scenarios/a.yaml")
 
 
 class DemoError(RuntimeError):
-    """The demo could not run: a port was taken, a process died or hung. The message says which."""
+    """The demo could not run: a port was taken, a process died or hung. The message says which.
+
+    ``code`` is the exit code ``companion demo`` ends with: the child's own cause when a child ended with one
+    of the ExitCode values 1..7 (a configuration error 3, a watchdog abort 7, ...), else ExitCode.PROCESS."""
+
+    def __init__(self, message: str, code: int = ExitCode.PROCESS) -> None:
+        super().__init__(message)
+        self.code = int(code)
+
+
+def child_cause(rc: int | None) -> int:
+    """A child's exit code as the demo's: its own cause if it is one of 1..7, else 8 (killed, hung, unknown)."""
+    if rc is not None and int(ExitCode.FAILURE) <= rc <= int(ExitCode.WATCHDOG):
+        return int(rc)
+    return int(ExitCode.PROCESS)
 
 
 @dataclass
@@ -73,6 +89,11 @@ class DemoOptions:
     # "udp" (PX4 SITL's onboard link: the vehicle sends to the companion's udpin port) or "tcp" (ArduPilot SITL:
     # the vehicle serves tcpin, the companion connects with tcp:)
     transport: str = "udp"
+    # Polled while the flight runs: a signal number once SIGINT/SIGTERM reached the demo, else None. The demo
+    # then forwards it to the companion (which holds the vehicle and writes its logs), waits up to
+    # ``handover_timeout_s`` for it to end, and only then stops the vehicle (which writes its truth log).
+    stop_signal: Callable[[], int | None] | None = None
+    handover_timeout_s: float = 30.0
 
 
 @dataclass
@@ -85,6 +106,7 @@ class DemoResult:
     plots: list[Path]
     restart: dict | None = None
     relay: dict | None = None
+    interrupted: int | None = None  # the signal that stopped the flight early
 
 
 def free_udp_port() -> int:
@@ -104,6 +126,25 @@ def check_udp_port_free(port: int) -> None:
 def _python_cmd(entry: str) -> list[str]:
     # ``-c`` keeps the children independent of console scripts being on PATH
     return [sys.executable, "-c", f"import sys; from {entry} import main; sys.exit(main(sys.argv[1:]))"]
+
+
+def _own_session_child() -> None:
+    """In each child before exec: die with the demo (SIGTERM when the demo's process ends, even by SIGKILL).
+
+    The children also get a session of their own (``start_new_session``), so the terminal's Ctrl-C (SIGINT to
+    the foreground process group) reaches only the demo, which stops them in order: the companion first (it
+    holds the vehicle), the vehicle after it."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        pass
+
+
+def _spawn(cmd: list[str], out, env: dict, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=cwd,
+                            start_new_session=True, preexec_fn=_own_session_child)
 
 
 def _tail(path: Path, lines: int = 15) -> str:
@@ -229,11 +270,11 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     t_start = time.monotonic()
     with open(vlog, "wb") as vfh, open(clog, "wb") as cfh, open(rlog, "wb") if relay_cmd else open(os.devnull, "wb") as rfh:
         log.info("starting companion: %s", " ".join(companion_cmd[3:]))
-        companion = subprocess.Popen(companion_cmd, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        companion = _spawn(companion_cmd, cfh, env, REPO_ROOT)
         procs = [companion]
         if relay_cmd is not None:
             log.info("starting relay: %s", " ".join(relay_cmd[1:]))
-            relay = subprocess.Popen(relay_cmd, stdout=rfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+            relay = _spawn(relay_cmd, rfh, env, REPO_ROOT)
             procs.append(relay)
         # let the companion bind its udpin port first, so that no early vehicle packet is refused
         time.sleep(0.3)
@@ -241,25 +282,42 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
             if relay is not None:
                 _stop(relay, 5.0)
             raise DemoError(
-                f"companion exited at start with code {companion.returncode}; its log ({clog}):\n{_tail(clog)}"
+                f"companion exited at start with code {companion.returncode}; its log ({clog}):\n{_tail(clog)}",
+                child_cause(companion.returncode),
             )
         if relay is not None and relay.poll() is not None:
             _stop(companion, 5.0)
             raise DemoError(f"relay exited at start with code {relay.returncode}; its log ({rlog}):\n{_tail(rlog)}")
         log.info("starting vehicle: %s", " ".join(vehicle_cmd[3:]))
-        vehicle = subprocess.Popen(vehicle_cmd, stdout=vfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        vehicle = _spawn(vehicle_cmd, vfh, env, REPO_ROOT)
         procs.append(vehicle)
         mission_wall_s: float | None = None
+        interrupted: int | None = None
+        handover_deadline = math.inf
         try:
             while True:
                 c_rc, v_rc = companion.poll(), vehicle.poll()
+                sig = opts.stop_signal() if opts.stop_signal is not None else None
+                if sig is not None and interrupted is None:
+                    interrupted = sig
+                    handover_deadline = time.monotonic() + opts.handover_timeout_s
+                    cfh.write(f"\n==== demo: {signal.Signals(sig).name} received; passed on to the companion, "
+                              f"the vehicle runs until the companion has ended ====\n".encode())
+                    cfh.flush()
+                    if c_rc is None:
+                        companion.send_signal(sig)
+                if interrupted is not None and c_rc is None and time.monotonic() > handover_deadline:
+                    log.error("the companion did not end within %.0f s of %s; stopping it",
+                              opts.handover_timeout_s, signal.Signals(interrupted).name)
+                    c_rc = _stop(companion, 10.0)
+                    break
                 if (
-                    opts.restart_at_s is not None and restart is None and c_rc is None
+                    opts.restart_at_s is not None and restart is None and c_rc is None and interrupted is None
                     and mission_wall_s is None and b"mission start" in clog.read_bytes()
                 ):
                     mission_wall_s = time.monotonic()
                 if (
-                    restart is None and mission_wall_s is not None and c_rc is None
+                    restart is None and mission_wall_s is not None and c_rc is None and interrupted is None
                     and time.monotonic() - mission_wall_s >= opts.restart_at_s  # type: ignore[operator]
                 ):
                     companion.kill()  # SIGKILL: no safe stop, no logs, as a crash would leave it
@@ -271,7 +329,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
                               f"mission start; restarting ====\n".encode())
                     cfh.flush()
                     log.info("companion killed; restarting: %s", " ".join(cmd2[3:]))
-                    companion = subprocess.Popen(cmd2, stdout=cfh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+                    companion = _spawn(cmd2, cfh, env, REPO_ROOT)
                     procs.append(companion)
                     restart = {"killed_after_mission_start_s": killed - mission_wall_s, "out_dir": str(cdir2),
                                "restarted_wall_s": time.monotonic() - killed}
@@ -281,8 +339,9 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
                     break
                 if v_rc is not None:
                     _stop(companion, 10.0)
-                    raise DemoError(f"vehicle exited early with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}")
-                if time.monotonic() - t_start > opts.timeout_s:
+                    raise DemoError(f"vehicle exited early with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}",
+                                    child_cause(v_rc))
+                if time.monotonic() - t_start > opts.timeout_s and interrupted is None:
                     _stop(companion, 10.0)
                     _stop(vehicle, 10.0)
                     raise DemoError(
@@ -290,7 +349,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
                         f"vehicle log ({vlog}):\n{_tail(vlog)}"
                     )
                 time.sleep(0.05)
-            if opts.linger_s > 0.0:
+            if opts.linger_s > 0.0 and interrupted is None:
                 t_end = time.monotonic() + opts.linger_s
                 while time.monotonic() < t_end and vehicle.poll() is None:
                     time.sleep(0.05)
@@ -302,15 +361,18 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
         if relay is not None:
             _stop(relay, 10.0)
     wall = time.monotonic() - t_start
+    if interrupted is not None:
+        return _interrupted_result(opts, scenario, interrupted, c_rc, v_rc, wall, restart, cdir, vdir)
     if opts.restart_at_s is not None and restart is None:
         raise DemoError(f"the companion was to be restarted {opts.restart_at_s} s after its mission start, but it "
                         f"ended (code {c_rc}) before; its log ({clog}):\n{_tail(clog)}")
     if c_rc != 0 and not opts.allow_companion_failure:
-        raise DemoError(f"companion failed with exit code {c_rc}; its log ({clog}):\n{_tail(clog)}")
+        raise DemoError(f"companion failed with exit code {c_rc}; its log ({clog}):\n{_tail(clog)}",
+                        child_cause(c_rc))
     if v_rc is None:
         raise DemoError(f"vehicle did not stop within 20 s of SIGTERM; its log ({vlog}):\n{_tail(vlog)}")
     if v_rc != 0:
-        raise DemoError(f"vehicle exited with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}")
+        raise DemoError(f"vehicle exited with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}", child_cause(v_rc))
     relay_stats = None
     if relay_cmd is not None:
         try:
@@ -324,6 +386,14 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     except (OSError, ValueError) as exc:
         raise DemoError(f"a run output is missing or unreadable: {exc}") from None
     truth = read_csv_columns(vdir / "truth.csv")
+    summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart, relay_stats, out)
+    return DemoResult(summary, out, v_rc, c_rc, wall, plots, restart, relay_stats)
+
+
+def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summary: dict, truth: dict,
+           wall: float, c_rc: int | None, restart: dict | None, relay_stats: dict | None,
+           out: Path) -> tuple[dict, list[Path]]:
+    """The companion's summary with the vehicle's ground truth over it; writes OUT/summary.json and the plots."""
 
     from companion.control.reference import reference_from_scenario
 
@@ -354,7 +424,39 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
         summary.update(truth_metrics(scenario, truth, reference))
     plots = _plots(scenario, truth, out / "plots", comp_summary) if flew else []
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
-    return DemoResult(summary, out, v_rc, c_rc, wall, plots, restart, relay_stats)
+    return summary, plots
+
+
+def _interrupted_result(opts: DemoOptions, scenario: Scenario, sig: int, c_rc: int | None, v_rc: int | None,
+                        wall: float, restart: dict | None, cdir: Path, vdir: Path) -> DemoResult:
+    """A flight stopped by SIGINT/SIGTERM: merge whatever both sides wrote; never raises for a missing part."""
+    out = opts.out_dir
+    extra = {"interrupted": signal.Signals(sig).name, "companion_exit_code": c_rc, "vehicle_exit_code": v_rc}
+    relay_stats = None
+    try:
+        relay_stats = json.loads((out / "relay.json").read_text()) if opts.relay_args is not None else None
+    except (OSError, ValueError):
+        pass
+    try:
+        comp_summary = json.loads((cdir / "summary.json").read_text())
+        truth_summary = json.loads((vdir / "truth_summary.json").read_text())
+        truth = read_csv_columns(vdir / "truth.csv")
+    except (OSError, ValueError, StopIteration) as exc:
+        summary = {"scenario": scenario.name, "cbf": opts.cbf, "mode": "realtime" if opts.realtime else "lockstep",
+                   "wall_time_s": wall, "missing": str(exc), **extra}
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+        return DemoResult(summary, out, v_rc if v_rc is not None else -1, c_rc if c_rc is not None else -1, wall,
+                          [], restart, relay_stats, interrupted=sig)
+    try:
+        summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart,
+                                relay_stats, out)
+    except Exception as exc:  # a partial flight must not lose the logs that are there
+        log.exception("merging the interrupted flight's logs")
+        summary, plots = {**comp_summary, "vehicle": truth_summary, "merge_error": repr(exc)}, []
+    summary.update(extra)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return DemoResult(summary, out, v_rc if v_rc is not None else -1, c_rc if c_rc is not None else -1, wall,
+                      plots, restart, relay_stats, interrupted=sig)
 
 
 def _json_default(o):
@@ -394,8 +496,26 @@ def _plots(scenario: Scenario, truth: dict[str, np.ndarray], out_dir: Path, comp
 
 # ---- command line
 
+EXIT_CODES = {
+    ExitCode.OK: "ok: flown, no collision in the vehicle's ground truth",
+    ExitCode.FAILURE: "failure: a collision with the CBF on (ground truth), or a child's unexpected error",
+    ExitCode.USAGE: "usage: bad command line",
+    ExitCode.CONFIG: "configuration: a scenario, companion, controller or vehicle file is invalid (either side)",
+    ExitCode.NO_HEARTBEAT: "the companion never heard the vehicle",
+    ExitCode.REFUSED: "the vehicle refused arming or the mode change",
+    ExitCode.TELEMETRY: "telemetry missing or too slow",
+    ExitCode.WATCHDOG: "the companion's watchdog aborted the flight (it held the vehicle first)",
+    ExitCode.PROCESS: "a child process was killed or hung, the demo timed out, or the port is taken",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): the companion held the vehicle, then the vehicle was stopped; "
+                          "both sides' logs and OUT/summary.json written",
+    ExitCode.TERMINATED: "SIGTERM: the same",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="companion demo", description=__doc__)
+    p = argparse.ArgumentParser(prog="companion demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=help_epilog(EXIT_CODES) + "\n  (3 to 7 are the cause a child ended with)")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario file (default: (a))")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/demo-<scenario>)")
     p.add_argument("--realtime", action="store_true", help="fly in real time instead of lockstep")
@@ -470,6 +590,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion demo: {exc}", file=sys.stderr)
         return ExitCode.CONFIG
     out = args.out or Path("runs") / f"demo-{scenario.name}{'' if not args.no_cbf else '-nocbf'}"
+    stop: dict[str, int | None] = {"signal": None}
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        if stop["signal"] is None:
+            stop["signal"] = signum
+            print(f"companion demo: {signal.Signals(signum).name}: stopping; the companion holds the vehicle and "
+                  "writes its logs first", file=sys.stderr, flush=True)
     opts = DemoOptions(
         scenario_path=args.scenario,
         out_dir=out,
@@ -482,15 +609,31 @@ def main(argv: list[str] | None = None) -> int:
         controller_config=args.controller_config,
         vehicle_config=args.vehicle_config,
         transport="tcp" if args.tcp else "udp",
+        stop_signal=lambda: stop["signal"],
     )
+    old = {}
     try:
-        result = run_demo(opts, scenario)
-    except DemoError as exc:
-        print(f"companion demo: {exc}", file=sys.stderr)
-        return ExitCode.PROCESS
-    except KeyboardInterrupt:
-        print("companion demo: interrupted; both processes stopped", file=sys.stderr)
-        return ExitCode.FAILURE
+        if threading.current_thread() is threading.main_thread():
+            old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            result = run_demo(opts, scenario)
+        except DemoError as exc:
+            print(f"companion demo: {exc}", file=sys.stderr)
+            return exc.code
+        except KeyboardInterrupt:  # only where no handler could be installed
+            print("companion demo: interrupted; both processes stopped", file=sys.stderr)
+            return ExitCode.INTERRUPTED
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if result.interrupted is not None:
+        if "steps" in result.summary:
+            print(format_table(result.summary))
+        print(f"  summary: {out / 'summary.json'}")
+        print(f"companion demo: interrupted by {signal.Signals(result.interrupted).name}: companion exit "
+              f"{result.companion_exit}, vehicle exit {result.vehicle_exit}; both sides' logs are in {out}",
+              file=sys.stderr)
+        return 128 + int(result.interrupted)
     print(format_table(result.summary))
     print(f"  summary: {out / 'summary.json'}")
     for p in result.plots:
