@@ -544,7 +544,7 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     if clear.size:
         ax.hist(clear, bins=max(5, min(50, clear.size // 5)), color="tab:blue")
     ax.axvline(0.0, color="r", ls="--", label="contact")
-    ax.set_xlabel("ground-truth minimum clearance (m)")
+    ax.set_xlabel("ground-truth minimum clearance [m]")
     ax.set_ylabel("runs")
     ax.set_title(f"{len(ok)} runs, margin {margin:g}: {int(coll.sum())} collisions")
     ax.legend()
@@ -555,7 +555,7 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     paths.append(p)
 
     keys = [("mass_scale", "mass scale"), ("thrust_scale", "thrust scale"), ("inertia_scale", "inertia scale"),
-            ("gust_std_n", "gust std (N)"), ("delay_s", "actuator delay (s)"), ("noise_scale", "noise scale")]
+            ("gust_std_n", "gust std [N]"), ("delay_s", "actuator delay [s]"), ("noise_scale", "noise scale")]
     fig, axes = plt.subplots(2, 3, figsize=(11, 6), sharey=True)
     for axx, (k, lab) in zip(axes.flat, keys):
         xs = np.array([r[k] for r in ok], dtype=float)
@@ -564,7 +564,7 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
         axx.axhline(0.0, color="r", ls="--", lw=0.8)
         axx.set_xlabel(lab)
     for axx in axes[:, 0]:
-        axx.set_ylabel("min clearance (m)")
+        axx.set_ylabel("min clearance [m]")
     fig.suptitle(f"clearance vs mismatch (margin {margin:g})")
     fig.tight_layout()
     p = plot_dir / "clearance_vs_mismatch.png"
@@ -582,6 +582,7 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     for i, v in enumerate(vals):
         ax.text(i, v, str(v), ha="center", va="bottom")
     ax.set_ylabel(f"of {len(rows)} runs")
+    ax.set_ylim(0.0, max(1.0, float(max(vals))) * 1.15)  # counts are >= 0: no negative axis when all are 0
     ax.set_title(f"counts (margin {margin:g}; infeasible steps {s['infeasible_steps_total']}, "
                  f"fallback steps {s['fallback_steps_total']})", fontsize=9)
     fig.tight_layout()

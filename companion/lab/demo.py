@@ -386,13 +386,14 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     except (OSError, ValueError) as exc:
         raise DemoError(f"a run output is missing or unreadable: {exc}") from None
     truth = read_csv_columns(vdir / "truth.csv")
-    summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart, relay_stats, out)
+    summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart, relay_stats, out,
+                            cdir / "steps.csv")
     return DemoResult(summary, out, v_rc, c_rc, wall, plots, restart, relay_stats)
 
 
 def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summary: dict, truth: dict,
            wall: float, c_rc: int | None, restart: dict | None, relay_stats: dict | None,
-           out: Path) -> tuple[dict, list[Path]]:
+           out: Path, steps_csv: Path | None = None) -> tuple[dict, list[Path]]:
     """The companion's summary with the vehicle's ground truth over it; writes OUT/summary.json and the plots."""
 
     from companion.control.reference import reference_from_scenario
@@ -422,7 +423,7 @@ def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summ
     flew = bool((truth["t_s"] >= 0.0).any())
     if flew:
         summary.update(truth_metrics(scenario, truth, reference))
-    plots = _plots(scenario, truth, out / "plots", comp_summary) if flew else []
+    plots = _plots(scenario, truth, out / "plots", comp_summary, steps_csv) if flew else []
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     return summary, plots
 
@@ -449,7 +450,7 @@ def _interrupted_result(opts: DemoOptions, scenario: Scenario, sig: int, c_rc: i
                           [], restart, relay_stats, interrupted=sig)
     try:
         summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart,
-                                relay_stats, out)
+                                relay_stats, out, cdir / "steps.csv")
     except Exception as exc:  # a partial flight must not lose the logs that are there
         log.exception("merging the interrupted flight's logs")
         summary, plots = {**comp_summary, "vehicle": truth_summary, "merge_error": repr(exc)}, []
@@ -465,7 +466,32 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _plots(scenario: Scenario, truth: dict[str, np.ndarray], out_dir: Path, comp_summary: dict) -> list[Path]:
+def companion_series_on(t_s: np.ndarray, steps_csv: Path | None, ids: list[str]):
+    """ĥ per obstacle and θ_c from the companion's steps.csv, on the truth's time grid (linear interpolation in
+    mission time; NaN outside the companion's steps). (None, None) when the file is missing or lacks them."""
+    if steps_csv is None or not steps_csv.is_file():
+        return None, None
+    try:
+        st = read_csv_columns(steps_csv)
+    except (OSError, StopIteration):
+        return None, None
+    ts = st.get("t_s")
+    if ts is None or ts.size < 2:
+        return None, None
+    order = np.argsort(ts, kind="stable")
+    ts = ts[order]
+
+    def on_grid(v: np.ndarray) -> np.ndarray:
+        return np.interp(t_s, ts, v[order], left=np.nan, right=np.nan)
+
+    h = {i: on_grid(st[f"h_{i}"]) for i in ids if f"h_{i}" in st}
+    # θ_c unwrapped before interpolating, so that a wrap at ±π does not draw a false sweep
+    theta_c = on_grid(np.unwrap(st["theta_c_rad"][order])[np.argsort(order)]) if "theta_c_rad" in st else None
+    return (h or None), theta_c
+
+
+def _plots(scenario: Scenario, truth: dict[str, np.ndarray], out_dir: Path, comp_summary: dict,
+           steps_csv: Path | None = None) -> list[Path]:
     from companion.lab.plots import RunTrace, plot_run
 
     sel = truth["t_s"] >= 0.0
@@ -476,12 +502,15 @@ def _plots(scenario: Scenario, truth: dict[str, np.ndarray], out_dir: Path, comp
         o.id: np.stack([truth[f"obs_{o.id}_x_m"][sel], truth[f"obs_{o.id}_y_m"][sel]], axis=1)
         for o in scenario.obstacles
     }
+    h, theta_c = companion_series_on(truth["t_s"][sel], steps_csv, [o.id for o in scenario.obstacles])
     trace = RunTrace(
         t_s=truth["t_s"][sel],
         state=state,
         thrust_n=truth["thrust_n"][sel],
         moment_nm=truth["moment_nm"][sel],
         obstacle_centers_m=centers,
+        h=h,  # the companion's ĥ (from its estimate): the quantity the barrier keeps positive
+        theta_c_rad=theta_c,
     )
     limits = comp_summary.get("limits", {})
     return plot_run(
@@ -490,7 +519,8 @@ def _plots(scenario: Scenario, truth: dict[str, np.ndarray], out_dir: Path, comp
         out_dir,
         max_thrust_n=float(limits.get("max_thrust_n", 40.0)),
         max_moment_nm=float(limits.get("max_moment_nm", 20.0)),
-        title=f"scenario ({scenario.name}) over MAVLink, vehicle ground truth",
+        title=f"scenario ({scenario.name}){'' if comp_summary.get('cbf', True) else ', baseline without CBF,'} over "
+              "MAVLink, vehicle ground truth",
     )
 
 
@@ -577,7 +607,7 @@ def format_table(s: dict) -> str:
             if key not in s:
                 continue
             val = _fmt(s.get(key))
-        lines.append(f"  {label:<36} {val} {unit}".rstrip())
+        lines.append(f"  {label:<36} {val} {unit if val != '-' else ''}".rstrip())
     return "\n".join(lines)
 
 

@@ -2,9 +2,12 @@
 
 ``plot_run(scenario, trace, out_dir, *, max_thrust_n, max_moment_nm, title)`` is the entry point; the
 simulator passes its physics-grid trace, the demo the vehicle's ground truth. The reference is recomputed
-from the scenario. Files: ``path.png`` (x–y path, reference, obstacles, attitude snapshots; moving obstacles
-as snapshots coloured by time), ``inputs.png`` (F and M with their limits), ``errors.png`` (position errors,
-and the angle error if θ_c is given), ``clearance.png`` (clearance per obstacle, and ĥ if given).
+from the scenario. Files: ``path.png`` (x–y path, reference curve (none for a setpoint: the goal is marked),
+obstacles with the barrier's safe-set boundary √β·b (g = 0) dashed, attitude snapshots; moving obstacles as snapshots
+coloured by time), ``inputs.png`` (F and M with their limits), ``errors.png`` (position errors, and the angle
+error if θ_c is given), ``clearance.png`` (distance to each physical disk and, below it, ĥ per obstacle if
+given, as the paper plots the barrier). Units in square brackets; titles on two lines (the run, then the plot)
+so that they fit the figure.
 """
 
 from __future__ import annotations
@@ -58,6 +61,10 @@ def _reference_xy(scenario: "Scenario", t_s: np.ndarray) -> np.ndarray:
     return np.array([ref.sample(float(t)).position_m for t in t_s])
 
 
+def _two_line_title(title: str, what: str) -> str:
+    return f"{title}\n{what}" if title else what
+
+
 def plot_run(
     scenario: "Scenario",
     trace: RunTrace,
@@ -86,11 +93,20 @@ def plot_run(
     snap_idx = _snapshot_indices(t, snapshot_period_s)
 
     # --- path ---------------------------------------------------------------------------------------
+    is_setpoint = getattr(scenario.reference, "type", "") == "setpoint"
+    betas = {o.id: float(o.barrier.beta) for o in scenario.obstacles}
     fig, ax = plt.subplots(figsize=(7.5, 7))
-    ax.plot(ref[:, 0], ref[:, 1], "--", color="0.5", lw=1.0, label="reference")
+    if not is_setpoint:  # a setpoint's "curve" is one point: the goal marker below stands for it
+        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.5", lw=1.0, label="reference")
     ax.plot(X[:, 0], X[:, 1], "-", color="C0", lw=1.5, label="path")
+    one_beta = len(set(betas.values())) == 1
+    # g = |r|² − βb² = 0: the plain barrier's boundary; ĝ = g − σ(s) lets the path inside it by up to σ's bound
+    safe_label = "g = 0: |r| = √β·b" + (f" (β = {next(iter(betas.values())):g})" if one_beta else "")
     for oid, c in trace.obstacle_centers_m.items():
         r = radii.get(oid, 0.0)
+        ax.add_patch(Circle((c[0, 0], c[0, 1]), math.sqrt(betas.get(oid, 1.0)) * r, fill=False, color="C3", ls="--", lw=1.0,
+                            label=safe_label))
+        safe_label = "_nolegend_"
         if kinds.get(oid) == "moving":
             mov_idx = _snapshot_indices(t, max(snapshot_period_s * 2, t_end / 12))
             for i in mov_idx:
@@ -108,7 +124,7 @@ def plot_run(
         ax.plot([X[i, 0] - arm * px, X[i, 0] + arm * px], [X[i, 1] - arm * py, X[i, 1] + arm * py], "-k", lw=1.2)
         ax.plot([X[i, 0], X[i, 0] + 0.2 * qx], [X[i, 1], X[i, 1] + 0.2 * qy], "-", color="C1", lw=1.0)
     ax.plot(X[0, 0], X[0, 1], "s", color="k", label="start")
-    if getattr(scenario.reference, "type", "") == "setpoint":
+    if is_setpoint:
         ax.plot(scenario.reference.x_m, scenario.reference.y_m, "*", color="C2", ms=12, label="goal")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
@@ -118,7 +134,7 @@ def plot_run(
     if any(k == "moving" for k in kinds.values()):
         sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0.0, t_end))
         fig.colorbar(sm, ax=ax, label="time [s] (moving obstacle and vehicle snapshots)", shrink=0.8)
-    ax.set_title(f"{title}: path (black bars: body, orange: thrust axis)")
+    ax.set_title(_two_line_title(title, "path (black bars: body, orange: thrust axis)"), fontsize=10)
     files.append(_save(fig, out / "path.png", plt))
 
     # --- inputs -------------------------------------------------------------------------------------
@@ -136,7 +152,7 @@ def plot_run(
     a2.legend(loc="upper right", fontsize=8)
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
-    a1.set_title(f"{title}: inputs")
+    a1.set_title(_two_line_title(title, "inputs"), fontsize=10)
     files.append(_save(fig, out / "inputs.png", plt))
 
     # --- errors -------------------------------------------------------------------------------------
@@ -149,7 +165,7 @@ def plot_run(
     a.set_ylabel("position error [m]")
     a.legend(loc="upper right", fontsize=8)
     a.grid(True, alpha=0.3)
-    a.set_title(f"{title}: tracking errors")
+    a.set_title(_two_line_title(title, "tracking errors"), fontsize=10)
     if trace.theta_c_rad is not None:
         e = np.angle(np.exp(1j * (X[:, 2] - trace.theta_c_rad)))
         b = axs[1, 0]
@@ -171,14 +187,17 @@ def plot_run(
     a.set_ylabel("clearance [m]")
     a.legend(loc="upper right", fontsize=8)
     a.grid(True, alpha=0.3)
-    a.set_title(f"{title}: clearance to the physical disks")
+    a.set_title(_two_line_title(title, "distance to each physical disk" + (", and the barrier ĥ" if trace.h else "")),
+                fontsize=10)
     if trace.h:
         b = axs[1, 0]
         for oid, hv in trace.h.items():
-            b.plot(t, hv, label=f"ĥ {oid}")
+            finite = hv[np.isfinite(hv)]
+            low = f" (min {np.min(finite):+.3g})" if finite.size else ""
+            b.plot(t, hv, label=f"ĥ {oid}{low}")
         b.axhline(0.0, color="C3", lw=1)
         b.set_yscale("symlog", linthresh=1.0)
-        b.set_ylabel("ĥ")
+        b.set_ylabel("ĥ [m²/s]")
         b.legend(loc="upper right", fontsize=8)
         b.grid(True, alpha=0.3)
     axs[-1, 0].set_xlabel("t [s]")
