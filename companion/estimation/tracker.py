@@ -3,6 +3,11 @@
 State per axis (x, y): position, velocity, acceleration; measured: position and velocity. White jerk
 drives the acceleration. The tracker gives the centre, ċ and c̈ that the time-varying barrier needs.
 
+The filter is filterpy's: ``KalmanFilter`` (predict, update, the innovation's Mahalanobis distance for the
+gate), with the model from ``filterpy.common``: ``kinematic_state_transition`` (constant acceleration, per
+axis) and ``Q_continuous_white_noise`` (the discretised white-jerk process noise). What is ours is the
+bookkeeping around it: variable sample intervals, the gate, re-acquisition and staleness.
+
 A track is stale when its last *accepted* sample is older than ``stale_after_s`` (vehicle time) at the
 time it is asked for: :meth:`ObstacleTracker.estimate` then raises :class:`StaleTrackError`. A stale
 obstacle is an error for the runtime to act on, never an obstacle that silently vanished.
@@ -18,6 +23,7 @@ Pure: no clock, no I/O.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,32 +57,41 @@ class ObstacleEstimate:
     position_sigma_m: float
 
 
-# state order: [x, vx, ax, y, vy, ay]
+# state order: [x, vx, ax, y, vy, ay] (filterpy's order_by_dim)
 _H = np.zeros((4, 6))
 _H[0, 0] = _H[1, 3] = _H[2, 1] = _H[3, 4] = 1.0
 
 
+@functools.cache
+def _filterpy_model():
+    from filterpy.common import Q_continuous_white_noise, kinematic_state_transition
+
+    return kinematic_state_transition, Q_continuous_white_noise
+
+
 def _transition(dt: float) -> np.ndarray:
-    f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    """Constant acceleration over ``dt`` in x and in y (block diagonal)."""
+    f = _filterpy_model()[0](2, dt)
     F = np.zeros((6, 6))
     F[:3, :3] = f
     F[3:, 3:] = f
     return F
 
 
+@functools.lru_cache(maxsize=256)
+def _model(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) for one interval, read-only and cached by the exact interval: stamps are whole milliseconds of
+    vehicle time, so a stream has only a handful of distinct intervals (filterpy builds Q with scipy's
+    block_diag, about ten times the cost of the filter's arithmetic)."""
+    F, Q = _transition(dt), _process_noise(dt, q)
+    F.setflags(write=False)
+    Q.setflags(write=False)
+    return F, Q
+
+
 def _process_noise(dt: float, q: float) -> np.ndarray:
-    s = q * q
-    qa = s * np.array(
-        [
-            [dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
-            [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
-            [dt**3 / 6.0, dt**2 / 2.0, dt],
-        ]
-    )
-    Q = np.zeros((6, 6))
-    Q[:3, :3] = qa
-    Q[3:, 3:] = qa
-    return Q
+    """White jerk of spectral density q² over ``dt``, in x and in y."""
+    return _filterpy_model()[1](dim=3, dt=dt, spectral_density=q * q, block_size=2, order_by_dim=True)
 
 
 class ObstacleTracker:
@@ -98,6 +113,7 @@ class ObstacleTracker:
         self.out_of_order = 0
         self.duplicates = 0
         self.gated = 0
+        self._gate_distance = float(np.sqrt(cfg.gate_chi2))
 
     @property
     def initialised(self) -> bool:
@@ -119,11 +135,14 @@ class ObstacleTracker:
             self.out_of_order += 1
             return False
         dt = t_s - self.t_s
-        self.kf.predict(F=_transition(dt), Q=_process_noise(dt, cfg.jerk_noise_m_s3))
+        F, Q = _model(dt, cfg.jerk_noise_m_s3)
+        kf = self.kf
+        kf.predict(F=F, Q=Q)
         self.t_s = float(t_s)
-        y = z - _H @ self.kf.x
-        S = _H @ self.kf.P @ _H.T + self.kf.R
-        if not float(y @ np.linalg.solve(S, y)) <= cfg.gate_chi2:
+        kf.update(z)
+        # the χ² gate on filterpy's innovation distance; a gated sample leaves the prediction as it was
+        if not kf.mahalanobis <= self._gate_distance:
+            kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
             self.gated += 1
             self._consecutive_gated += 1
             if self._consecutive_gated >= cfg.reacquire_after_gated:
@@ -131,7 +150,6 @@ class ObstacleTracker:
                 self._init(t_s, z)
                 return True
             return False
-        self.kf.update(z)
         self.samples += 1
         self.accepted_t_s = float(t_s)
         self._consecutive_gated = 0
