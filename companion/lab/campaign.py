@@ -55,7 +55,6 @@ from companion.resources import config_path
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 BASE_SCENARIO = config_path("scenarios/a.yaml")
 BASE_VEHICLE = config_path("vehicle.yaml")
 BASE_CONTROLLER = config_path("controller.yaml")

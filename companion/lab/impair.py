@@ -335,7 +335,6 @@ def write_outputs(rows: list[dict], out_dir: Path, command: list[str]) -> tuple[
 
 # ---- command line
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def build_parser() -> argparse.ArgumentParser:
