@@ -17,6 +17,9 @@ MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, angular rate / attitude / xy control, motors, AHRS, pre-arm
 SENSORS_PRESENT = 1 | 2 | 4 | 8 | 1024 | 2048 | 4096 | 16384 | 32768 | 2097152
 PREARM_CHECK_BIT = 268435456  # MAV_SYS_STATUS_PREARM_CHECK
+# MAV_SYS_STATUS_GEOFENCE: no fence, so not present and not enabled, but healthy (a clear health bit is a
+# breach: MAVProxy says "fence breach" on connect, whatever the present bit says)
+GEOFENCE_BIT = 1048576
 
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED = 1, 30, 31, 32
 MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE = 0, 148, 242, 245

@@ -20,6 +20,7 @@ from sim_vehicle.fastpack import FastSender, signing_timestamp
 from sim_vehicle.physics3d import PlaneFrame, quat_from_euler
 from sim_vehicle.protocol import (
     CAPABILITIES,
+    GEOFENCE_BIT,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_INVALID,
     MAV_AUTOPILOT_PX4,
@@ -205,7 +206,7 @@ class TelemetryStreams:
 
     def _send_sys_status(self) -> None:
         bits = SENSORS_PRESENT | PREARM_CHECK_BIT
-        self.mav.sys_status_send(bits, bits, bits, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+        self.mav.sys_status_send(bits, bits, bits | GEOFENCE_BIT, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def _send_home(self) -> None:
         x, y = self.scenario.initial_state[0], self.scenario.initial_state[1]

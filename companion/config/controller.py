@@ -24,10 +24,11 @@ from companion.control.settings import (
     controller_config_problems,
 )
 from companion.model.params import ModelParams
+from companion.resources import config_path
 
 __all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG", "SCHEMA"]
 
-DEFAULT_CONTROLLER_CONFIG = Path(__file__).resolve().parents[2] / "config" / "controller.yaml"
+DEFAULT_CONTROLLER_CONFIG = config_path("controller.yaml")
 
 # The core's spec types (companion/control/settings.py, companion/model/params.py) are declared here, from
 # outside: the pure core knows nothing of files. Every key of config/controller.yaml is required.

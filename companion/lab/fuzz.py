@@ -55,6 +55,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator import mavcrc
 
 from companion.exit_codes import ExitCode
+from companion.resources import config_path
 
 TARGETS = ("vehicle", "companion")
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
@@ -567,8 +568,8 @@ class FuzzSender:
 # ---- command line
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SCENARIO = {"vehicle": REPO_ROOT / "config/scenarios/c.yaml", "companion": REPO_ROOT / "config/scenarios/a.yaml"}
-VEHICLE_CONFIG = REPO_ROOT / "config/vehicle.yaml"  # the vehicle's built-in defaults (a test checks they agree)
+DEFAULT_SCENARIO = {"vehicle": config_path("scenarios/c.yaml"), "companion": config_path("scenarios/a.yaml")}
+VEHICLE_CONFIG = config_path("vehicle.yaml")  # the vehicle's built-in defaults (a test checks they agree)
 THRUST_TOL = 1e-6  # truth.csv prints thrust_n with 9 significant digits
 
 
@@ -864,7 +865,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(ExitCode.USAGE)
     classes = tuple(c.strip() for c in args.only.split(",")) if args.only else None
     name = f"fuzz-{args.target}-{args.seed}" + ("-" + "-".join(classes) if classes else "")
-    out = Path(args.out) if args.out else REPO_ROOT / "runs" / name
+    out = Path(args.out) if args.out else Path("runs") / name
     try:
         rep = run(args.target, args.frames, args.seed, out, args.scenario, args.start_timeout_s, classes)
     except ValueError as exc:

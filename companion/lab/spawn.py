@@ -78,7 +78,8 @@ class ForkedProcess:
 
     def __init__(self, module: str, argv: list[str], *, stdout: IO[bytes] | int | None = None,
                  stderr: int | IO[bytes] | None = None, env: dict[str, str] | None = None,
-                 cwd: str | os.PathLike | None = None) -> None:
+                 cwd: str | os.PathLike | None = None, start_new_session: bool = False,
+                 preexec_fn: Any = None) -> None:
         self.args = [module, *argv]
         self.returncode: int | None = None
         out_fd = stdout.fileno() if hasattr(stdout, "fileno") else stdout
@@ -89,7 +90,12 @@ class ForkedProcess:
         if pid == 0:  # the child: never returns
             code = 1
             try:
-                os.setpgid(0, 0)  # its own process group, like start_new_session for the kill paths
+                if start_new_session:
+                    os.setsid()  # as subprocess.Popen(start_new_session=True)
+                else:
+                    os.setpgid(0, 0)  # at least its own process group, for the kill paths
+                if preexec_fn is not None:
+                    preexec_fn()
                 for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGCHLD, signal.SIGPIPE):
                     signal.signal(sig, signal.SIG_DFL)
                 signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -181,4 +187,5 @@ def fork_popen(cmd: Sequence[str], **kw: Any) -> ForkedProcess | subprocess.Pope
         return subprocess.Popen(list(cmd), **kw)
     cwd = kw.get("cwd")
     return ForkedProcess(ent[0], ent[1], stdout=kw.get("stdout"), stderr=kw.get("stderr"), env=kw.get("env"),
-                         cwd=str(cwd) if isinstance(cwd, Path) else cwd)
+                         cwd=str(cwd) if isinstance(cwd, Path) else cwd,
+                         start_new_session=bool(kw.get("start_new_session", False)), preexec_fn=kw.get("preexec_fn"))
