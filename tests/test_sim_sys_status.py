@@ -26,8 +26,8 @@ class _Sink:
 def _sys_status(tmp_path) -> mavlink2.MAVLink_sys_status_message:
     srv = VehicleServer(VehicleConfig(), load_scenario_world(config_path("scenarios/a.yaml")), [], tmp_path)
     sink = _Sink()
-    srv.mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)
-    srv._send_sys_status()
+    srv.streams.mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)  # the telemetry streams own the encoder
+    srv.streams._send_sys_status()
     parser = mavlink2.MAVLink(None)
     msgs = [m for m in parser.parse_buffer(bytes(sink.data)) or []]
     assert [m.get_type() for m in msgs] == ["SYS_STATUS"]
