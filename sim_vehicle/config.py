@@ -366,8 +366,10 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
     sysids: set[int] = set()
     for i, raw in enumerate(top.items("obstacles", [])):
         key = f"obstacles[{i}]"
-        o = Section(f, key, raw, ("id", "kind", "radius_m"))
-        o.expected.update({"static": ("center_m",), "moving": ("mavlink_sysid", "motion")}.get(o.data.get("kind"), ()))
+        by_kind = {"static": ("center_m",), "moving": ("mavlink_sysid", "motion")}
+        o = Section(f, key, raw, ("id", "kind", "radius_m", *by_kind["static"], *by_kind["moving"]))
+        if o.data.get("kind") in by_kind:  # the other kind's keys are unknown here
+            o.expected = {"id", "kind", "radius_m", *by_kind[o.data["kind"]]}
         oid = o.string("id")
         if oid in ids:
             raise VehicleConfigError(f, f"{key}.id", oid, "duplicate obstacle id")

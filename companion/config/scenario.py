@@ -169,9 +169,9 @@ def load_scenario(path: str | Path) -> Scenario:
     )
     ini.finish()
 
-    ref = top.section("reference", keys=("type",))
+    ref = top.section("reference", keys=set().union(*REFERENCE_KEYS.values()))
     rtype = ref.string("type", choices=("setpoint", "harmonic"))
-    ref.expected.update(REFERENCE_KEYS[rtype])
+    ref.expected = set(REFERENCE_KEYS[rtype])  # the other type's keys are unknown here
     if rtype == "setpoint":
         reference: SetpointReference | HarmonicReference = SetpointReference(
             x_m=ref.number("x_m"), y_m=ref.number("y_m")
@@ -187,9 +187,9 @@ def load_scenario(path: str | Path) -> Scenario:
     sysids: set[int] = set()
     for i, raw in enumerate(top.items("obstacles", [])):
         key = f"obstacles[{i}]"
-        o = Section(path, key, raw, ("id", "kind"))
-        if isinstance(o.data.get("kind"), str) and o.data["kind"] in OBSTACLE_KEYS:
-            o.expected.update(OBSTACLE_KEYS[o.data["kind"]])
+        o = Section(path, key, raw, set().union(*OBSTACLE_KEYS.values()))
+        if o.data.get("kind") in OBSTACLE_KEYS:
+            o.expected = set(OBSTACLE_KEYS[o.data["kind"]])  # the other kind's keys are unknown here
         oid = o.string("id")
         if oid in ids:
             raise ConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
