@@ -12,7 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Iterable
 
-from companion.config.declare import INTERNAL, ConfigError, Param, Schema, Section, declare
+from companion.config.declare import INTERNAL, ConfigError, Param, Schema, SectionSpec, declare
 from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
@@ -86,13 +86,13 @@ declare(
     backend=Param(choices=("daqp", "osqp"),
                   doc="daqp: exact dense active set (default: fastest to meet the residual bar) | osqp"),
     residual_tol=Param(gt=0.0, le=1e-3, doc="every CBF row must hold to this on the input returned"),
-    osqp=Section(doc="used when backend = osqp"),
+    osqp=SectionSpec(doc="used when backend = osqp"),
 )
 declare(
     ControllerConfig,
-    model=Section(doc="nominal model used by the controller (the vehicle's true parameters may differ)"),
-    position=Section(), orientation=Section(), cbf=Section(),
-    qp=Section(),
+    model=SectionSpec(doc="nominal model used by the controller (the vehicle's true parameters may differ)"),
+    position=SectionSpec(), orientation=SectionSpec(), cbf=SectionSpec(),
+    qp=SectionSpec(),
     rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz", doc="control rate"),
     source=INTERNAL,
 )

@@ -113,7 +113,7 @@ class Param:
 
 
 @dataclass(frozen=True)
-class Section:
+class SectionSpec:
     """Where a nested dataclass lives in its parent's YAML (``key=""``: flattened into the parent)."""
 
     key: str | None = None
@@ -140,8 +140,8 @@ def param(default: Any = REQUIRED, *, ge: float | None = None, gt: float | None 
 def section(cls: type, *, key: str | None = None, doc: str = "", required: bool = False) -> Any:
     """A nested settings dataclass (defaults from its own declarations unless ``required``)."""
     if required:
-        return dataclasses.field(metadata={_SECTION: Section(key, doc)})
-    return dataclasses.field(default_factory=cls, metadata={_SECTION: Section(key, doc)})
+        return dataclasses.field(metadata={_SECTION: SectionSpec(key, doc)})
+    return dataclasses.field(default_factory=cls, metadata={_SECTION: SectionSpec(key, doc)})
 
 
 def internal(default: Any = None, **kw: Any) -> Any:
@@ -149,10 +149,10 @@ def internal(default: Any = None, **kw: Any) -> Any:
     return dataclasses.field(default=default, metadata={_INTERNAL: True}, **kw)
 
 
-_DECLARED: dict[type, dict[str, Param | Section | _Internal]] = {}
+_DECLARED: dict[type, dict[str, Param | SectionSpec | _Internal]] = {}
 
 
-def declare(cls: type, **fields: Param | Section | _Internal) -> type:
+def declare(cls: type, **fields: Param | SectionSpec | _Internal) -> type:
     """Declare the parameters of a dataclass that cannot carry them itself (the core's spec types)."""
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(fields) - names
@@ -162,7 +162,7 @@ def declare(cls: type, **fields: Param | Section | _Internal) -> type:
     return cls
 
 
-def _declaration(cls: type, f: dataclasses.Field) -> Param | Section | _Internal | None:
+def _declaration(cls: type, f: dataclasses.Field) -> Param | SectionSpec | _Internal | None:
     table = _DECLARED.get(cls)
     if table is not None:
         return table.get(f.name)
@@ -276,7 +276,6 @@ class Schema:
         self.root = root
         self.search = tuple(Path(p) for p in search)  # folders a relative ``base:`` is also looked up in
         self.leaves: list[Leaf] = []
-        self.sections: dict[tuple[str, ...], Section] = {}
         self.ignored = tuple(ignore)  # top-level keys that belong to another reader
         self._walk(root, (), ())
         self.by_path = {lf.path: lf for lf in self.leaves}
@@ -301,11 +300,9 @@ class Schema:
                 continue
             t = hints[f.name]
             if dataclasses.is_dataclass(t):
-                sec = decl if isinstance(decl, Section) else Section()
+                sec = decl if isinstance(decl, SectionSpec) else SectionSpec()
                 key = f.name if sec.key is None else sec.key
                 sub = path + tuple(k for k in key.split(".") if k)
-                if sub != path:
-                    self.sections.setdefault(sub, sec)
                 self._walk(t, sub, attrs + (f.name,))
                 continue
             if not isinstance(decl, Param):
@@ -442,10 +439,6 @@ class Schema:
             out.append((rank, Problem(file, key, value, problem, allowed, line, col)))
         out.sort(key=lambda rp: rp[0])
         return [p for _, p in out]
-
-    # -- documentation
-    def documented(self) -> list[tuple[str, Leaf]]:
-        return [(lf.dotted, lf) for lf in self.leaves]
 
 
 def _problem_text(kind: str, leaf: Leaf, e: Mapping) -> str:
