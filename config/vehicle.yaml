@@ -38,7 +38,8 @@ wind:
   gust_std_n: 0.0            # [0, inf): stationary std of an Ornstein-Uhlenbeck gust force per axis
   gust_tau_s: 1.0            # (0, inf): gust correlation time
 ground:
-  impact_speed_m_s: 1.0      # (0, inf): touching the ground faster than this counts as a collision
+  impact_speed_m_s: 2.0      # [1.5 * autopilot.land_speed_m_s, inf): touching the ground faster than this
+                             # counts as a collision (room above LAND's touchdown, which is not one)
 timing:
   control_rate_hz: 250.0     # (0, 1000]: one telemetry period; the lockstep step
   physics_rate_hz: 1000.0    # RK4 grid; an integer multiple of control_rate_hz, <= 100000

@@ -18,6 +18,9 @@ INF = math.inf
 DYNAMICS = ("planar", "3d")
 PROFILES = ("px4", "ardupilot")
 GUID_OPTIONS_MAX = 2**24  # an INT32 parameter sent as a float: exact integers up to 2^24
+# ground.impact_speed_m_s must be at least this multiple of autopilot.land_speed_m_s: LAND touches down at
+# the land speed (a little faster when it brakes from a faster descent), and a landing is not a collision.
+IMPACT_OVER_LAND_SPEED_MIN = 1.5
 
 
 @dataclass(frozen=True)
@@ -140,7 +143,7 @@ class VehicleConfig:
     mismatch: MismatchConfig = field(default_factory=MismatchConfig)
     actuator_delay_s: float = 0.0
     wind: WindConfig = field(default_factory=WindConfig)
-    ground_impact_speed_m_s: float = 1.0
+    ground_impact_speed_m_s: float = 2.0  # > IMPACT_OVER_LAND_SPEED_MIN * autopilot.land_speed_m_s
     timing: TimingConfig = field(default_factory=TimingConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
@@ -305,6 +308,14 @@ def load_vehicle_config(path: str | Path | None) -> VehicleConfig:
                                           lo_open=True, hi=60.0),
     )
     a.finish()
+    if impact < IMPACT_OVER_LAND_SPEED_MIN * autopilot.land_speed_m_s:
+        raise VehicleConfigError(
+            f, g.key("impact_speed_m_s"), impact,
+            f"must exceed autopilot.land_speed_m_s = {autopilot.land_speed_m_s:g} by a margin (a LAND "
+            f"touchdown would count as a collision)",
+            f"[{IMPACT_OVER_LAND_SPEED_MIN:g} * autopilot.land_speed_m_s, inf) = "
+            f"[{IMPACT_OVER_LAND_SPEED_MIN * autopilot.land_speed_m_s:g}, inf)",
+        )
     security = _security(path, top.section("security", {}))
     top.finish()
     return VehicleConfig(

@@ -10,6 +10,11 @@ The controller runs at ``config.rate_hz`` with a zero-order hold; the plant is t
 model integrated with RK4 at ``physics_rate_hz`` (an integer multiple of the control rate, ≥ 1 kHz). Moving
 obstacles follow the scenario's analytic motion (centre, velocity, acceleration exact). Clearance, ĝ and ĥ
 are evaluated on the physics grid, so that dips between control instants are seen.
+
+The ground (``world.ground_y_m``) is modelled as the bundled vehicle models it (``sim_vehicle/physics.py``):
+a hard floor checked after every physics step. Reaching it sets y to the ground, stops any downward and
+sideways speed (no sliding) and counts a contact; a touchdown faster than the vehicle's default
+``ground.impact_speed_m_s`` is a ground impact, which counts as a collision, as in the vehicle's summary.
 """
 
 from __future__ import annotations
@@ -36,6 +41,40 @@ import sys
 from companion.exit_codes import ExitCode
 
 SETTLE_RADIUS_M = 0.05
+
+
+class GroundContact:
+    """The bundled vehicle's ground (``sim_vehicle.physics.Plant``): a hard floor at ``ground_y_m``.
+
+    ``apply(x)`` after each physics step returns the state with the floor enforced: at or below it, y is the
+    ground, vy < 0 and vx become 0; the first sample of each touchdown is a contact, and one faster than
+    ``impact_speed_m_s`` (downward) an impact. ``ground_y_m`` None: no ground, the state is returned as is.
+    """
+
+    def __init__(self, ground_y_m: float | None, *, impact_speed_m_s: float, y_m: float) -> None:
+        self.ground_y_m = ground_y_m
+        self.impact_speed_m_s = impact_speed_m_s
+        self.on_ground = ground_y_m is not None and y_m <= ground_y_m
+        self.contacts = 0
+        self.impacts = 0
+        self.max_impact_speed_m_s = 0.0
+
+    def apply(self, x: tuple) -> tuple:
+        gy = self.ground_y_m
+        if gy is None:
+            return x
+        if x[1] <= gy:
+            if not self.on_ground:
+                impact = -x[4] if x[4] < 0.0 else 0.0
+                self.contacts += 1
+                if impact > self.max_impact_speed_m_s:
+                    self.max_impact_speed_m_s = impact
+                if impact > self.impact_speed_m_s:
+                    self.impacts += 1
+            self.on_ground = True
+            return (x[0], gy, x[2], 0.0, x[4] if x[4] > 0.0 else 0.0, x[5])
+        self.on_ground = False
+        return x
 
 
 @dataclass
@@ -70,6 +109,10 @@ def run_scenario(
     h_dt = dt / substeps
     n_steps = int(math.floor(scenario.duration_s * rate_hz + 1e-9))
     x = scenario.initial_state.as_tuple()
+    from sim_vehicle.config import VehicleConfig
+
+    ground = GroundContact(scenario.ground_y_m, impact_speed_m_s=VehicleConfig().ground_impact_speed_m_s,
+                           y_m=x[1])
     ctrl.check_start(0.0, x, [obstacle_state_from_scenario(o, 0.0) for o in obstacles_cfg])
 
     n_grid = n_steps * substeps + 1
@@ -127,7 +170,7 @@ def run_scenario(
         ])))
         record(gi, t, x, F, M, res.theta_c_rad)
         for j in range(substeps):
-            x = rk4_step_tuple(x, F, M, h_dt, model)
+            x = ground.apply(rk4_step_tuple(x, F, M, h_dt, model))
             gi += 1
             if j < substeps - 1 or k == n_steps - 1:
                 record(gi, t + (j + 1) * h_dt, x, F, M, res.theta_c_rad)
@@ -146,7 +189,7 @@ def run_scenario(
         "cbf": bool(cbf_enabled),
         "steps": n_steps,
         "min_clearance_m": float(np.min(clear_min)) if ids else None,
-        "collided": bool(np.min(clear_min) < 0.0) if ids else False,
+        "collided": bool(np.min(clear_min) < 0.0) or ground.impacts > 0 if ids else ground.impacts > 0,
         "infeasible_steps": c["infeasible"],
         "fallback_steps": c["fallback"],
         "max_cbf_residual": max((r["max_cbf_residual"] for r in rows), default=0.0),
@@ -176,6 +219,10 @@ def run_scenario(
         "max_abs_moment_change_nm": float(max_dm),
         "limits": {"max_thrust_n": model.max_thrust_n, "max_moment_nm": model.max_moment_nm},
         "step_time_us_max": float(st_sorted[-1]),
+        "ground_y_m": scenario.ground_y_m,
+        "ground_contacts": ground.contacts,
+        "ground_impacts": ground.impacts,
+        "max_ground_impact_speed_m_s": ground.max_impact_speed_m_s,
     }
     trace = RunTrace(
         t_s=t_grid, state=states, thrust_n=thrust, moment_nm=moment, obstacle_centers_m=centers,

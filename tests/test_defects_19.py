@@ -1,0 +1,136 @@
+"""Issue 19: seven small defects, one or more tests each (each failed before its fix)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sim_vehicle.config import load_scenario_world, load_vehicle_config
+from sim_vehicle.errors import VehicleConfigError
+from sim_vehicle.server import VehicleServer
+from sim_vehicle.truth import COLUMNS_3D, TruthLog
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------ 1. a landing is not a crash
+
+
+def _landing_scenario(tmp_path: Path) -> Path:
+    """Scenario (a) with the ground 3 m below the (level) start, so that LAND reaches it in a few seconds."""
+    text = (REPO / "config/scenarios/a.yaml").read_text()
+    text = text.replace("theta_rad: -1.5707963267948966", "theta_rad: 0.0").replace("ground_y_m: -10.0",
+                                                                                    "ground_y_m: -3.0")
+    assert "ground_y_m: -3.0" in text and "theta_rad: 0.0" in text
+    p = tmp_path / "land.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("vehicle_yaml", ["config/vehicle.yaml", "config/vehicle_3d.yaml",
+                                          "config/vehicle_ardupilot.yaml"])
+def test_a_landing_through_the_autopilots_own_land_is_not_a_collision(tmp_path, vehicle_yaml):
+    cfg = load_vehicle_config(REPO / vehicle_yaml)  # the shipped values, not test values
+    srv = VehicleServer(cfg, load_scenario_world(_landing_scenario(tmp_path)), [], tmp_path)
+    srv.truth = TruthLog(tmp_path, srv.world.ids, COLUMNS_3D if srv.dynamics_3d else ())
+    srv.endpoints = []
+    ap = srv.autopilot
+    t = srv.vehicle_time_s
+    assert ap.command_arm(True, False, t(), False) == 0
+    assert ap.setpoint(t(), 0.0, 0.0, 0.0, 0.3, 128)
+    if srv.ardupilot:
+        assert ap.command_mode_ardupilot(4, t()) == 0  # GUIDED
+    else:
+        assert ap.command_mode("OFFBOARD", t()) == 0
+    ap.mission_start_pending, ap.mission_started = False, True
+    srv.mission_start_tick = srv.tick
+    for _ in range(100):  # 0.4 s offboard with low thrust (descending at ~2 m/s), then the autopilot's own
+        ap.setpoint(t(), 0.0, 0.0, 0.0, 0.1, 128)  # LAND (as end_action: land asks): it brakes to land speed
+        ap.update(t(), srv.plant.on_ground)
+        srv._integrate_period()
+    if srv.ardupilot:
+        assert ap.command_mode_ardupilot(9, t()) == 0  # LAND
+    else:
+        assert ap.command_mode("LAND", t()) == 0
+    vys = [srv.plant.vy if not srv.dynamics_3d else -srv.plant.vd]
+    for _ in range(250 * 20):  # what step_period does, without the sockets
+        ap.update(t(), srv.plant.on_ground)
+        srv._integrate_period()
+        vys.append(srv.plant.vy if not srv.dynamics_3d else -srv.plant.vd)
+        if not ap.armed:
+            break
+    assert srv.plant.on_ground and not ap.armed  # touched down and disarmed itself
+    assert min(r for r in vys) < -1.5 * cfg.autopilot.land_speed_m_s  # LAND began faster than land speed
+    s = srv.summary()
+    assert s["max_ground_impact_speed_m_s"] == pytest.approx(cfg.autopilot.land_speed_m_s, rel=0.05)
+    assert s["ground_impacts"] == 0 and s["collided"] is False, s
+
+
+def test_vehicle_config_needs_room_between_land_and_impact_speed(tmp_path):
+    p = tmp_path / "v.yaml"
+    p.write_text("ground: {impact_speed_m_s: 1.0}\nautopilot: {land_speed_m_s: 1.0}\n")
+    with pytest.raises(VehicleConfigError) as e:
+        load_vehicle_config(p)
+    msg = str(e.value)
+    assert "ground.impact_speed_m_s" in msg and "autopilot.land_speed_m_s" in msg and str(p) in msg
+    p.write_text("ground: {impact_speed_m_s: 3.0}\nautopilot: {land_speed_m_s: 1.0}\n")
+    assert load_vehicle_config(p).ground_impact_speed_m_s == 3.0
+
+
+# ------------------------------------------------------------------ 2. companion simulate and the ground
+
+
+def _scenario_with_ground(tmp_path: Path, ground_y_m: float) -> Path:
+    text = (REPO / "config/scenarios/a.yaml").read_text().replace("ground_y_m: -10.0", f"ground_y_m: {ground_y_m}")
+    assert f"ground_y_m: {ground_y_m}" in text
+    p = tmp_path / "a_ground.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_simulate_stops_the_vehicle_at_the_ground(tmp_path):
+    from companion.config.controller import load_controller_config
+    from companion.config.scenario import load_scenario
+    from companion.lab.simulate import run_scenario
+
+    cfg = load_controller_config(REPO / "config/controller.yaml")
+    # scenario (a) starts on its side at y = 0 and drops before it climbs: with the ground at y = 0 it must
+    # stay on it (it fell to y = -0.576 m before), as the bundled vehicle does
+    res = run_scenario(load_scenario(_scenario_with_ground(tmp_path, 0.0)), cfg)
+    s = res.summary
+    y, t = res.trace.state[:, 1], res.trace.t_s
+    assert y.min() >= 0.0 and (y[t > 0.05] == 0.0).any()  # held on the ground for a while, never below it
+    assert s["ground_y_m"] == 0.0 and s["ground_contacts"] == 0  # it starts on the ground: no touchdown
+    assert s["min_clearance_m"] > 0.0
+    # the ground 0.3 m below the start: it drops onto it at about free-fall speed (sqrt(2 g 0.3) = 2.43 m/s),
+    # faster than the vehicle's impact speed (2 m/s), so the touchdown is an impact and a collision there too
+    low = run_scenario(load_scenario(_scenario_with_ground(tmp_path, -0.3)), cfg).summary
+    assert low["ground_contacts"] == 1 and low["ground_impacts"] == 1 and low["collided"] is True
+    assert 2.0 < low["max_ground_impact_speed_m_s"] <= (2 * 9.81 * 0.3) ** 0.5 + 1e-6
+    # with the shipped ground (10 m below) nothing touches it
+    far = run_scenario(load_scenario(REPO / "config/scenarios/a.yaml"), cfg).summary
+    assert far["ground_contacts"] == 0 and far["ground_impacts"] == 0 and far["ground_y_m"] == -10.0
+
+
+def test_simulate_ground_contact_is_the_vehicles():
+    """The same drop (motors off, sideways speed) in the bundled vehicle's plant and in simulate's model."""
+    from companion.lab.simulate import GroundContact
+    from companion.model.dynamics import rk4_step_tuple
+    from companion.config.controller import load_controller_config
+    from sim_vehicle.config import VehicleConfig
+    from sim_vehicle.physics import Plant, PlantParams
+
+    model = load_controller_config(REPO / "config/controller.yaml").model
+    x0 = (0.0, 1.0, 0.2, 3.0, 0.5, 0.0)
+    plant = Plant(PlantParams.from_config(VehicleConfig()), x0, ground_y_m=0.0, ground_impact_speed_m_s=2.0)
+    gc = GroundContact(0.0, impact_speed_m_s=2.0, y_m=x0[1])
+    x = x0
+    for _ in range(1000):
+        plant.step(0.001, 0.0, 0.0, motors_on=False)
+        x = gc.apply(rk4_step_tuple(x, 0.0, 0.0, 0.001, model))
+    assert plant.on_ground and gc.on_ground
+    assert x[1] == plant.y == 0.0 and x[3] == plant.vx == 0.0 and x[4] == plant.vy == 0.0
+    assert x[0] == pytest.approx(plant.x, abs=1e-9)
+    assert gc.max_impact_speed_m_s == pytest.approx(plant.max_impact_speed_m_s, abs=1e-9)
+    assert gc.impacts == plant.ground_impacts == 1 and gc.contacts == 1
