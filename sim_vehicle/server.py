@@ -1137,7 +1137,7 @@ class VehicleServer:
         return RESULT_ACCEPTED
 
     def _on_set_mode(self, msg: Any) -> None:
-        if msg.target_system != VEHICLE_SYSID:
+        if not self._for_us(msg.target_system):  # 0 is a broadcast, as for COMMAND_LONG
             self.ignored_messages += 1
             return
         if not msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

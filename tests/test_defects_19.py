@@ -134,3 +134,39 @@ def test_simulate_ground_contact_is_the_vehicles():
     assert x[0] == pytest.approx(plant.x, abs=1e-9)
     assert gc.max_impact_speed_m_s == pytest.approx(plant.max_impact_speed_m_s, abs=1e-9)
     assert gc.impacts == plant.ground_impacts == 1 and gc.contacts == 1
+
+
+# ------------------------------------------------------------------ 4. target_system 0 is a broadcast
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+@pytest.mark.parametrize("path", ["set_mode", "command_long"])
+@pytest.mark.parametrize("target", [0, 1, 7])
+def test_mode_change_addressed_to_broadcast_or_us_is_taken_and_to_another_system_ignored(
+        tmp_path, profile, path, target):
+    from dataclasses import replace
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sim_vehicle.config import AutopilotConfig, VehicleConfig
+
+    cfg = replace(VehicleConfig(), autopilot=replace(AutopilotConfig(), profile=profile))
+    srv = VehicleServer(cfg, load_scenario_world(REPO / "config/scenarios/a.yaml"), [], tmp_path)
+    srv.truth = TruthLog(tmp_path, srv.world.ids)
+    srv.endpoints = []
+    enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    # LAND: PX4 AUTO.LAND (main 4, sub 6) or ArduCopter mode 9
+    custom = (4 << 16) | (6 << 24) if profile == "px4" else 9
+    if path == "set_mode":
+        msg = enc.set_mode_encode(target, 1, custom)  # base_mode 1: MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    elif profile == "px4":
+        msg = enc.command_long_encode(target, 0, 176, 0, 1, 4, 6, 0, 0, 0, 0)
+    else:
+        msg = enc.command_long_encode(target, 0, 176, 0, 1, 9, 0, 0, 0, 0, 0)
+    srv._dispatch(mavlink2.MAVLink(None).parse_buffer(msg.pack(enc))[0])
+    acks = [m for m in (mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts)) or [])
+            if m.get_type() == "COMMAND_ACK"]
+    if target in (0, 1):  # 0: broadcast (MAVLink's convention), 1: this vehicle
+        assert srv.autopilot.mode == "LAND" and [a.result for a in acks] == [0]
+    else:
+        assert srv.autopilot.mode == "HOLD" and acks == [] and srv.ignored_messages == 1
