@@ -8,7 +8,8 @@
 
 MAVLink 2 signing comes from the ``security`` section of the ``--config`` file (key file, require, link id).
 
-Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration.
+Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 8 a link could not be opened (a port taken; the
+companion's code for it).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from sim_vehicle.errors import VehicleConfigError
 from sim_vehicle.server import Injections, TimeMode, VehicleServer
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_CONFIG = 0, 1, 2, 3
+EXIT_LINK = 8  # --connect or a --gcs endpoint cannot be opened (port taken): companion's ExitCode.PROCESS
 
 INJECT_KEYS = {
     "refuse_arm": "deny every arming command",
@@ -73,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sim-vehicle",
         description="The bundled software vehicle: a PX4-like autopilot, airframe and world over MAVLink.",
         epilog="faults for --inject: " + "; ".join(f"{k} ({v})" for k, v in INJECT_KEYS.items())
-        + ". Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration.",
+        + ". Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 8 a link cannot be opened (port taken).",
     )
     p.add_argument("--scenario", required=True, help="scenario YAML (config/scenarios/*.yaml)")
     p.add_argument("--connect", required=True, help="pymavlink connection string, e.g. udpout:127.0.0.1:14540")
@@ -127,13 +129,17 @@ def main(argv: list[str] | None = None) -> int:
         server.request_stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.open()
+    except OSError as exc:  # nothing flew: one line, no truth summary
+        for ep in server.endpoints:
+            ep.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+        print(f"sim-vehicle: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_LINK
     code = EXIT_OK
     try:
-        try:
-            server.open()
-        except OSError as exc:
-            print(f"sim-vehicle: cannot open {args.connect!r}: {exc}", file=sys.stderr)
-            return EXIT_FAILURE
         server.run()
     except Exception:
         logging.getLogger("sim_vehicle").exception("vehicle failed")

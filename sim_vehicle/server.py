@@ -489,10 +489,13 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- lifecycle
     def open(self) -> None:
-        self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         for ep in self.endpoints:
             ep.authenticate_peers = self.require_signing
-            ep.open()
+            try:
+                ep.open()
+            except OSError as exc:  # name the endpoint (--connect or a --gcs) that could not be opened
+                raise OSError(exc.errno, f"cannot open {ep.url!r}: {exc.strerror or exc}") from None
+        self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         self._wall0 = self.wall()
         self._next_deadline = self._wall0
         log.info(

@@ -170,3 +170,35 @@ def test_mode_change_addressed_to_broadcast_or_us_is_taken_and_to_another_system
         assert srv.autopilot.mode == "LAND" and [a.result for a in acks] == [0]
     else:
         assert srv.autopilot.mode == "HOLD" and acks == [] and srv.ignored_messages == 1
+
+
+# ------------------------------------------------------------------ 5. sim-vehicle on a taken port
+
+
+@pytest.mark.parametrize("kind", ["udpin", "tcpin", "gcs"])
+def test_sim_vehicle_on_a_taken_port_says_so_in_one_line_and_exits_8(tmp_path, kind):
+    import socket
+    import subprocess
+    import sys
+
+    from sim_vehicle.cli import EXIT_LINK
+
+    assert EXIT_LINK == 8  # the companion's code for a taken port (README's exit-code list)
+    busy = socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcpin" else socket.SOCK_DGRAM)
+    try:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        if kind == "tcpin":
+            busy.listen()
+        url = f"{'tcpin' if kind == 'tcpin' else 'udpin'}:127.0.0.1:{port}"
+        args = ["--connect", url] if kind != "gcs" else ["--connect", "udpout:127.0.0.1:9", "--gcs", url]
+        out = tmp_path / "out"
+        r = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "--scenario", str(REPO / "config/scenarios/a.yaml"),
+                            "--out", str(out), *args], capture_output=True, text=True, timeout=120, cwd=REPO)
+    finally:
+        busy.close()
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 8, r.stderr
+    assert len(lines) == 1 and url in lines[0] and "in use" in lines[0], r.stderr
+    assert "stopped" not in r.stderr and r.stdout == ""
+    assert not (out / "truth_summary.json").exists() and not (out / "truth.csv").exists()  # nothing flew
