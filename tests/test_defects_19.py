@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -202,3 +203,64 @@ def test_sim_vehicle_on_a_taken_port_says_so_in_one_line_and_exits_8(tmp_path, k
     assert len(lines) == 1 and url in lines[0] and "in use" in lines[0], r.stderr
     assert "stopped" not in r.stderr and r.stdout == ""
     assert not (out / "truth_summary.json").exists() and not (out / "truth.csv").exists()  # nothing flew
+
+
+# ------------------------------------------------------------------ 7. δ is the δ of the input sent
+
+
+class _Recording:
+    """Wraps a QP backend: records each problem; ``push_m`` moves the returned M by that much (a solver
+    answer just outside the moment bound, which the controller clips before sending)."""
+
+    def __init__(self, inner, push_m=0.0):
+        self.inner, self.push_m, self.problems = inner, push_m, []
+
+    def solve(self, problem):
+        self.problems.append(problem)
+        sol = self.inner.solve(problem)
+        if self.push_m:
+            from companion.control.qp import min_slack
+
+            m = sol.moment_nm + self.push_m
+            sol = sol._replace(moment_nm=m, slack=min_slack(problem, m))  # the solver's own (F, M, δ)
+        return sol
+
+
+def _controller_and_problem(backend, push_m):
+    from companion.config.scenario import BarrierConfig, SigmaConfig
+    from companion.control.barrier import ObstacleState
+    from companion.control.controller import SequentialController
+    from companion.control.settings import ControllerConfig
+
+    cfg = ControllerConfig()
+    ctrl = SequentialController(cfg.model, cfg, [BarrierConfig(1.5, SigmaConfig("sigma1", 0.4, 1.0, 0.0))],
+                                backend=backend)
+    ctrl.backend = _Recording(ctrl.backend, push_m)
+    return ctrl, cfg
+
+
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_reported_slack_is_that_of_the_clipped_input_sent(backend):
+    from companion.control.barrier import ObstacleState
+    from companion.control.controller import StepStatus
+    from companion.control.qp import min_slack
+    from companion.control.reference import RefSample
+
+    ctrl, cfg = _controller_and_problem(backend, push_m=0.0)
+    # pitched 1 rad and spinning away from a level reference: the orientation CLF wants more than M_max
+    x = (0.0, 0.0, 1.0, 0.0, 0.0, 3.0)
+    ref = RefSample((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    far = [ObstacleState("far", (20.0, 20.0), radius_m=1.0)]
+    res = ctrl.step(0.0, x, ref, far)
+    assert res.status is StepStatus.SOLVED and abs(res.moment_nm) == cfg.model.max_moment_nm
+    pb = ctrl.backend.problems[-1]
+    assert res.clf_slack == min_slack(pb, res.moment_nm) and res.clf_slack > 0.0
+    # a solver answer 0.5 N m beyond the bound, with its own δ: the controller clips M to the bound and must
+    # report the δ of the clipped M it sends, not the solver's
+    ctrl2, _ = _controller_and_problem(backend, push_m=math.copysign(0.5, res.moment_nm))
+    res2 = ctrl2.step(0.0, x, ref, far)
+    pb2 = ctrl2.backend.problems[-1]
+    assert res2.status is StepStatus.SOLVED and not res2.fallback and res2.moment_nm == res.moment_nm
+    solver_slack = min_slack(pb2, res.moment_nm + math.copysign(0.5, res.moment_nm))
+    assert res2.clf_slack == min_slack(pb2, res2.moment_nm)
+    assert abs(res2.clf_slack - solver_slack) > 1e-3  # the two differ: the test can tell them apart

@@ -78,7 +78,7 @@ class StepResult(NamedTuple):
     g_hat: tuple[float, ...]  # ĝ per obstacle
     max_cbf_residual: float  # max_j max(0, rhs_j − (A_F,j F + A_M,j M)) for the input returned
     min_cbf_margin: float  # min_j (A_F,j F + A_M,j M − rhs_j) (inf without rows)
-    clf_slack: float  # δ
+    clf_slack: float  # δ of the input returned: max(0, CLF row at this M)
     theta_c_rad: float
     theta_rate_c_rad_s: float
     thrust_cmd_n: float  # F_c from the position level
@@ -289,7 +289,6 @@ class SequentialController:
             verified = worst >= -self._tol
         status = StepStatus.SOLVED
         fallback = False
-        slack = sol.slack
         if not verified:
             fallback = True
             if rows:
@@ -300,9 +299,11 @@ class SequentialController:
                 F, M = fb.thrust_n, fb.moment_nm
                 status = StepStatus.UNVERIFIED
             worst = _worst_margin(rows, F, M)
-            slack = clf_m * M - clf_rhs
-            if slack < 0.0:
-                slack = 0.0
+        # δ of the input actually returned (after the clip or the fallback), not the solver's: the smallest
+        # δ with which the CLF row holds for this M
+        slack = clf_m * M - clf_rhs
+        if slack < 0.0:
+            slack = 0.0
         residual = -worst if worst < 0.0 else 0.0
         self._prev_thrust_n = F
 
