@@ -471,6 +471,10 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
         o.ignore("beta", "sigma")
         kind = o.string("kind", choices=("static", "moving"))
         radius = o.number("radius_m", lo=0.0, lo_open=True)
+        for k in ("radius_rate_m_s", "radius_accel_m_s2"):  # the companion's format allows a radius profile
+            if o.number(k, 0.0) != 0.0:
+                raise VehicleConfigError(f, o.key(k), o.data[k], "the bundled vehicle models constant radii only",
+                                         "0 (a changing radius is flown only by companion simulate)")
         if kind == "static":
             c = o.vector("center_m", 2)
             obstacles.append(WorldObstacle(oid, kind, radius, center_m=(c[0], c[1])))

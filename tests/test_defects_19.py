@@ -264,3 +264,76 @@ def test_reported_slack_is_that_of_the_clipped_input_sent(backend):
     solver_slack = min_slack(pb2, res.moment_nm + math.copysign(0.5, res.moment_nm))
     assert res2.clf_slack == min_slack(pb2, res2.moment_nm)
     assert abs(res2.clf_slack - solver_slack) > 1e-3  # the two differ: the test can tell them apart
+
+
+# ------------------------------------------------------------------ 6. σ's rule over the whole radius profile
+
+
+def _scenario_with_radius_profile(tmp_path: Path, rate: float, accel: float, name: str = "r.yaml") -> Path:
+    text = (REPO / "config/scenarios/a.yaml").read_text()
+    old = "    radius_m: 1.5\n"
+    assert text.count(old) == 1
+    text = text.replace(old, f"    radius_m: 1.5\n    radius_rate_m_s: {rate}\n    radius_accel_m_s2: {accel}\n")
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_sigma_rule_is_checked_where_a_shrinking_radius_is_smallest(tmp_path):
+    from companion.config.errors import ConfigError
+    from companion.config.scenario import load_scenario
+
+    # (a): beta 1.5, sigma k1 = 1.0; b(0) = 1.5 m gives (beta-1) b^2 = 1.125 > 1 (fine at start), but shrinking
+    # at 0.05 m/s the radius is 0.9 m at the end (t = 12 s): (beta-1) b^2 = 0.405 < k1
+    p = _scenario_with_radius_profile(tmp_path, -0.05, 0.0)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(p)
+    msg = str(e.value)
+    assert str(p) in msg and "obstacles[0].sigma.k1" in msg and "'disk'" in msg
+    assert "t = 12" in msg and "b = 0.9 m" in msg and "0.405" in msg, msg
+
+
+def test_sigma_rule_is_checked_at_an_interior_minimum_of_the_radius(tmp_path):
+    from companion.config.errors import ConfigError
+    from companion.config.scenario import load_scenario, radius_minimum
+
+    # b(t) = 1.5 - 0.5 t + 0.1 t^2: smallest at t = 2.5 s (b = 0.875 m), back to 1.5 + ... at both ends
+    assert radius_minimum(1.5, -0.5, 0.2, 12.0) == pytest.approx((2.5, 0.875))
+    assert radius_minimum(1.5, 0.5, 0.0, 12.0) == (0.0, 1.5)
+    assert radius_minimum(1.5, -0.05, 0.0, 12.0) == pytest.approx((12.0, 0.9))
+    assert radius_minimum(1.5, 0.0, -0.02, 12.0) == pytest.approx((12.0, 1.5 - 0.01 * 144))
+    p = _scenario_with_radius_profile(tmp_path, -0.5, 0.2)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(p)
+    assert "t = 2.5" in str(e.value) and "b = 0.875 m" in str(e.value), str(e.value)
+    # the radius reaching zero is refused as such
+    with pytest.raises(ConfigError) as e:
+        load_scenario(_scenario_with_radius_profile(tmp_path, -0.2, 0.0, "zero.yaml"))
+    assert "radius" in str(e.value) and "t = 7.5" in str(e.value), str(e.value)
+
+
+def test_a_growing_radius_passes_and_simulate_flies_the_profile(tmp_path):
+    from companion.config.controller import load_controller_config
+    from companion.config.scenario import load_scenario
+    from companion.control.reference import obstacle_state_from_scenario
+    from companion.lab.simulate import run_scenario
+
+    sc = load_scenario(_scenario_with_radius_profile(tmp_path, 0.02, 0.0))
+    ob = obstacle_state_from_scenario(sc.obstacles[0], 10.0)
+    assert (ob.radius_m, ob.radius_rate_m_s, ob.radius_accel_m_s2) == pytest.approx((1.7, 0.02, 0.0))
+    s = run_scenario(sc, load_controller_config(REPO / "config/controller.yaml")).summary
+    assert s["min_clearance_m"] > 0.0 and not s["collided"]
+
+
+def test_a_changing_radius_is_refused_where_it_is_not_modelled(tmp_path):
+    import subprocess
+    import sys
+
+    p = _scenario_with_radius_profile(tmp_path, 0.02, 0.0)
+    with pytest.raises(VehicleConfigError) as e:
+        load_scenario_world(p)
+    assert "obstacles[0].radius_rate_m_s" in str(e.value) and "constant radii" in str(e.value)
+    assert load_scenario_world(_scenario_with_radius_profile(tmp_path, 0.0, 0.0, "z.yaml")).obstacles[0].radius_m == 1.5
+    r = subprocess.run([sys.executable, "-m", "companion", "fly", "--connect", "udpin:127.0.0.1:9", "--scenario",
+                        str(p), "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 3 and "radius_rate_m_s = 0.02" in r.stderr and "'disk'" in r.stderr, r.stderr

@@ -66,6 +66,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return int(ExitCode.CONFIG)
+    varying = [(i, o) for i, o in enumerate(scenario.obstacles) if o.radius_varies]
+    if varying:  # in flight each obstacle's radius is the scenario's constant radius_m
+        i, o = varying[0]
+        print(f"companion fly: configuration error: {args.scenario}: obstacles[{i}] (id {o.id!r}): "
+              f"radius_rate_m_s = {o.radius_rate_m_s:g}, radius_accel_m_s2 = {o.radius_accel_m_s2:g}: a changing "
+              f"radius is flown only by companion simulate (allowed here: 0 and 0)", file=sys.stderr)
+        return int(ExitCode.CONFIG)
     try:
         ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf)
     except ValueError as exc:

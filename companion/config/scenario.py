@@ -23,7 +23,10 @@ Format (all keys required unless a default is shown)::
       - id: disk
         kind: static
         center_m: [3.0, 3.0]
-        radius_m: 1.5
+        radius_m: 1.5                    # b(0)
+        radius_rate_m_s: 0.0             # optional (default 0): b(t) = radius_m + rate t + accel t^2 / 2
+        radius_accel_m_s2: 0.0           # optional (default 0); b > 0 and sigma's rule must hold for all t
+                                         # in [0, duration_s] (checked at load, at the smallest b)
       - id: mover
         kind: moving
         radius_m: 0.5
@@ -99,6 +102,18 @@ class ObstacleConfig:
     center_m: tuple[float, float] | None = None  # static obstacles
     mavlink_sysid: int | None = None  # moving obstacles
     motion: HarmonicMotion | None = None  # moving obstacles (vehicle world / perfect-information sim)
+    radius_rate_m_s: float = 0.0  # b(t) = radius_m + radius_rate_m_s t + radius_accel_m_s2 t^2 / 2
+    radius_accel_m_s2: float = 0.0
+
+    @property
+    def radius_varies(self) -> bool:
+        return self.radius_rate_m_s != 0.0 or self.radius_accel_m_s2 != 0.0
+
+    def radius_at(self, t_s: float) -> tuple[float, float, float]:
+        """(b, ḃ, b̈) at mission time t_s (m, m/s, m/s²)."""
+        bdd = self.radius_accel_m_s2
+        return (self.radius_m + self.radius_rate_m_s * t_s + 0.5 * bdd * t_s * t_s,
+                self.radius_rate_m_s + bdd * t_s, bdd)
 
 
 @dataclass(frozen=True)
@@ -171,17 +186,67 @@ def _barrier(sec: Section, default: BarrierConfig | None) -> BarrierConfig:
     return BarrierConfig(beta=beta, sigma=sigma)
 
 
-def check_barrier_rules(file: str, key: str, barrier: BarrierConfig, radius_m: float) -> None:
-    """σ's rules from math.md: k1σ k2σ > 0, k1σ < (β−1) b² (strict), k3σ ≥ 0."""
+def radius_minimum(radius_m: float, rate_m_s: float, accel_m_s2: float, horizon_s: float) -> tuple[float, float]:
+    """(t, b) where b(t) = radius_m + rate t + accel t²/2 is smallest on [0, horizon_s] (exact: the ends, and
+    the vertex t = −rate/accel when accel > 0 and it lies inside). The earliest such t on a tie."""
+    cands = [0.0, horizon_s]
+    if accel_m_s2 > 0.0:
+        tv = -rate_m_s / accel_m_s2
+        if 0.0 < tv < horizon_s:
+            cands.insert(1, tv)
+    best = (0.0, radius_m)
+    for t in cands:
+        b = radius_m + rate_m_s * t + 0.5 * accel_m_s2 * t * t
+        if b < best[1]:
+            best = (t, b)
+    return best
+
+
+def _first_zero(b0: float, rate: float, accel: float, t_hi: float) -> float:
+    """The first t in (0, t_hi] with b(t) = 0, given b(0) > 0 ≥ b(t_hi) (bisection on the exact polynomial)."""
+    lo, hi = 0.0, t_hi
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if b0 + rate * mid + 0.5 * accel * mid * mid > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def check_barrier_rules(file: str, key: str, barrier: BarrierConfig, radius_m: float, *,
+                        radius_rate_m_s: float = 0.0, radius_accel_m_s2: float = 0.0, horizon_s: float = 0.0,
+                        obstacle_id: str | None = None) -> None:
+    """σ's rules from math.md: k1σ k2σ > 0, k1σ < (β−1) b² (strict), k3σ ≥ 0; with a radius that changes,
+    b > 0 and k1σ < (β−1) b² at the smallest b over [0, horizon_s]."""
+    name = f"obstacle {obstacle_id!r}: " if obstacle_id is not None else ""
+    varies = radius_rate_m_s != 0.0 or radius_accel_m_s2 != 0.0
+    t_min, b_min = radius_minimum(radius_m, radius_rate_m_s, radius_accel_m_s2, horizon_s) if varies else (0.0, radius_m)
+    profile = (f" (radius_m {radius_m:g}, radius_rate_m_s {radius_rate_m_s:g}, radius_accel_m_s2 "
+               f"{radius_accel_m_s2:g}, over duration_s {horizon_s:g})")
+    if varies and not b_min > 0.0:
+        t0 = _first_zero(radius_m, radius_rate_m_s, radius_accel_m_s2, t_min)
+        raise ConfigError(
+            file, f"{key}.radius_rate_m_s", radius_rate_m_s,
+            f"{name}the radius reaches 0 at t = {t0:.6g} s (b = {b_min:.6g} m at t = {t_min:.6g} s){profile}",
+            "a profile with b(t) > 0 over [0, duration_s]",
+        )
     s = barrier.sigma
     if s.kind == "none":
         return
     if not (s.k1 * s.k2_per_m > 0):
         raise ConfigError(file, f"{key}.sigma.k1*k2_per_m", s.k1 * s.k2_per_m, "sigma needs k1*k2 > 0", "(0, inf)")
-    bound = (barrier.beta - 1.0) * radius_m**2
+    bound = (barrier.beta - 1.0) * b_min**2
     if not s.k1 < bound:
+        if not varies:
+            raise ConfigError(
+                file, f"{key}.sigma.k1", s.k1, f"must be < (beta-1)*radius^2 = {bound:.6g}", f"(0, {bound:.6g})"
+            )
         raise ConfigError(
-            file, f"{key}.sigma.k1", s.k1, f"must be < (beta-1)*radius^2 = {bound:.6g}", f"(0, {bound:.6g})"
+            file, f"{key}.sigma.k1", s.k1,
+            f"{name}must be < (beta-1)*b^2 = {bound:.6g} at t = {t_min:.6g} s, where the radius is smallest, "
+            f"b = {b_min:.6g} m (beta {barrier.beta:g}){profile}",
+            f"(0, {bound:.6g})",
         )
 
 
@@ -229,18 +294,24 @@ def load_scenario(path: str | Path) -> Scenario:
         ids.add(oid)
         kind = o.string("kind", choices=("static", "moving"))
         radius = o.number("radius_m", lo=0.0, lo_open=True)
+        rate = o.number("radius_rate_m_s", 0.0)
+        accel = o.number("radius_accel_m_s2", 0.0)
         barrier = _barrier(o, default_barrier)
-        check_barrier_rules(f, key, barrier, radius)
+        check_barrier_rules(f, key, barrier, radius, radius_rate_m_s=rate, radius_accel_m_s2=accel,
+                            horizon_s=duration_s, obstacle_id=oid)
+        profile = dict(radius_rate_m_s=rate, radius_accel_m_s2=accel)
         if kind == "static":
             center = o.vector("center_m", 2)
-            obstacles.append(ObstacleConfig(oid, "static", radius, barrier, center_m=(center[0], center[1])))
+            obstacles.append(ObstacleConfig(oid, "static", radius, barrier, center_m=(center[0], center[1]),
+                                            **profile))
         else:
             sysid = int(o.number("mavlink_sysid", lo=2, hi=255, integer=True))
             if sysid in sysids:
                 raise ConfigError(f, f"{key}.mavlink_sysid", sysid, "duplicate sysid")
             sysids.add(sysid)
             motion = _motion(o.section("motion"))
-            obstacles.append(ObstacleConfig(oid, "moving", radius, barrier, mavlink_sysid=sysid, motion=motion))
+            obstacles.append(ObstacleConfig(oid, "moving", radius, barrier, mavlink_sysid=sysid, motion=motion,
+                                            **profile))
         o.finish()
 
     world = top.section("world", {})

@@ -83,11 +83,11 @@ def obstacle_state_from_scenario(ob: "ObstacleConfig", t_s: float) -> ObstacleSt
     Perfect information, for the in-process simulator and for tests; the companion in flight gets moving
     obstacles from their MAVLink stream instead.
     """
+    b = ob.radius_at(t_s) if getattr(ob, "radius_varies", False) else (float(ob.radius_m), 0.0, 0.0)
     if ob.kind == "static":
         assert ob.center_m is not None
-        return ObstacleState(ob.id, (float(ob.center_m[0]), float(ob.center_m[1])), (0.0, 0.0), (0.0, 0.0),
-                             float(ob.radius_m))
+        return ObstacleState(ob.id, (float(ob.center_m[0]), float(ob.center_m[1])), (0.0, 0.0), (0.0, 0.0), *b)
     assert ob.motion is not None
     x, vx, ax = _axis(ob.motion.x, t_s)
     y, vy, ay = _axis(ob.motion.y, t_s)
-    return ObstacleState(ob.id, (x, y), (vx, vy), (ax, ay), float(ob.radius_m))
+    return ObstacleState(ob.id, (x, y), (vx, vy), (ax, ay), *b)
