@@ -374,7 +374,9 @@ class VehicleServer:
         self._planar_heading = not self.dynamics_3d and cfg.plane.heading_rad != 0.0
         self.world = World(scenario)
         seq = np.random.SeedSequence(self.seed)
-        self._seed_children = seq.spawn(3)  # sensors before mission start, sensors from mission start, wind
+        # sensors before mission start, sensors from mission start, wind, sensors from the first setpoint on
+        self._seed_children = seq.spawn(4)
+        self._noise_anchor_tick: int | None = None  # the period the first setpoint answered (pre-mission)
         if self.dynamics_3d:
             d3 = cfg.dynamics_3d
             x0, y0, th0, vx0, vy0, w0 = scenario.initial_state
@@ -383,12 +385,12 @@ class VehicleServer:
                 self.params3d, self.frame.to_ned(x0, y0, d3.initial_lateral_m), self.frame.velocity_to_ned(vx0, vy0),
                 quat_from_euler(d3.initial_roll_rad, -th0, cfg.plane.heading_rad + d3.initial_yaw_error_rad),
                 (0.0, -w0, 0.0), scenario.ground_y_m, cfg.ground_impact_speed_m_s)
-            self.sensors: Any = Sensors3D(cfg.sensors, np.random.default_rng(self._seed_children[0]),
+            self.sensors: Any = Sensors3D(cfg.sensors, self._seed_children[0],
                                           self.frame.un, self.frame.ue)
             self.max_abs_lateral_m = self.max_abs_roll_rad = self.max_abs_heading_error_rad = 0.0
         else:
             self.plant = Plant(self.params, scenario.initial_state, scenario.ground_y_m, cfg.ground_impact_speed_m_s)
-            self.sensors = Sensors(cfg.sensors, np.random.default_rng(self._seed_children[0]))
+            self.sensors = Sensors(cfg.sensors, self._seed_children[0])
         self.wind_rng = np.random.default_rng(self._seed_children[2])
         self.gust = [0.0, 0.0]
         self.autopilot = Autopilot(cfg.autopilot, cfg.airframe, refuse_arm=inject.refuse_arm,
@@ -573,7 +575,7 @@ class VehicleServer:
             self._wall_mission0 = self.wall()
             # Noise and gusts from mission start on are a function of the seed alone (the handshake's
             # length, which depends on the wall clock, must not shift them).
-            self.sensors.reseed(np.random.default_rng(self._seed_children[1]))
+            self.sensors.reseed(self._seed_children[1])
             gs = self.cfg.wind.gust_std_n
             self.gust = [gs * v for v in self.wind_rng.standard_normal(2).tolist()]
             log.info("mission start: time_boot_ms %d", self.time_boot_ms(self.mission_start_tick))
@@ -819,11 +821,22 @@ class VehicleServer:
         return True
 
     def _measure(self) -> tuple[float, ...]:
+        # The noise row is the period's index from mission start, or before it from the period the first
+        # setpoint answered: a function of the seed and vehicle time alone, however long the wall-clock
+        # handshake before the first setpoint took (a repeated measurement in one period repeats its noise).
         pl = self.plant
+        start, anchor = self.mission_start_tick, self._noise_anchor_tick
+        if start is not None and self.tick >= start:
+            row: int | None = (self.tick - start) // self.substeps
+        elif anchor is not None:
+            row = (self.tick - anchor) // self.substeps - 1
+        else:
+            row = None
         if not self.dynamics_3d:
-            return self.sensors.measure(pl.state)
+            return self.sensors.measure(pl.state, row)
         roll, pitch, yaw = pl.euler()
-        return self.sensors.measure((pl.n, pl.e, pl.d, pl.vn, pl.ve, pl.vd, roll, pitch, yaw, pl.wx, pl.wy, pl.wz))
+        return self.sensors.measure((pl.n, pl.e, pl.d, pl.vn, pl.ve, pl.vd, roll, pitch, yaw, pl.wx, pl.wy, pl.wz),
+                                    row)
 
     def _send_vehicle_stream(self, msg_id: int, t_ms: int, meas: tuple[float, ...]) -> None:
         if self.dynamics_3d:
@@ -1069,9 +1082,23 @@ class VehicleServer:
         ok = self.autopilot.setpoint(self.vehicle_time_s(), float(msg.body_roll_rate), float(msg.body_pitch_rate),
                                      float(msg.body_yaw_rate), float(msg.thrust), int(msg.type_mask))
         if ok:
+            if self._noise_anchor_tick is None and self.mission_start_tick is None:
+                self._anchor_noise(int(msg.time_boot_ms))
             self.last_setpoint_wall = self.wall()
             if self.awaiting_ms is not None and msg.time_boot_ms == self.awaiting_ms:
                 self.answered = True
+
+    def _anchor_noise(self, answered_ms: int) -> None:
+        """From the first setpoint on, the noise of the period k after the one it answered is row k − 1 of its
+        own sequence (``_measure``). Periods already sent when it arrives late keep their noise (logged)."""
+        self._noise_anchor_tick = int(round(answered_ms / self.ms_per_tick))
+        self.sensors.reseed(self._seed_children[3])
+        late = (self.tick - self._noise_anchor_tick) // self.substeps
+        log.info("first setpoint (for time_boot_ms %d): noise from the next period on is a function of the seed "
+                 "and vehicle time", answered_ms)
+        if late > 0:  # an estimate that starts averaging later than this is unaffected (the companion's does)
+            log.info("first setpoint (for time_boot_ms %d) arrived %d period(s) late: the noise of the periods "
+                     "already sent is not a function of the seed alone", answered_ms, late)
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
         self.mav.command_ack_send(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())

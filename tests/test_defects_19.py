@@ -337,3 +337,51 @@ def test_a_changing_radius_is_refused_where_it_is_not_modelled(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion", "fly", "--connect", "udpin:127.0.0.1:9", "--scenario",
                         str(p), "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 3 and "radius_rate_m_s = 0.02" in r.stderr and "'disk'" in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------ 3. lockstep flights repeat exactly
+
+
+def _demo(tmp_path: Path, name: str, vehicle_cfg: Path, scenario: str = "a") -> Path:
+    import subprocess
+    import sys
+
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "-m", "companion", "demo", "--scenario", str(REPO / f"config/scenarios/{scenario}.yaml"),
+                        "--out", str(out), "--seed", "3", "--vehicle-config", str(vehicle_cfg), "--timeout", "600"],
+                       capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return out
+
+
+def _mission_rows(out: Path, duration_s: float) -> tuple[list[str], list[list[str]]]:
+    import csv
+
+    with open(out / "vehicle" / "truth.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    it, ib = header.index("t_s"), header.index("time_boot_ms")
+    # mission time 0 .. duration_s; time_boot_ms (vehicle time since boot) is left out: it includes the
+    # wall-clock start-up before the first setpoint, and the rows after the mission end when the demo stops
+    # the vehicle (a signal, at a wall-clock time)
+    keep = [[c for i, c in enumerate(r) if i != ib] for r in body if float(r[it]) <= duration_s + 1e-9]
+    return [c for i, c in enumerate(header) if i != ib], keep
+
+
+@pytest.mark.timeout(1800)
+def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(tmp_path):
+    import json
+
+    # a generous lockstep timeout: on a loaded machine the start-up's pauses must not let the vehicle go on
+    # without the companion's answer (a lockstep timeout is the one thing that breaks the repetition)
+    vcfg = tmp_path / "vehicle.yaml"
+    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    runs = [_demo(tmp_path, f"run{i}", vcfg) for i in (1, 2)]
+    for out in runs:
+        s = json.loads((out / "vehicle" / "truth_summary.json").read_text())
+        assert s["lockstep_timeouts"] == 0 and s["time_mode"] == "lockstep"
+    h1, r1 = _mission_rows(runs[0], 12.0)
+    h2, r2 = _mission_rows(runs[1], 12.0)
+    assert h1 == h2 and len(r1) == len(r2) == 12001
+    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
+    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"

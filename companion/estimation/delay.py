@@ -33,6 +33,10 @@ class RoundTripEstimator:
         self.rejected = 0
         self.clipped = 0
 
+    def clear(self) -> None:
+        """Forget the recent samples (the counters stay): round trips from before the loop was closed."""
+        self._samples.clear()
+
     def add(self, round_trip_s: float) -> bool:
         """One TIMESYNC round trip in vehicle time; negative or absurd ones (> 10 × max) are rejected."""
         if not (0.0 <= round_trip_s <= 10.0 * max(self.max_delay_s, self.period_s)):

@@ -70,6 +70,10 @@ MAV_SEVERITY_INFO = 6
 SETTLE_RADIUS_M = 0.05
 PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 _MAV_CMD_DO_SET_MODE = 176
+# A held estimate restarts this long after the first setpoint (vehicle time), so that it averages only samples
+# sent once the vehicle had our stream: the bundled vehicle's noise is then a function of its seed and vehicle
+# time alone, however long the wall-clock start-up before the stream took (a lockstep run repeats exactly).
+HELD_RESTART_AFTER_FIRST_SETPOINT_MS = 100
 _MAV_RESULT_ACCEPTED = 0
 
 
@@ -275,6 +279,7 @@ class FlightRunner:
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
         self._last_pos: PositionSample | None = None
+        self.held_restart_ms: int | None = None  # when the held estimate restarted (HELD_RESTART_AFTER_...)
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned
@@ -386,6 +391,16 @@ class FlightRunner:
             # do not know, so the estimate follows the measurements (re-initialised each period)
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+        elif self.held_restart_ms is None and self.ekf.held and self.first_setpoint_ms is not None \
+                and sample.time_boot_ms >= self.first_setpoint_ms + HELD_RESTART_AFTER_FIRST_SETPOINT_MS \
+                and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
+            self.held_restart_ms = sample.time_boot_ms
+            p = self._last_pos
+            self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+            if self.rtt is not None:
+                self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
+            log.info("held estimate restarted at time_boot_ms %d (first setpoint %d)", sample.time_boot_ms,
+                     self.first_setpoint_ms)
         else:
             t0 = time.perf_counter_ns()
             self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s)
