@@ -385,3 +385,39 @@ def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(tmp_path):
     assert h1 == h2 and len(r1) == len(r2) == 12001
     diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
     assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
+
+
+def test_noise_stream_row_is_a_function_of_the_seed_and_index_alone():
+    import numpy as np
+
+    from sim_vehicle.sensors import NoiseStream
+
+    sigma = np.array([1.0, 2.0, 3.0])
+    seq = np.random.SeedSequence(5)
+    ref = (np.random.default_rng(seq).standard_normal((3000, 3)) * sigma).tolist()
+    s = NoiseStream(seq, sigma)
+    for j in (0, 1, 2500, 7, 2047, 2048, 2999):  # forward, far forward (next block), back (restart)
+        assert list(s.at(j)) == ref[j]
+
+
+@pytest.mark.parametrize("cfg_path", ["config/vehicle.yaml", "config/vehicle_3d.yaml"])
+def test_pre_mission_noise_after_the_first_setpoint_does_not_depend_on_the_start_up_length(tmp_path, cfg_path):
+    cfg = load_vehicle_config(REPO / cfg_path)
+    seen = []
+    for pre_periods in (17, 400):  # how long the wall-clock start-up before the first setpoint took
+        srv = VehicleServer(cfg, load_scenario_world(REPO / "config/scenarios/a.yaml"), [], tmp_path, seed=4)
+        for _ in range(pre_periods):
+            srv._measure()
+            srv.tick += srv.substeps
+        answered = srv.time_boot_ms() - 2 * srv.ms_per_tick * srv.substeps  # it answered a period 2 back (late)
+        srv._anchor_noise(int(round(answered)))
+        rows = []
+        for _ in range(50):
+            rows.append(srv._measure())
+            srv._measure()  # a second measurement in the same period (REQUEST_MESSAGE) repeats its noise
+            assert srv._measure() == rows[-1]
+            srv.tick += srv.substeps
+        seen.append(rows)
+    assert seen[0] == seen[1]
+    # the noise is there: consecutive periods differ
+    assert seen[0][0] != seen[0][1]

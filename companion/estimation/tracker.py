@@ -103,6 +103,12 @@ class ObstacleTracker:
     def initialised(self) -> bool:
         return self.t_s is not None
 
+    def restart(self) -> None:
+        """Forget the track (the counters stay): the next sample initialises it again."""
+        self.t_s = None
+        self.accepted_t_s = None
+        self._consecutive_gated = 0
+
     def update(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> bool:
         """Fuse one sample; returns False if it was dropped (out of order, duplicate, non-finite, gated)."""
         z = np.array([x_m, y_m, vx_m_s, vy_m_s], dtype=float)

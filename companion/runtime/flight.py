@@ -280,6 +280,9 @@ class FlightRunner:
         self.took_over = False  # the vehicle was already armed when this session first heard it
         self._last_pos: PositionSample | None = None
         self.held_restart_ms: int | None = None  # when the held estimate restarted (HELD_RESTART_AFTER_...)
+        # The estimators' clock: vehicle seconds from this time_boot_ms (the held restart's, else 0), so that
+        # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
+        self._origin_ms = 0
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned
@@ -338,7 +341,7 @@ class FlightRunner:
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
         if tr is not None:
-            t_s = sample.time_boot_ms / 1000.0
+            t_s = self._vt(sample.time_boot_ms)
             tr.update(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
             if self.mission_t0_ms is not None and t_s >= self._seen_next_s.get(sysid, 0.0):
                 self._seen_next_s[sysid] = t_s + 0.1
@@ -369,14 +372,14 @@ class FlightRunner:
             self._pending_pos = sample
             return
         t0 = time.perf_counter_ns()
-        self.ekf.update_position(sample.time_boot_ms / 1000.0, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+        self.ekf.update_position(self._vt(sample.time_boot_ms), sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
         self._handler_ns = now_ns()
         self.att_stats.seen(sample.time_boot_ms, wall_s)
         self._note_time(sample.time_boot_ms)
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         ekf_ns = 0
         if not self.ekf.initialised:
             p = self._pending_pos
@@ -394,9 +397,12 @@ class FlightRunner:
         elif self.held_restart_ms is None and self.ekf.held and self.first_setpoint_ms is not None \
                 and sample.time_boot_ms >= self.first_setpoint_ms + HELD_RESTART_AFTER_FIRST_SETPOINT_MS \
                 and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
-            self.held_restart_ms = sample.time_boot_ms
+            self.held_restart_ms = self._origin_ms = sample.time_boot_ms
+            t_s = 0.0
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+            for tr in self.trackers.values():
+                tr.restart()  # on the new clock from its next sample
             if self.rtt is not None:
                 self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
             log.info("held estimate restarted at time_boot_ms %d (first setpoint %d)", sample.time_boot_ms,
@@ -420,6 +426,10 @@ class FlightRunner:
         pending, self._pending_answer = self._pending_answer, None
         if pending is not None and self.streaming and self.abort is None and self.link.can_send:
             self._answer(*pending)
+
+    def _vt(self, t_ms: int) -> float:
+        """The estimators' time (s) of a vehicle time_boot_ms."""
+        return (t_ms - self._origin_ms) / 1000.0
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -473,7 +483,7 @@ class FlightRunner:
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, T / 1000.0)
+            obstacles = self._obstacle_states(0.0, self._vt(T))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
@@ -482,7 +492,7 @@ class FlightRunner:
 
     def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = T / 1000.0
+        t_vehicle_s = self._vt(T)
         t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         wd = self.cfg.watchdog
         # The estimate must be sound before anything is computed from it.
@@ -593,7 +603,7 @@ class FlightRunner:
         if t >= self._flight_end_s:
             self.mission_done = True
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare((T + self._period_ms) / 1000.0)
+        self.ekf.prepare(self._vt(T + self._period_ms))
 
     def _hover_thrust_of(self, scale_n: float) -> float:
         return thrust_curve_inverse(min(1.0, self.model.mass_kg * self.model.gravity_m_s2 / scale_n),
@@ -637,6 +647,12 @@ class FlightRunner:
     # ------------------------------------------------------------------------------------ phases
     def _startup(self) -> None:
         s = self.cfg.session
+        # What is allocated so far (configuration, controller, estimator, modules) is long-lived: keep it out of
+        # the collector's way for the flight. Done before the vehicle is heard: once we stream, a full collection
+        # (~50 ms of CPU, several times that on a loaded machine) would hold a lockstep vehicle past its
+        # lockstep timeout, and the run would no longer be a function of vehicle time alone.
+        gc.collect()
+        gc.freeze()
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         log.info("vehicle %d/%d heard: %s, %s", self.cfg.link.target_system, self.cfg.link.target_component,
                  hb.mode_name(), "armed" if hb.armed else "disarmed")
@@ -701,14 +717,10 @@ class FlightRunner:
             raise SessionError(ExitCode.TELEMETRY, "could not stream setpoints for the required time before OFFBOARD")
         # the controller must be able to start from here (ĝ(0) ≥ 0, ĥ(0) > 0 per obstacle)
         try:
-            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, (self.latest_ms or 0) / 1000.0))
+            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, self._vt(self.latest_ms or 0)))
         except (StartupError, StaleTrackError) as exc:
             raise SessionError(ExitCode.FAILURE, f"cannot start from the estimated state: {exc}") from None
         self.ctrl.reset()
-        # Everything allocated so far is long-lived: keep it out of the collector's way for the flight
-        # (done here, between two periods, not inside a step).
-        gc.collect()
-        gc.freeze()
 
     def _check_autopilot_params(self) -> None:
         """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate
