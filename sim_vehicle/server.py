@@ -376,7 +376,8 @@ class VehicleServer:
         seq = np.random.SeedSequence(self.seed)
         # sensors before mission start, sensors from mission start, wind, sensors from the first setpoint on
         self._seed_children = seq.spawn(4)
-        self._noise_anchor_tick: int | None = None  # the period the first setpoint answered (pre-mission)
+        self._noise_anchor_tick: int | None = None  # pre-mission: the period of the first in-period TIMESYNC
+        self._held_back: list[Any] = []  # lockstep: messages that came after the awaited setpoint (next period)
         if self.dynamics_3d:
             d3 = cfg.dynamics_3d
             x0, y0, th0, vx0, vy0, w0 = scenario.initial_state
@@ -829,7 +830,7 @@ class VehicleServer:
         if start is not None and self.tick >= start:
             row: int | None = (self.tick - start) // self.substeps
         elif anchor is not None:
-            row = (self.tick - anchor) // self.substeps - 1
+            row = max((self.tick - anchor) // self.substeps - 1, 0)  # (a repeat in the anchor's period: row 0)
         else:
             row = None
         if not self.dynamics_3d:
@@ -954,6 +955,10 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- waiting
     def _wait(self) -> None:
+        if self._held_back:  # what came after the last period's setpoint is this period's
+            held, self._held_back = self._held_back, []
+            self._dispatch_batch(held)
+            self._after_inbound()
         now = self.wall()
         if self.time_mode.lockstep and self.awaiting_ms is not None and self.stream_live(now):
             t_end = now + self.cfg.timing.lockstep_timeout_s
@@ -1001,17 +1006,16 @@ class VehicleServer:
             return
         for ep in self.endpoints:
             if ep.fd in ready:
-                for msg in ep.recv_all():
-                    self._dispatch(msg)
+                self._dispatch_batch(ep.recv_all())
         self._after_inbound()
 
     def _drain_endpoints(self) -> None:
         """Non-blocking: handle whatever is waiting on every endpoint."""
         got = False
         for ep in self.endpoints:
-            for msg in ep.recv_all():
-                got = True
-                self._dispatch(msg)
+            msgs = ep.recv_all()
+            got = got or bool(msgs)
+            self._dispatch_batch(msgs)
         if got:
             self._after_inbound()
 
@@ -1024,6 +1028,17 @@ class VehicleServer:
         self._flush()
 
     # ----------------------------------------------------------------------------------- inbound
+    def _dispatch_batch(self, msgs: list[Any]) -> None:
+        """Dispatch in order. In lockstep, once the awaited setpoint is in, the rest belongs to the next period
+        (held back until it starts): a command sent just after a setpoint then always acts one period later,
+        whether or not the two were read together."""
+        lockstep = self.time_mode.lockstep
+        for i, msg in enumerate(msgs):
+            if lockstep and self.answered and self.awaiting_ms is not None:
+                self._held_back.extend(msgs[i:])
+                return
+            self._dispatch(msg)
+
     def _dispatch(self, msg: Any) -> None:
         if msg is None:
             self.bad_frames += 1
@@ -1082,23 +1097,18 @@ class VehicleServer:
         ok = self.autopilot.setpoint(self.vehicle_time_s(), float(msg.body_roll_rate), float(msg.body_pitch_rate),
                                      float(msg.body_yaw_rate), float(msg.thrust), int(msg.type_mask))
         if ok:
-            if self._noise_anchor_tick is None and self.mission_start_tick is None:
-                self._anchor_noise(int(msg.time_boot_ms))
             self.last_setpoint_wall = self.wall()
             if self.awaiting_ms is not None and msg.time_boot_ms == self.awaiting_ms:
                 self.answered = True
 
     def _anchor_noise(self, answered_ms: int) -> None:
-        """From the first setpoint on, the noise of the period k after the one it answered is row k − 1 of its
-        own sequence (``_measure``). Periods already sent when it arrives late keep their noise (logged)."""
+        """Before mission start, from the first TIMESYNC request that names the period it arrived in (a client
+        answering in step with us; its reply tells the client so): the noise of the k-th period after it is row
+        k − 1 of its own sequence (``_measure``), a function of the seed and vehicle time alone."""
         self._noise_anchor_tick = int(round(answered_ms / self.ms_per_tick))
         self.sensors.reseed(self._seed_children[3])
-        late = (self.tick - self._noise_anchor_tick) // self.substeps
-        log.info("first setpoint (for time_boot_ms %d): noise from the next period on is a function of the seed "
-                 "and vehicle time", answered_ms)
-        if late > 0:  # an estimate that starts averaging later than this is unaffected (the companion's does)
-            log.info("first setpoint (for time_boot_ms %d) arrived %d period(s) late: the noise of the periods "
-                     "already sent is not a function of the seed alone", answered_ms, late)
+        log.info("in-period TIMESYNC for time_boot_ms %d: pre-mission noise from the next period on is a function "
+                 "of the seed and vehicle time", answered_ms)
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
         self.mav.command_ack_send(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
@@ -1236,6 +1246,9 @@ class VehicleServer:
         self.param_table[i] = (name, float(value))
 
     def _on_timesync(self, msg: Any) -> None:
+        if msg.tc1 == 0 and self._noise_anchor_tick is None and self.mission_start_tick is None \
+                and msg.ts1 == self.time_boot_ms() * 1_000_000:
+            self._anchor_noise(self.time_boot_ms())
         if msg.tc1 == 0:
             # tc1 = 0 would read as a request: at boot the vehicle clock is 0, so never send less than 1 ns
             self.mav.timesync_send(max(1, int(self.vehicle_time_s() * 1e9)), msg.ts1)

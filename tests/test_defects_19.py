@@ -401,7 +401,7 @@ def test_noise_stream_row_is_a_function_of_the_seed_and_index_alone():
 
 
 @pytest.mark.parametrize("cfg_path", ["config/vehicle.yaml", "config/vehicle_3d.yaml"])
-def test_pre_mission_noise_after_the_first_setpoint_does_not_depend_on_the_start_up_length(tmp_path, cfg_path):
+def test_pre_mission_noise_after_an_in_period_timesync_does_not_depend_on_the_start_up_length(tmp_path, cfg_path):
     cfg = load_vehicle_config(REPO / cfg_path)
     seen = []
     for pre_periods in (17, 400):  # how long the wall-clock start-up before the first setpoint took
@@ -409,8 +409,14 @@ def test_pre_mission_noise_after_the_first_setpoint_does_not_depend_on_the_start
         for _ in range(pre_periods):
             srv._measure()
             srv.tick += srv.substeps
-        answered = srv.time_boot_ms() - 2 * srv.ms_per_tick * srv.substeps  # it answered a period 2 back (late)
-        srv._anchor_noise(int(round(answered)))
+        # a TIMESYNC request naming the period it arrives in anchors the noise; one naming another does not
+        from types import SimpleNamespace
+
+        srv._on_timesync(SimpleNamespace(tc1=0, ts1=(srv.time_boot_ms() - 4) * 1_000_000))
+        assert srv._noise_anchor_tick is None
+        srv._on_timesync(SimpleNamespace(tc1=0, ts1=srv.time_boot_ms() * 1_000_000))
+        assert srv._noise_anchor_tick == srv.tick
+        srv.tick += srv.substeps  # the next period is the first one after the anchor
         rows = []
         for _ in range(50):
             rows.append(srv._measure())

@@ -141,9 +141,8 @@ def test_setpoint_is_the_controller_output_through_the_rate_inverse_and_thrust_m
     # The EKF predicts with the input just sent, from that period's vehicle time on.
     t_last, F_last, M_last = r.ekf._inputs[-1]
     d = dict(zip(cols, r.steplog.rows[-1]))
-    # on the estimators' clock: vehicle seconds from the held restart (FlightRunner._vt)
-    assert r.held_restart_ms is not None
-    assert t_last == pytest.approx((d["time_boot_ms"] - r.held_restart_ms) / 1000.0)
+    # on the estimators' clock: vehicle seconds from estimator_origin_ms (the held restart's, else 0)
+    assert t_last == pytest.approx((d["time_boot_ms"] - r.estimator_origin_ms) / 1000.0)
     assert F_last == pytest.approx(d["thrust_n"])
     assert M_last == pytest.approx(max(-20.0, min(20.0, d["moment_nm"])), rel=1e-9)
 
@@ -210,7 +209,7 @@ def test_a_covariance_beyond_the_bound_aborts(tmp_path):
     T = _start(r, sc, clock)
     _period(r, sc, T, clock=clock)
     r.ekf.kf.P[:2, :2] *= 1e6  # position 1-sigma ~ 10 m: no single update can hide that...
-    r.ekf.predict_to((T + 4 - r.held_restart_ms) / 1000.0)
+    r.ekf.predict_to((T + 4 - r.estimator_origin_ms) / 1000.0)
     ok, why = r.ekf.healthy(r.cfg.watchdog.max_position_sigma_m, r.cfg.watchdog.max_angle_sigma_rad)
     assert not ok and "position 1-sigma" in why
     r.on_attitude(AttitudeSample(T + 4, sc.initial_state.theta_rad, 0.0), clock(), 0)  # ...without a position update
@@ -295,7 +294,7 @@ def test_a_measured_round_trip_moves_the_step_to_the_state_and_time_its_setpoint
     fall = 0.5 * 9.81 * 0.04**2
     assert x_c[0] == pytest.approx(d["est_x_m"] - fall, abs=1e-9)
     assert x_c[1] == pytest.approx(d["est_y_m"] - fall, abs=1e-9)
-    assert r.inputs._items[-1][0] == pytest.approx((T - r.held_restart_ms) / 1000 + 0.04)
+    assert r.inputs._items[-1][0] == pytest.approx((T - r.estimator_origin_ms) / 1000 + 0.04)
     # lockstep: the vehicle's clock waits for us, tc1 == ts1; once the window holds those, no compensation
     answered, k = len(link.timesyncs), 1
     while r.rtt.samples < answered + 9:

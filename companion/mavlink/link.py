@@ -174,6 +174,9 @@ class Link:
         self.handler = handler
         self.clock = wall_clock
         self.counters = LinkCounters()
+        # Checked after each datagram (UDP) or message (stream): True stops this poll's reading there, the rest
+        # waits for the next poll (the runtime's start-up reads up to one ATTITUDE per poll; None: read all).
+        self.stop_reading: Callable[[], bool] | None = None
         self.conn = None
         self._next_heartbeat_s = 0.0
         self._obstacles = frozenset(config.obstacle_sysids)
@@ -301,6 +304,8 @@ class Link:
                 break
             n += 1
             self._dispatch(msg, arrival_ns)
+            if self.stop_reading is not None and self.stop_reading():
+                break
         return n
 
     def _poll_datagrams(self) -> int:
@@ -357,6 +362,8 @@ class Link:
             for msg in msgs:
                 n += 1
                 self._dispatch(msg, arrival_ns)
+            if self.stop_reading is not None and self.stop_reading():
+                return n
 
     def _remember_peer(self, addr) -> None:
         conn = self.conn

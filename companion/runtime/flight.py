@@ -70,10 +70,14 @@ MAV_SEVERITY_INFO = 6
 SETTLE_RADIUS_M = 0.05
 PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 _MAV_CMD_DO_SET_MODE = 176
-# A held estimate restarts this long after the first setpoint (vehicle time), so that it averages only samples
-# sent once the vehicle had our stream: the bundled vehicle's noise is then a function of its seed and vehicle
-# time alone, however long the wall-clock start-up before the stream took (a lockstep run repeats exactly).
-HELD_RESTART_AFTER_FIRST_SETPOINT_MS = 100
+# A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
+# request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
+# draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
+# wall-clock start-up before took (a lockstep run then repeats exactly). Without such a reply the start-up
+# streams this much longer before OFFBOARD and flies without the restart.
+HELD_RESTART_FALLBACK_MS = 2000
+# Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
+PRE_MISSION_PUMP_CAP_S = 0.25
 _MAV_RESULT_ACCEPTED = 0
 
 
@@ -279,10 +283,14 @@ class FlightRunner:
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
         self._last_pos: PositionSample | None = None
-        self.held_restart_ms: int | None = None  # when the held estimate restarted (HELD_RESTART_AFTER_...)
+        self.held_restart_ms: int | None = None  # when the held estimate restarted (see HELD_RESTART_FALLBACK_MS)
+        self._in_step_reply = False  # a TIMESYNC reply with a round trip of 0 came (pre-mission)
+        self._restart_closed = False  # the stream before OFFBOARD is over: no held restart any more
         # The estimators' clock: vehicle seconds from this time_boot_ms (the held restart's, else 0), so that
         # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
-        self._origin_ms = 0
+        self.estimator_origin_ms = 0
+        self._attitudes_this_poll = 0
+        self.link.stop_reading = self._stop_reading
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned
@@ -319,6 +327,8 @@ class FlightRunner:
         vehicle's clock when it arrived: the round trip in vehicle time."""
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
+            if tc1_ns == ts1_ns and self.mission_t0_ms is None:
+                self._in_step_reply = True
 
     def _maybe_timesync(self, T: int) -> None:
         """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
@@ -377,6 +387,7 @@ class FlightRunner:
 
     def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
         self._handler_ns = now_ns()
+        self._attitudes_this_poll += 1
         self.att_stats.seen(sample.time_boot_ms, wall_s)
         self._note_time(sample.time_boot_ms)
         t_s = self._vt(sample.time_boot_ms)
@@ -394,10 +405,9 @@ class FlightRunner:
             # do not know, so the estimate follows the measurements (re-initialised each period)
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
-        elif self.held_restart_ms is None and self.ekf.held and self.first_setpoint_ms is not None \
-                and sample.time_boot_ms >= self.first_setpoint_ms + HELD_RESTART_AFTER_FIRST_SETPOINT_MS \
+        elif self.held_restart_ms is None and self.ekf.held and self._in_step_reply and not self._restart_closed \
                 and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
-            self.held_restart_ms = self._origin_ms = sample.time_boot_ms
+            self.held_restart_ms = self.estimator_origin_ms = sample.time_boot_ms
             t_s = 0.0
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
@@ -405,7 +415,7 @@ class FlightRunner:
                 tr.restart()  # on the new clock from its next sample
             if self.rtt is not None:
                 self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
-            log.info("held estimate restarted at time_boot_ms %d (first setpoint %d)", sample.time_boot_ms,
+            log.info("held estimate restarted at time_boot_ms %d (first setpoint %s)", sample.time_boot_ms,
                      self.first_setpoint_ms)
         else:
             t0 = time.perf_counter_ns()
@@ -429,7 +439,7 @@ class FlightRunner:
 
     def _vt(self, t_ms: int) -> float:
         """The estimators' time (s) of a vehicle time_boot_ms."""
-        return (t_ms - self._origin_ms) / 1000.0
+        return (t_ms - self.estimator_origin_ms) / 1000.0
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -615,10 +625,33 @@ class FlightRunner:
             self.abort = (code, reason)
             self.streaming = False  # stop at once: our setpoints are no longer trusted
 
+    def _stream_start_ms(self) -> int | None:
+        """What the stream before OFFBOARD is counted from: the held restart, else the first setpoint (later by
+        HELD_RESTART_FALLBACK_MS while a held estimate still waits for its restart)."""
+        if self.held_restart_ms is not None or self.first_setpoint_ms is None:
+            return self.held_restart_ms
+        if self.ekf.held and self.rtt is not None:
+            return self.first_setpoint_ms + HELD_RESTART_FALLBACK_MS
+        return self.first_setpoint_ms
+
+    def _stop_reading(self) -> bool:
+        return self.mission_t0_ms is None and self._attitudes_this_poll > 0
+
     def _pump(self, timeout_s: float) -> None:
+        # Before the mission a pump reads up to and including one ATTITUDE (stop_reading) and returns after it
+        # (or after PRE_MISSION_PUMP_CAP_S without one), so the start-up's decisions (arm, OFFBOARD, ...) are
+        # taken right after a period was answered, knowing exactly what the vehicle sent up to that ATTITUDE:
+        # in lockstep they then fall on the same vehicle periods in every run, whatever the scheduling.
+        self._attitudes_this_poll = 0
         self._in_poll = True
         try:
             self.link.poll(timeout_s)
+            if self.mission_t0_ms is None and not self._ending:
+                t_end = self.clock() + PRE_MISSION_PUMP_CAP_S
+                polls = 1
+                while self._attitudes_this_poll == 0 and polls < 50 and self.clock() < t_end:
+                    self.link.poll(timeout_s)
+                    polls += 1
         finally:
             self._in_poll = False
         self._flush_answer()
@@ -709,10 +742,11 @@ class FlightRunner:
                 )
         # stream >= stream_before_offboard_s of vehicle time before asking for OFFBOARD
         self.session.wait_until(
-            lambda: self.first_setpoint_ms is not None and self.latest_ms is not None
-            and self.latest_ms - self.first_setpoint_ms >= s.stream_before_offboard_s * 1000.0,
-            s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0,
+            lambda: self._stream_start_ms() is not None and self.latest_ms is not None
+            and self.latest_ms - self._stream_start_ms() >= s.stream_before_offboard_s * 1000.0,  # type: ignore[operator]
+            s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0 + HELD_RESTART_FALLBACK_MS / 1000.0,
         )
+        self._restart_closed = True
         if self.first_setpoint_ms is None or (self.latest_ms or 0) - self.first_setpoint_ms < s.stream_before_offboard_s * 1000.0:
             raise SessionError(ExitCode.TELEMETRY, "could not stream setpoints for the required time before OFFBOARD")
         # the controller must be able to start from here (ĝ(0) ≥ 0, ĥ(0) > 0 per obstacle)
