@@ -174,9 +174,11 @@ class Link:
         self.handler = handler
         self.clock = wall_clock
         self.counters = LinkCounters()
-        # Checked after each datagram (UDP) or message (stream): True stops this poll's reading there, the rest
-        # waits for the next poll (the runtime's start-up reads up to one ATTITUDE per poll; None: read all).
-        self.stop_reading: Callable[[], bool] | None = None
+        # UDP: when True, what arrived after the newest ATTITUDE of a poll is held back to the next poll (in
+        # order, before what comes then). The runtime's start-up sets it: it then decides right after answering
+        # an ATTITUDE knowing exactly what the vehicle sent before it, whatever the scheduling (docs/defects-19.md).
+        self.hold_after_last_attitude = False
+        self._held: list[tuple[tuple, int]] = []
         self.conn = None
         self._next_heartbeat_s = 0.0
         self._obstacles = frozenset(config.obstacle_sysids)
@@ -304,22 +306,36 @@ class Link:
                 break
             n += 1
             self._dispatch(msg, arrival_ns)
-            if self.stop_reading is not None and self.stop_reading():
-                break
         return n
 
     def _poll_datagrams(self) -> int:
         """UDP: parse each datagram on its own. A MAVLink frame never spans datagrams, so bytes left over
         at a datagram's end are a broken frame: counted and discarded, so that they cannot swallow the
         start of the next, good datagram (pymavlink's stream parser would carry them over)."""
+        got: list[tuple[tuple, int]] = self._held
+        self._held = []
+        self._read_datagrams(got)
+        if self.hold_after_last_attitude:
+            last = max((i for i, (msgs, _) in enumerate(got) if any(m.get_type() == "ATTITUDE" for m in msgs)),
+                       default=None)
+            if last is not None:
+                got, self._held = got[:last + 1], got[last + 1:]
+        n = 0
+        for msgs, arrival_ns in got:
+            for msg in msgs:
+                n += 1
+                self._dispatch(msg, arrival_ns)
+        return n
+
+    def _read_datagrams(self, got: list[tuple[tuple, int]]) -> None:
+        """Append (messages, arrival_ns) of every datagram waiting on the socket to ``got``."""
         conn, mav = self.conn, self.mav
         sock = conn.port
-        n = 0
         while True:
             try:
                 data, anc, _flags, addr = sock.recvmsg(65535, 64)
             except (BlockingIOError, InterruptedError):
-                return n
+                return
             except ConnectionRefusedError:
                 continue
             arrival_ns = 0
@@ -359,11 +375,7 @@ class Link:
                 mav.expected_length = MAV.HEADER_LEN_V1 + 2
             if not authenticated and any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
                 self._remember_peer(addr)
-            for msg in msgs:
-                n += 1
-                self._dispatch(msg, arrival_ns)
-            if self.stop_reading is not None and self.stop_reading():
-                return n
+            got.append((tuple(msgs), arrival_ns))
 
     def _remember_peer(self, addr) -> None:
         conn = self.conn

@@ -290,7 +290,7 @@ class FlightRunner:
         # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
         self.estimator_origin_ms = 0
         self._attitudes_this_poll = 0
-        self.link.stop_reading = self._stop_reading
+        self.link.hold_after_last_attitude = True  # until the mission starts (see _pump)
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned
@@ -490,6 +490,7 @@ class FlightRunner:
 
     def _start_mission(self, T: int) -> None:
         self.mission_t0_ms = T
+        self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
@@ -634,14 +635,11 @@ class FlightRunner:
             return self.first_setpoint_ms + HELD_RESTART_FALLBACK_MS
         return self.first_setpoint_ms
 
-    def _stop_reading(self) -> bool:
-        return self.mission_t0_ms is None and self._attitudes_this_poll > 0
-
     def _pump(self, timeout_s: float) -> None:
-        # Before the mission a pump reads up to and including one ATTITUDE (stop_reading) and returns after it
-        # (or after PRE_MISSION_PUMP_CAP_S without one), so the start-up's decisions (arm, OFFBOARD, ...) are
-        # taken right after a period was answered, knowing exactly what the vehicle sent up to that ATTITUDE:
-        # in lockstep they then fall on the same vehicle periods in every run, whatever the scheduling.
+        # Before the mission a pump returns only after an ATTITUDE was read (or after PRE_MISSION_PUMP_CAP_S),
+        # and the link holds back what came after the newest one: the start-up's decisions (arm, OFFBOARD, ...)
+        # are taken right after a period was answered, knowing exactly what the vehicle sent before it. In
+        # lockstep they then fall on the same vehicle periods in every run, whatever the scheduling.
         self._attitudes_this_poll = 0
         self._in_poll = True
         try:
