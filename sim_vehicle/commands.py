@@ -211,7 +211,7 @@ class CommandHandler:
         return RESULT_ACCEPTED
 
     def _on_set_mode(self, msg: Any) -> None:
-        if msg.target_system != VEHICLE_SYSID:
+        if not _for_us(msg.target_system):  # 0 is a broadcast, as for COMMAND_LONG
             self.ignored_messages += 1
             return
         if not msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -244,6 +244,10 @@ class CommandHandler:
 
     # ----------------------------------------------------------------------------------- other
     def _on_timesync(self, msg: Any) -> None:
+        clock = self.clock
+        if msg.tc1 == 0 and self.streams.noise_anchor_tick is None and clock.mission_start_tick is None \
+                and msg.ts1 == clock.time_boot_ms() * 1_000_000:
+            self.streams.anchor_noise(clock.time_boot_ms())
         if msg.tc1 == 0:
             # tc1 = 0 would read as a request: at boot the vehicle clock is 0, so never send less than 1 ns
             self.mav.timesync_send(max(1, int(self.clock.vehicle_time_s() * 1e9)), msg.ts1)

@@ -26,6 +26,9 @@ PROFILES = ("px4", "ardupilot")
 GUID_OPTIONS_MAX = 2**24  # an INT32 parameter sent as a float: exact integers up to 2^24
 POS = dict(gt=0.0)  # (0, inf)
 TAU = dict(gt=0.0, le=1.0)  # (0, 1]
+# ground.impact_speed_m_s must be at least this multiple of autopilot.land_speed_m_s: LAND touches down at
+# the land speed (a little faster when it brakes from a faster descent), and a landing is not a collision.
+IMPACT_OVER_LAND_SPEED_MIN = 1.5
 
 
 @dataclass(frozen=True)
@@ -175,8 +178,9 @@ class VehicleConfig:
     actuator_delay_s: float = param(0.0, ge=0.0, le=1.0, unit="s", key="actuator.delay_s",
                                     doc="setpoints take effect this long after the period they answer")
     wind: WindConfig = section(WindConfig)
-    ground_impact_speed_m_s: float = param(1.0, **POS, unit="m/s", key="ground.impact_speed_m_s",
-                                           doc="touching the ground faster than this counts as a collision")
+    ground_impact_speed_m_s: float = param(2.0, **POS, unit="m/s", key="ground.impact_speed_m_s",
+                                           doc="touching the ground faster than this counts as a collision; at "
+                                               "least 1.5 x autopilot.land_speed_m_s (a LAND touchdown is not one)")
     timing: TimingConfig = section(TimingConfig)
     sensors: SensorConfig = section(SensorConfig)
     autopilot: AutopilotConfig = section(AutopilotConfig)
@@ -232,6 +236,15 @@ def load_vehicle_config(path: str | Path | None, *, sets: Iterable[str] = ()) ->
                 f, f"sensors.{name}", rate, f"timing.control_rate_hz / rate must be an integer (control rate "
                 f"{t.control_rate_hz:g} Hz)", f"{t.control_rate_hz:g} / n, n = 1, 2, ...",
             )
+    impact, land = cfg.ground_impact_speed_m_s, cfg.autopilot.land_speed_m_s
+    if impact < IMPACT_OVER_LAND_SPEED_MIN * land:
+        raise VehicleConfigError(
+            f, "ground.impact_speed_m_s", impact,
+            f"must exceed autopilot.land_speed_m_s = {land:g} by a margin (a LAND touchdown would count as a "
+            f"collision)",
+            f"[{IMPACT_OVER_LAND_SPEED_MIN:g} * autopilot.land_speed_m_s, inf) = "
+            f"[{IMPACT_OVER_LAND_SPEED_MIN * land:g}, inf)",
+        )
     return replace(cfg, security=_security(f, cfg.security), source=f)
 
 
@@ -367,9 +380,10 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
     for i, raw in enumerate(top.items("obstacles", [])):
         key = f"obstacles[{i}]"
         by_kind = {"static": ("center_m",), "moving": ("mavlink_sysid", "motion")}
-        o = Section(f, key, raw, ("id", "kind", "radius_m", *by_kind["static"], *by_kind["moving"]))
+        common = ("id", "kind", "radius_m", "radius_rate_m_s", "radius_accel_m_s2")
+        o = Section(f, key, raw, (*common, *by_kind["static"], *by_kind["moving"]))
         if o.data.get("kind") in by_kind:  # the other kind's keys are unknown here
-            o.expected = {"id", "kind", "radius_m", *by_kind[o.data["kind"]]}
+            o.expected = {*common, *by_kind[o.data["kind"]]}
         oid = o.string("id")
         if oid in ids:
             raise VehicleConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
@@ -377,6 +391,10 @@ def load_scenario_world(path: str | Path) -> ScenarioWorld:
         o.ignore("beta", "sigma")
         kind = o.string("kind", choices=("static", "moving"))
         radius = o.number("radius_m", lo=0.0, lo_open=True)
+        for k in ("radius_rate_m_s", "radius_accel_m_s2"):  # the companion's format allows a radius profile
+            if o.number(k, 0.0) != 0.0:
+                raise VehicleConfigError(f, o.key(k), o.data[k], "the bundled vehicle models constant radii only",
+                                         "0 (a changing radius is flown only by companion simulate)")
         if kind == "static":
             c = o.vector("center_m", 2)
             obstacles.append(WorldObstacle(oid, kind, radius, center_m=(c[0], c[1])))

@@ -41,19 +41,19 @@ from sim_vehicle.world import World
 
 
 def build_plant(cfg: VehicleConfig, scenario: ScenarioWorld, frame: PlaneFrame,
-                sensor_rng: np.random.Generator) -> tuple[Any, Any]:
+                sensor_seed: object) -> tuple[Any, Any]:
     """(plant, sensors) at the scenario's initial state: planar, or 3D placed in the plane."""
     if cfg.dynamics != "3d":
         plant = Plant(PlantParams.from_config(cfg), scenario.initial_state, scenario.ground_y_m,
                       cfg.ground_impact_speed_m_s)
-        return plant, Sensors(cfg.sensors, sensor_rng)
+        return plant, Sensors(cfg.sensors, sensor_seed)
     d3 = cfg.dynamics_3d
     x0, y0, th0, vx0, vy0, w0 = scenario.initial_state
     plant = Plant3D(
         Plant3DParams.from_config(cfg), frame.to_ned(x0, y0, d3.initial_lateral_m), frame.velocity_to_ned(vx0, vy0),
         quat_from_euler(d3.initial_roll_rad, -th0, cfg.plane.heading_rad + d3.initial_yaw_error_rad),
         (0.0, -w0, 0.0), scenario.ground_y_m, cfg.ground_impact_speed_m_s)
-    return plant, Sensors3D(cfg.sensors, sensor_rng, frame.un, frame.ue)
+    return plant, Sensors3D(cfg.sensors, sensor_seed, frame.un, frame.ue)
 
 
 class PeriodIntegrator:

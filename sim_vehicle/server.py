@@ -83,10 +83,11 @@ class VehicleServer:
         # the plane in NED; the planar vehicle ignores the offset, at heading 0 it keeps its own frames path
         self.frame = PlaneFrame(cfg.plane, use_offset=self.dynamics_3d)
         self.world = World(scenario)
-        # sensors before mission start, sensors from mission start, wind
-        self._seed_children = np.random.SeedSequence(self.seed).spawn(3)
-        self.plant, self.sensors = build_plant(cfg, scenario, self.frame,
-                                               np.random.default_rng(self._seed_children[0]))
+        # sensors before mission start, sensors from mission start, wind, sensors from the noise anchor on
+        self._seed_children = np.random.SeedSequence(self.seed).spawn(4)
+        self.plant, self.sensors = build_plant(cfg, scenario, self.frame, self._seed_children[0])
+        # lockstep: messages that came after the awaited setpoint belong to the next period
+        self._held_back: list[Any] = []
         self.autopilot = Autopilot(cfg.autopilot, cfg.airframe, refuse_arm=inject.refuse_arm,
                                    refuse_mode=inject.refuse_mode, actuator_delay_s=cfg.actuator_delay_s)
         self.integrator = PeriodIntegrator(cfg, self.autopilot, self.plant, self.clock, self.world, self.frame,
@@ -95,6 +96,7 @@ class VehicleServer:
         self.streams = TelemetryStreams(cfg, scenario, self.world, self.frame, self.clock, self.autopilot,
                                         self.plant, self.sensors, self._batch, inject.mute_position,
                                         inject.mute_attitude, unix_clock)
+        self.streams.noise_anchor_seed = self._seed_children[3]
         sec = cfg.security
         verifier = SignatureVerifier(sec.signing_key, self.streams.mav.signing) if sec.enabled else None
         self.param_table = ParamTable(cfg, self.autopilot, self.integrator.thrust_curve_k)
@@ -153,10 +155,13 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- lifecycle
     def open(self) -> None:
-        self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         for ep in self.endpoints:
             ep.authenticate_peers = self.commands.require_signing
-            ep.open()
+            try:
+                ep.open()
+            except OSError as exc:  # name the endpoint (--connect or a --gcs) that could not be opened
+                raise OSError(exc.errno, f"cannot open {ep.url!r}: {exc.strerror or exc}") from None
+        self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         self._wall0 = self.wall()
         self.pacer.next_deadline = self._wall0
         log.info(
@@ -207,6 +212,11 @@ class VehicleServer:
         if ap.mission_started:
             ap.update(self.clock.vehicle_time_s(), self.plant.on_ground)
         self._emit_period()
+        if self._held_back:  # what came after the last period's setpoint is this period's
+            held, self._held_back = self._held_back, []
+            for msg in held:
+                self.commands.dispatch(msg)
+            self._after_inbound()
         self.pacer.wait(self._drain_endpoints, self._poll, lambda: self.stop_requested)
         if self.stop_requested:
             return
@@ -229,7 +239,7 @@ class VehicleServer:
         self._wall_mission0 = self.wall()
         # Noise and gusts from mission start on are a function of the seed alone (the handshake's
         # length, which depends on the wall clock, must not shift them).
-        self.sensors.reseed(np.random.default_rng(self._seed_children[1]))
+        self.sensors.reseed(self._seed_children[1])
         self.integrator.start_gusts()
         log.info("mission start: time_boot_ms %d", self.clock.time_boot_ms(self.clock.mission_start_tick))
 
@@ -242,15 +252,21 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- inbound
     def _dispatch(self, msg: Any) -> None:
+        """In lockstep, once the awaited setpoint is in, what follows belongs to the next period (held back
+        until it starts): a command sent just after a setpoint then always acts one period later, whether or
+        not the two were read together (a lockstep flight does not depend on how reads were batched)."""
+        if self.time_mode.lockstep and self.pacer.answered and self.pacer.awaiting_ms is not None:
+            self._held_back.append(msg)
+            return
         self.commands.dispatch(msg)
 
     def _poll(self, timeout_s: float) -> None:
-        if transport.poll(self.endpoints, timeout_s, self.commands.dispatch):
+        if transport.poll(self.endpoints, timeout_s, self._dispatch):
             self._after_inbound()
 
     def _drain_endpoints(self) -> None:
         """Non-blocking: handle whatever is waiting on every endpoint."""
-        if transport.drain(self.endpoints, self.commands.dispatch):
+        if transport.drain(self.endpoints, self._dispatch):
             self._after_inbound()
 
     def _after_inbound(self) -> None:

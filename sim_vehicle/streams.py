@@ -7,6 +7,8 @@ server flushes it to the endpoints.
 
 from __future__ import annotations
 
+import logging
+
 from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -53,6 +55,9 @@ _ZERO_Q = (0.0, 0.0, 0.0, 0.0)
 _SLOW_STREAMS = (MSG_SYS_STATUS, MSG_EXTENDED_SYS_STATE, MSG_HOME_POSITION)
 
 
+log = logging.getLogger("sim_vehicle")
+
+
 class TelemetryStreams:
     """The encoders (the vehicle's, and one per moving obstacle with its own sysid), the stream intervals in
     control periods (0: off), and what is sent each period. ``unix_clock`` serves only the signing
@@ -63,6 +68,8 @@ class TelemetryStreams:
                  mute_position: bool, mute_attitude: bool, unix_clock: Callable[[], float]) -> None:
         self.cfg, self.scenario, self.world, self.frame = cfg, scenario, world, frame
         self.clock, self.autopilot, self.plant, self.sensors = clock, autopilot, plant, sensors
+        self.noise_anchor_tick: int | None = None  # pre-mission: the period of the first in-period TIMESYNC
+        self.noise_anchor_seed: object = 0  # the sensors' sequence from the anchor on (the server sets it)
         self.mute_position, self.mute_attitude = mute_position, mute_attitude
         self.unix_clock = unix_clock
         self.dynamics_3d = cfg.dynamics == "3d"
@@ -240,11 +247,31 @@ class TelemetryStreams:
     def measure(self) -> tuple[float, ...]:
         """The sensors' reading of the plant now (planar: x, y, vx, vy, θ, ω; 3D: NED position, velocity,
         roll, pitch, yaw, body rates)."""
-        pl = self.plant
+        # The noise row is the period's index from mission start, or before it from the noise anchor (the
+        # period of the first in-period TIMESYNC): a function of the seed and vehicle time alone, however long
+        # the wall-clock handshake took (a repeated measurement in one period repeats its noise).
+        pl, clock = self.plant, self.clock
+        start, anchor = clock.mission_start_tick, self.noise_anchor_tick
+        if start is not None and clock.tick >= start:
+            row: int | None = (clock.tick - start) // clock.substeps
+        elif anchor is not None:
+            row = max((clock.tick - anchor) // clock.substeps - 1, 0)  # (a repeat in the anchor's period: row 0)
+        else:
+            row = None
         if not self.dynamics_3d:
-            return self.sensors.measure(pl.state)
+            return self.sensors.measure(pl.state, row)
         roll, pitch, yaw = pl.euler()
-        return self.sensors.measure((pl.n, pl.e, pl.d, pl.vn, pl.ve, pl.vd, roll, pitch, yaw, pl.wx, pl.wy, pl.wz))
+        return self.sensors.measure((pl.n, pl.e, pl.d, pl.vn, pl.ve, pl.vd, roll, pitch, yaw, pl.wx, pl.wy, pl.wz),
+                                    row)
+
+    def anchor_noise(self, answered_ms: int) -> None:
+        """Before mission start, from the first TIMESYNC request that names the period it arrived in (a client
+        answering in step with us): the noise of the k-th period after it is row k − 1 of its own sequence
+        (``measure``), a function of the seed and vehicle time alone."""
+        self.noise_anchor_tick = int(round(answered_ms / self.clock.ms_per_tick))
+        self.sensors.reseed(self.noise_anchor_seed)
+        log.info("in-period TIMESYNC for time_boot_ms %d: pre-mission noise from the next period on is a function "
+                 "of the seed and vehicle time", answered_ms)
 
     def send_vehicle_stream(self, msg_id: int, t_ms: int, meas: tuple[float, ...]) -> None:
         if self.dynamics_3d:

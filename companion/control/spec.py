@@ -66,3 +66,15 @@ class ObstacleConfig:
     center_m: tuple[float, float] | None = None  # static obstacles
     mavlink_sysid: int | None = None  # moving obstacles
     motion: HarmonicMotion | None = None  # moving obstacles (vehicle world / perfect-information sim)
+    radius_rate_m_s: float = 0.0  # b(t) = radius_m + radius_rate_m_s t + radius_accel_m_s2 t^2 / 2
+    radius_accel_m_s2: float = 0.0
+
+    @property
+    def radius_varies(self) -> bool:
+        return self.radius_rate_m_s != 0.0 or self.radius_accel_m_s2 != 0.0
+
+    def radius_at(self, t_s: float) -> tuple[float, float, float]:
+        """(b, ḃ, b̈) at mission time t_s (m, m/s, m/s²)."""
+        bdd = self.radius_accel_m_s2
+        return (self.radius_m + self.radius_rate_m_s * t_s + 0.5 * bdd * t_s * t_s,
+                self.radius_rate_m_s + bdd * t_s, bdd)

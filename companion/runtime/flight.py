@@ -70,6 +70,14 @@ MAV_SEVERITY_INFO = 6
 SETTLE_RADIUS_M = 0.05
 PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 _MAV_CMD_DO_SET_MODE = 176
+# A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
+# request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
+# draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
+# wall-clock start-up before took (a lockstep run then repeats exactly). Without such a reply the start-up
+# streams this much longer before OFFBOARD and flies without the restart.
+HELD_RESTART_FALLBACK_MS = 2000
+# Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
+PRE_MISSION_PUMP_CAP_S = 0.25
 _MAV_RESULT_ACCEPTED = 0
 
 
@@ -275,6 +283,14 @@ class FlightRunner:
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
         self._last_pos: PositionSample | None = None
+        self.held_restart_ms: int | None = None  # when the held estimate restarted (see HELD_RESTART_FALLBACK_MS)
+        self._in_step_reply = False  # a TIMESYNC reply with a round trip of 0 came (pre-mission)
+        self._restart_closed = False  # the stream before OFFBOARD is over: no held restart any more
+        # The estimators' clock: vehicle seconds from this time_boot_ms (the held restart's, else 0), so that
+        # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
+        self.estimator_origin_ms = 0
+        self._attitudes_this_poll = 0
+        self.link.hold_after_last_attitude = True  # until the mission starts (see _pump)
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned
@@ -311,6 +327,8 @@ class FlightRunner:
         vehicle's clock when it arrived: the round trip in vehicle time."""
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
+            if tc1_ns == ts1_ns and self.mission_t0_ms is None:
+                self._in_step_reply = True
 
     def _maybe_timesync(self, t_ms: int) -> None:
         """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock."""
@@ -333,7 +351,7 @@ class FlightRunner:
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
         if tr is not None:
-            t_s = sample.time_boot_ms / 1000.0
+            t_s = self._vt(sample.time_boot_ms)
             tr.update(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
             if self.mission_t0_ms is not None and t_s >= self._seen_next_s.get(sysid, 0.0):
                 self._seen_next_s[sysid] = t_s + 0.1
@@ -364,14 +382,15 @@ class FlightRunner:
             self._pending_pos = sample
             return
         t0 = time.perf_counter_ns()
-        self.ekf.update_position(sample.time_boot_ms / 1000.0, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+        self.ekf.update_position(self._vt(sample.time_boot_ms), sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
         self._handler_ns = now_ns()
+        self._attitudes_this_poll += 1
         self.att_stats.seen(sample.time_boot_ms, wall_s)
         self._note_time(sample.time_boot_ms)
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         ekf_ns = 0
         if not self.ekf.initialised:
             p = self._pending_pos
@@ -386,6 +405,18 @@ class FlightRunner:
             # do not know, so the estimate follows the measurements (re-initialised each period)
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+        elif self.held_restart_ms is None and self.ekf.held and self._in_step_reply and not self._restart_closed \
+                and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
+            self.held_restart_ms = self.estimator_origin_ms = sample.time_boot_ms
+            t_s = 0.0
+            p = self._last_pos
+            self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+            for tr in self.trackers.values():
+                tr.restart()  # on the new clock from its next sample
+            if self.rtt is not None:
+                self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
+            log.info("held estimate restarted at time_boot_ms %d (first setpoint %s)", sample.time_boot_ms,
+                     self.first_setpoint_ms)
         else:
             t0 = time.perf_counter_ns()
             self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s)
@@ -405,6 +436,10 @@ class FlightRunner:
         pending, self._pending_answer = self._pending_answer, None
         if pending is not None and self.streaming and self.abort is None and self.link.can_send:
             self._answer(*pending)
+
+    def _vt(self, t_ms: int) -> float:
+        """The estimators' time (s) of a vehicle time_boot_ms."""
+        return (t_ms - self.estimator_origin_ms) / 1000.0
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -455,10 +490,11 @@ class FlightRunner:
 
     def _start_mission(self, t_ms: int) -> None:
         self.mission_t0_ms = t_ms
+        self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, t_ms / 1000.0)
+            obstacles = self._obstacle_states(0.0, self._vt(t_ms))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
@@ -467,7 +503,7 @@ class FlightRunner:
 
     def _control_step(self, t_ms: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = t_ms / 1000.0
+        t_vehicle_s = self._vt(t_ms)
         t = (t_ms - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         wd = self.cfg.watchdog
         # The estimate must be sound before anything is computed from it.
@@ -578,7 +614,7 @@ class FlightRunner:
         if t >= self._flight_end_s:
             self.mission_done = True
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare((t_ms + self._period_ms) / 1000.0)
+        self.ekf.prepare(self._vt(t_ms + self._period_ms))
 
     def _hover_thrust_of(self, scale_n: float) -> float:
         return thrust_curve_inverse(min(1.0, self.model.mass_kg * self.model.gravity_m_s2 / scale_n),
@@ -590,10 +626,30 @@ class FlightRunner:
             self.abort = (code, reason)
             self.streaming = False  # stop at once: our setpoints are no longer trusted
 
+    def _stream_start_ms(self) -> int | None:
+        """What the stream before OFFBOARD is counted from: the held restart, else the first setpoint (later by
+        HELD_RESTART_FALLBACK_MS while a held estimate still waits for its restart)."""
+        if self.held_restart_ms is not None or self.first_setpoint_ms is None:
+            return self.held_restart_ms
+        if self.ekf.held and self.rtt is not None:
+            return self.first_setpoint_ms + HELD_RESTART_FALLBACK_MS
+        return self.first_setpoint_ms
+
     def _pump(self, timeout_s: float) -> None:
+        # Before the mission a pump returns only after an ATTITUDE was read (or after PRE_MISSION_PUMP_CAP_S),
+        # and the link holds back what came after the newest one: the start-up's decisions (arm, OFFBOARD, ...)
+        # are taken right after a period was answered, knowing exactly what the vehicle sent before it. In
+        # lockstep they then fall on the same vehicle periods in every run, whatever the scheduling.
+        self._attitudes_this_poll = 0
         self._in_poll = True
         try:
             self.link.poll(timeout_s)
+            if self.mission_t0_ms is None and not self._ending:
+                t_end = self.clock() + PRE_MISSION_PUMP_CAP_S
+                polls = 1
+                while self._attitudes_this_poll == 0 and polls < 50 and self.clock() < t_end:
+                    self.link.poll(timeout_s)
+                    polls += 1
         finally:
             self._in_poll = False
         self._flush_answer()
@@ -622,6 +678,12 @@ class FlightRunner:
     # ------------------------------------------------------------------------------------ phases
     def _startup(self) -> None:
         s = self.cfg.session
+        # What is allocated so far (configuration, controller, estimator, modules) is long-lived: keep it out of
+        # the collector's way for the flight. Done before the vehicle is heard: once we stream, a full collection
+        # (~50 ms of CPU, several times that on a loaded machine) would hold a lockstep vehicle past its
+        # lockstep timeout, and the run would no longer be a function of vehicle time alone.
+        gc.collect()
+        gc.freeze()
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         log.info("vehicle %d/%d heard: %s, %s", self.cfg.link.target_system, self.cfg.link.target_component,
                  hb.mode_name(), "armed" if hb.armed else "disarmed")
@@ -678,22 +740,19 @@ class FlightRunner:
                 )
         # stream >= stream_before_offboard_s of vehicle time before asking for OFFBOARD
         self.session.wait_until(
-            lambda: self.first_setpoint_ms is not None and self.latest_ms is not None
-            and self.latest_ms - self.first_setpoint_ms >= s.stream_before_offboard_s * 1000.0,
-            s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0,
+            lambda: self._stream_start_ms() is not None and self.latest_ms is not None
+            and self.latest_ms - self._stream_start_ms() >= s.stream_before_offboard_s * 1000.0,  # type: ignore[operator]
+            s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0 + HELD_RESTART_FALLBACK_MS / 1000.0,
         )
+        self._restart_closed = True
         if self.first_setpoint_ms is None or (self.latest_ms or 0) - self.first_setpoint_ms < s.stream_before_offboard_s * 1000.0:
             raise SessionError(ExitCode.TELEMETRY, "could not stream setpoints for the required time before OFFBOARD")
         # the controller must be able to start from here (ĝ(0) ≥ 0, ĥ(0) > 0 per obstacle)
         try:
-            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, (self.latest_ms or 0) / 1000.0))
+            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, self._vt(self.latest_ms or 0)))
         except (StartupError, StaleTrackError) as exc:
             raise SessionError(ExitCode.FAILURE, f"cannot start from the estimated state: {exc}") from None
         self.ctrl.reset()
-        # Everything allocated so far is long-lived: keep it out of the collector's way for the flight
-        # (done here, between two periods, not inside a step).
-        gc.collect()
-        gc.freeze()
 
     def _check_autopilot_params(self) -> None:
         """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate

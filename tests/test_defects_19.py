@@ -1,0 +1,429 @@
+"""Issue 19: seven small defects, one or more tests each (each failed before its fix)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from sim_vehicle.config import load_scenario_world, load_vehicle_config
+from sim_vehicle.errors import VehicleConfigError
+from sim_vehicle.server import VehicleServer
+from sim_vehicle.truth import COLUMNS_3D, TruthLog
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------ 1. a landing is not a crash
+
+
+def _landing_scenario(tmp_path: Path) -> Path:
+    """Scenario (a) with the ground 3 m below the (level) start, so that LAND reaches it in a few seconds."""
+    text = (REPO / "config/scenarios/a.yaml").read_text()
+    text = text.replace("theta_rad: -1.5707963267948966", "theta_rad: 0.0").replace("ground_y_m: -10.0",
+                                                                                    "ground_y_m: -3.0")
+    assert "ground_y_m: -3.0" in text and "theta_rad: 0.0" in text
+    p = tmp_path / "land.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("vehicle_yaml", ["config/vehicle.yaml", "config/vehicle_3d.yaml",
+                                          "config/vehicle_ardupilot.yaml"])
+def test_a_landing_through_the_autopilots_own_land_is_not_a_collision(tmp_path, vehicle_yaml):
+    cfg = load_vehicle_config(REPO / vehicle_yaml)  # the shipped values, not test values
+    srv = VehicleServer(cfg, load_scenario_world(_landing_scenario(tmp_path)), [], tmp_path)
+    srv.truth = TruthLog(tmp_path, srv.world.ids, COLUMNS_3D if srv.dynamics_3d else ())
+    srv.endpoints = []
+    ap = srv.autopilot
+    t = srv.vehicle_time_s
+    assert ap.command_arm(True, False, t(), False) == 0
+    assert ap.setpoint(t(), 0.0, 0.0, 0.0, 0.3, 128)
+    if srv.ardupilot:
+        assert ap.command_mode_ardupilot(4, t()) == 0  # GUIDED
+    else:
+        assert ap.command_mode("OFFBOARD", t()) == 0
+    ap.mission_start_pending, ap.mission_started = False, True
+    srv.mission_start_tick = srv.tick
+    for _ in range(100):  # 0.4 s offboard with low thrust (descending at ~2 m/s), then the autopilot's own
+        ap.setpoint(t(), 0.0, 0.0, 0.0, 0.1, 128)  # LAND (as end_action: land asks): it brakes to land speed
+        ap.update(t(), srv.plant.on_ground)
+        srv._integrate_period()
+    if srv.ardupilot:
+        assert ap.command_mode_ardupilot(9, t()) == 0  # LAND
+    else:
+        assert ap.command_mode("LAND", t()) == 0
+    vys = [srv.plant.vy if not srv.dynamics_3d else -srv.plant.vd]
+    for _ in range(250 * 20):  # what step_period does, without the sockets
+        ap.update(t(), srv.plant.on_ground)
+        srv._integrate_period()
+        vys.append(srv.plant.vy if not srv.dynamics_3d else -srv.plant.vd)
+        if not ap.armed:
+            break
+    assert srv.plant.on_ground and not ap.armed  # touched down and disarmed itself
+    assert min(r for r in vys) < -1.5 * cfg.autopilot.land_speed_m_s  # LAND began faster than land speed
+    s = srv.summary()
+    assert s["max_ground_impact_speed_m_s"] == pytest.approx(cfg.autopilot.land_speed_m_s, rel=0.05)
+    assert s["ground_impacts"] == 0 and s["collided"] is False, s
+
+
+def test_vehicle_config_needs_room_between_land_and_impact_speed(tmp_path):
+    p = tmp_path / "v.yaml"
+    p.write_text("ground: {impact_speed_m_s: 1.0}\nautopilot: {land_speed_m_s: 1.0}\n")
+    with pytest.raises(VehicleConfigError) as e:
+        load_vehicle_config(p)
+    msg = str(e.value)
+    assert "ground.impact_speed_m_s" in msg and "autopilot.land_speed_m_s" in msg and str(p) in msg
+    p.write_text("ground: {impact_speed_m_s: 3.0}\nautopilot: {land_speed_m_s: 1.0}\n")
+    assert load_vehicle_config(p).ground_impact_speed_m_s == 3.0
+
+
+# ------------------------------------------------------------------ 2. companion simulate and the ground
+
+
+def _scenario_with_ground(tmp_path: Path, ground_y_m: float) -> Path:
+    text = (REPO / "config/scenarios/a.yaml").read_text().replace("ground_y_m: -10.0", f"ground_y_m: {ground_y_m}")
+    assert f"ground_y_m: {ground_y_m}" in text
+    p = tmp_path / "a_ground.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_simulate_stops_the_vehicle_at_the_ground(tmp_path):
+    from companion.config.controller import load_controller_config
+    from companion.config.scenario import load_scenario
+    from companion.lab.simulate import run_scenario
+
+    cfg = load_controller_config(REPO / "config/controller.yaml")
+    # scenario (a) starts on its side at y = 0 and drops before it climbs: with the ground at y = 0 it must
+    # stay on it (it fell to y = -0.576 m before), as the bundled vehicle does
+    res = run_scenario(load_scenario(_scenario_with_ground(tmp_path, 0.0)), cfg)
+    s = res.summary
+    y, t = res.trace.state[:, 1], res.trace.t_s
+    assert y.min() >= 0.0 and (y[t > 0.05] == 0.0).any()  # held on the ground for a while, never below it
+    assert s["ground_y_m"] == 0.0 and s["ground_contacts"] == 0  # it starts on the ground: no touchdown
+    assert s["min_clearance_m"] > 0.0
+    # the ground 0.3 m below the start: it drops onto it at about free-fall speed (sqrt(2 g 0.3) = 2.43 m/s),
+    # faster than the vehicle's impact speed (2 m/s), so the touchdown is an impact and a collision there too
+    low = run_scenario(load_scenario(_scenario_with_ground(tmp_path, -0.3)), cfg).summary
+    assert low["ground_contacts"] == 1 and low["ground_impacts"] == 1 and low["collided"] is True
+    assert 2.0 < low["max_ground_impact_speed_m_s"] <= (2 * 9.81 * 0.3) ** 0.5 + 1e-6
+    # with the shipped ground (10 m below) nothing touches it
+    far = run_scenario(load_scenario(REPO / "config/scenarios/a.yaml"), cfg).summary
+    assert far["ground_contacts"] == 0 and far["ground_impacts"] == 0 and far["ground_y_m"] == -10.0
+
+
+def test_simulate_ground_contact_is_the_vehicles():
+    """The same drop (motors off, sideways speed) in the bundled vehicle's plant and in simulate's model."""
+    from companion.lab.simulate import GroundContact
+    from companion.model.dynamics import rk4_step_tuple
+    from companion.config.controller import load_controller_config
+    from sim_vehicle.config import VehicleConfig
+    from sim_vehicle.physics import Plant, PlantParams
+
+    model = load_controller_config(REPO / "config/controller.yaml").model
+    x0 = (0.0, 1.0, 0.2, 3.0, 0.5, 0.0)
+    plant = Plant(PlantParams.from_config(VehicleConfig()), x0, ground_y_m=0.0, ground_impact_speed_m_s=2.0)
+    gc = GroundContact(0.0, impact_speed_m_s=2.0, y_m=x0[1])
+    x = x0
+    for _ in range(1000):
+        plant.step(0.001, 0.0, 0.0, motors_on=False)
+        x = gc.apply(rk4_step_tuple(x, 0.0, 0.0, 0.001, model))
+    assert plant.on_ground and gc.on_ground
+    assert x[1] == plant.y == 0.0 and x[3] == plant.vx == 0.0 and x[4] == plant.vy == 0.0
+    assert x[0] == pytest.approx(plant.x, abs=1e-9)
+    assert gc.max_impact_speed_m_s == pytest.approx(plant.max_impact_speed_m_s, abs=1e-9)
+    assert gc.impacts == plant.ground_impacts == 1 and gc.contacts == 1
+
+
+# ------------------------------------------------------------------ 4. target_system 0 is a broadcast
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+@pytest.mark.parametrize("path", ["set_mode", "command_long"])
+@pytest.mark.parametrize("target", [0, 1, 7])
+def test_mode_change_addressed_to_broadcast_or_us_is_taken_and_to_another_system_ignored(
+        tmp_path, profile, path, target):
+    from dataclasses import replace
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sim_vehicle.config import AutopilotConfig, VehicleConfig
+
+    cfg = replace(VehicleConfig(), autopilot=replace(AutopilotConfig(), profile=profile))
+    srv = VehicleServer(cfg, load_scenario_world(REPO / "config/scenarios/a.yaml"), [], tmp_path)
+    srv.truth = TruthLog(tmp_path, srv.world.ids)
+    srv.endpoints = []
+    enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    # LAND: PX4 AUTO.LAND (main 4, sub 6) or ArduCopter mode 9
+    custom = (4 << 16) | (6 << 24) if profile == "px4" else 9
+    if path == "set_mode":
+        msg = enc.set_mode_encode(target, 1, custom)  # base_mode 1: MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    elif profile == "px4":
+        msg = enc.command_long_encode(target, 0, 176, 0, 1, 4, 6, 0, 0, 0, 0)
+    else:
+        msg = enc.command_long_encode(target, 0, 176, 0, 1, 9, 0, 0, 0, 0, 0)
+    srv._dispatch(mavlink2.MAVLink(None).parse_buffer(msg.pack(enc))[0])
+    acks = [m for m in (mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts)) or [])
+            if m.get_type() == "COMMAND_ACK"]
+    if target in (0, 1):  # 0: broadcast (MAVLink's convention), 1: this vehicle
+        assert srv.autopilot.mode == "LAND" and [a.result for a in acks] == [0]
+    else:
+        assert srv.autopilot.mode == "HOLD" and acks == [] and srv.ignored_messages == 1
+
+
+# ------------------------------------------------------------------ 5. sim-vehicle on a taken port
+
+
+@pytest.mark.parametrize("kind", ["udpin", "tcpin", "gcs"])
+def test_sim_vehicle_on_a_taken_port_says_so_in_one_line_and_exits_8(tmp_path, kind):
+    import socket
+    import subprocess
+    import sys
+
+    from sim_vehicle.cli import EXIT_LINK
+
+    assert EXIT_LINK == 8  # the companion's code for a taken port (README's exit-code list)
+    busy = socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcpin" else socket.SOCK_DGRAM)
+    try:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        if kind == "tcpin":
+            busy.listen()
+        url = f"{'tcpin' if kind == 'tcpin' else 'udpin'}:127.0.0.1:{port}"
+        args = ["--connect", url] if kind != "gcs" else ["--connect", "udpout:127.0.0.1:9", "--gcs", url]
+        out = tmp_path / "out"
+        r = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "--scenario", str(REPO / "config/scenarios/a.yaml"),
+                            "--out", str(out), *args], capture_output=True, text=True, timeout=120, cwd=REPO)
+    finally:
+        busy.close()
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 8, r.stderr
+    assert len(lines) == 1 and url in lines[0] and "in use" in lines[0], r.stderr
+    assert "stopped" not in r.stderr and r.stdout == ""
+    assert not (out / "truth_summary.json").exists() and not (out / "truth.csv").exists()  # nothing flew
+
+
+# ------------------------------------------------------------------ 7. δ is the δ of the input sent
+
+
+class _Recording:
+    """Wraps a QP backend: records each problem; ``push_m`` moves the returned M by that much (a solver
+    answer just outside the moment bound, which the controller clips before sending)."""
+
+    def __init__(self, inner, push_m=0.0):
+        self.inner, self.push_m, self.problems = inner, push_m, []
+
+    def solve(self, problem):
+        self.problems.append(problem)
+        sol = self.inner.solve(problem)
+        if self.push_m:
+            from companion.control.qp import min_slack
+
+            m = sol.moment_nm + self.push_m
+            sol = sol._replace(moment_nm=m, slack=min_slack(problem, m))  # the solver's own (F, M, δ)
+        return sol
+
+
+def _controller_and_problem(backend, push_m):
+    from companion.config.scenario import BarrierConfig, SigmaConfig
+    from companion.control.barrier import ObstacleState
+    from companion.control.controller import SequentialController
+    from companion.control.settings import ControllerConfig
+
+    cfg = ControllerConfig()
+    ctrl = SequentialController(cfg.model, cfg, [BarrierConfig(1.5, SigmaConfig("sigma1", 0.4, 1.0, 0.0))],
+                                backend=backend)
+    ctrl.backend = _Recording(ctrl.backend, push_m)
+    return ctrl, cfg
+
+
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_reported_slack_is_that_of_the_clipped_input_sent(backend):
+    from companion.control.barrier import ObstacleState
+    from companion.control.controller import StepStatus
+    from companion.control.qp import min_slack
+    from companion.control.reference import RefSample
+
+    ctrl, cfg = _controller_and_problem(backend, push_m=0.0)
+    # pitched 1 rad and spinning away from a level reference: the orientation CLF wants more than M_max
+    x = (0.0, 0.0, 1.0, 0.0, 0.0, 3.0)
+    ref = RefSample((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    far = [ObstacleState("far", (20.0, 20.0), radius_m=1.0)]
+    res = ctrl.step(0.0, x, ref, far)
+    assert res.status is StepStatus.SOLVED and abs(res.moment_nm) == cfg.model.max_moment_nm
+    pb = ctrl.backend.problems[-1]
+    assert res.clf_slack == min_slack(pb, res.moment_nm) and res.clf_slack > 0.0
+    # a solver answer 0.5 N m beyond the bound, with its own δ: the controller clips M to the bound and must
+    # report the δ of the clipped M it sends, not the solver's
+    ctrl2, _ = _controller_and_problem(backend, push_m=math.copysign(0.5, res.moment_nm))
+    res2 = ctrl2.step(0.0, x, ref, far)
+    pb2 = ctrl2.backend.problems[-1]
+    assert res2.status is StepStatus.SOLVED and not res2.fallback and res2.moment_nm == res.moment_nm
+    solver_slack = min_slack(pb2, res.moment_nm + math.copysign(0.5, res.moment_nm))
+    assert res2.clf_slack == min_slack(pb2, res2.moment_nm)
+    assert abs(res2.clf_slack - solver_slack) > 1e-3  # the two differ: the test can tell them apart
+
+
+# ------------------------------------------------------------------ 6. σ's rule over the whole radius profile
+
+
+def _scenario_with_radius_profile(tmp_path: Path, rate: float, accel: float, name: str = "r.yaml") -> Path:
+    text = (REPO / "config/scenarios/a.yaml").read_text()
+    old = "    radius_m: 1.5\n"
+    assert text.count(old) == 1
+    text = text.replace(old, f"    radius_m: 1.5\n    radius_rate_m_s: {rate}\n    radius_accel_m_s2: {accel}\n")
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_sigma_rule_is_checked_where_a_shrinking_radius_is_smallest(tmp_path):
+    from companion.config.errors import ConfigError
+    from companion.config.scenario import load_scenario
+
+    # (a): beta 1.5, sigma k1 = 1.0; b(0) = 1.5 m gives (beta-1) b^2 = 1.125 > 1 (fine at start), but shrinking
+    # at 0.05 m/s the radius is 0.9 m at the end (t = 12 s): (beta-1) b^2 = 0.405 < k1
+    p = _scenario_with_radius_profile(tmp_path, -0.05, 0.0)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(p)
+    msg = str(e.value)
+    assert str(p) in msg and "obstacles[0].sigma.k1" in msg and "'disk'" in msg
+    assert "t = 12" in msg and "b = 0.9 m" in msg and "0.405" in msg, msg
+
+
+def test_sigma_rule_is_checked_at_an_interior_minimum_of_the_radius(tmp_path):
+    from companion.config.errors import ConfigError
+    from companion.config.scenario import load_scenario, radius_minimum
+
+    # b(t) = 1.5 - 0.5 t + 0.1 t^2: smallest at t = 2.5 s (b = 0.875 m), back to 1.5 + ... at both ends
+    assert radius_minimum(1.5, -0.5, 0.2, 12.0) == pytest.approx((2.5, 0.875))
+    assert radius_minimum(1.5, 0.5, 0.0, 12.0) == (0.0, 1.5)
+    assert radius_minimum(1.5, -0.05, 0.0, 12.0) == pytest.approx((12.0, 0.9))
+    assert radius_minimum(1.5, 0.0, -0.02, 12.0) == pytest.approx((12.0, 1.5 - 0.01 * 144))
+    p = _scenario_with_radius_profile(tmp_path, -0.5, 0.2)
+    with pytest.raises(ConfigError) as e:
+        load_scenario(p)
+    assert "t = 2.5" in str(e.value) and "b = 0.875 m" in str(e.value), str(e.value)
+    # the radius reaching zero is refused as such
+    with pytest.raises(ConfigError) as e:
+        load_scenario(_scenario_with_radius_profile(tmp_path, -0.2, 0.0, "zero.yaml"))
+    assert "radius" in str(e.value) and "t = 7.5" in str(e.value), str(e.value)
+
+
+def test_a_growing_radius_passes_and_simulate_flies_the_profile(tmp_path):
+    from companion.config.controller import load_controller_config
+    from companion.config.scenario import load_scenario
+    from companion.control.reference import obstacle_state_from_scenario
+    from companion.lab.simulate import run_scenario
+
+    sc = load_scenario(_scenario_with_radius_profile(tmp_path, 0.02, 0.0))
+    ob = obstacle_state_from_scenario(sc.obstacles[0], 10.0)
+    assert (ob.radius_m, ob.radius_rate_m_s, ob.radius_accel_m_s2) == pytest.approx((1.7, 0.02, 0.0))
+    s = run_scenario(sc, load_controller_config(REPO / "config/controller.yaml")).summary
+    assert s["min_clearance_m"] > 0.0 and not s["collided"]
+
+
+def test_a_changing_radius_is_refused_where_it_is_not_modelled(tmp_path):
+    import subprocess
+    import sys
+
+    p = _scenario_with_radius_profile(tmp_path, 0.02, 0.0)
+    with pytest.raises(VehicleConfigError) as e:
+        load_scenario_world(p)
+    assert "obstacles[0].radius_rate_m_s" in str(e.value) and "constant radii" in str(e.value)
+    assert load_scenario_world(_scenario_with_radius_profile(tmp_path, 0.0, 0.0, "z.yaml")).obstacles[0].radius_m == 1.5
+    r = subprocess.run([sys.executable, "-m", "companion", "fly", "--connect", "udpin:127.0.0.1:9", "--scenario",
+                        str(p), "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 3 and "radius_rate_m_s = 0.02" in r.stderr and "'disk'" in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------ 3. lockstep flights repeat exactly
+
+
+def _demo(tmp_path: Path, name: str, vehicle_cfg: Path, scenario: str = "a") -> Path:
+    import subprocess
+    import sys
+
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "-m", "companion", "demo", "--scenario", str(REPO / f"config/scenarios/{scenario}.yaml"),
+                        "--out", str(out), "--seed", "3", "--vehicle-config", str(vehicle_cfg), "--timeout", "600"],
+                       capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return out
+
+
+def _mission_rows(out: Path, duration_s: float) -> tuple[list[str], list[list[str]]]:
+    import csv
+
+    with open(out / "vehicle" / "truth.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    it, ib = header.index("t_s"), header.index("time_boot_ms")
+    # mission time 0 .. duration_s; time_boot_ms (vehicle time since boot) is left out: it includes the
+    # wall-clock start-up before the first setpoint, and the rows after the mission end when the demo stops
+    # the vehicle (a signal, at a wall-clock time)
+    keep = [[c for i, c in enumerate(r) if i != ib] for r in body if float(r[it]) <= duration_s + 1e-9]
+    return [c for i, c in enumerate(header) if i != ib], keep
+
+
+@pytest.mark.timeout(1800)
+def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(tmp_path):
+    import json
+
+    # a generous lockstep timeout: on a loaded machine the start-up's pauses must not let the vehicle go on
+    # without the companion's answer (a lockstep timeout is the one thing that breaks the repetition)
+    vcfg = tmp_path / "vehicle.yaml"
+    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    runs = [_demo(tmp_path, f"run{i}", vcfg) for i in (1, 2)]
+    for out in runs:
+        s = json.loads((out / "vehicle" / "truth_summary.json").read_text())
+        assert s["lockstep_timeouts"] == 0 and s["time_mode"] == "lockstep"
+    h1, r1 = _mission_rows(runs[0], 12.0)
+    h2, r2 = _mission_rows(runs[1], 12.0)
+    assert h1 == h2 and len(r1) == len(r2) == 12001
+    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
+    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
+
+
+def test_noise_stream_row_is_a_function_of_the_seed_and_index_alone():
+    import numpy as np
+
+    from sim_vehicle.sensors import NoiseStream
+
+    sigma = np.array([1.0, 2.0, 3.0])
+    seq = np.random.SeedSequence(5)
+    ref = (np.random.default_rng(seq).standard_normal((3000, 3)) * sigma).tolist()
+    s = NoiseStream(seq, sigma)
+    for j in (0, 1, 2500, 7, 2047, 2048, 2999):  # forward, far forward (next block), back (restart)
+        assert list(s.at(j)) == ref[j]
+
+
+@pytest.mark.parametrize("cfg_path", ["config/vehicle.yaml", "config/vehicle_3d.yaml"])
+def test_pre_mission_noise_after_an_in_period_timesync_does_not_depend_on_the_start_up_length(tmp_path, cfg_path):
+    cfg = load_vehicle_config(REPO / cfg_path)
+    seen = []
+    for pre_periods in (17, 400):  # how long the wall-clock start-up before the first setpoint took
+        srv = VehicleServer(cfg, load_scenario_world(REPO / "config/scenarios/a.yaml"), [], tmp_path, seed=4)
+        for _ in range(pre_periods):
+            srv._measure()
+            srv.tick += srv.substeps
+        # a TIMESYNC request naming the period it arrives in anchors the noise; one naming another does not
+        from types import SimpleNamespace
+
+        srv._on_timesync(SimpleNamespace(tc1=0, ts1=(srv.time_boot_ms() - 4) * 1_000_000))
+        assert srv._noise_anchor_tick is None
+        srv._on_timesync(SimpleNamespace(tc1=0, ts1=srv.time_boot_ms() * 1_000_000))
+        assert srv._noise_anchor_tick == srv.tick
+        srv.tick += srv.substeps  # the next period is the first one after the anchor
+        rows = []
+        for _ in range(50):
+            rows.append(srv._measure())
+            srv._measure()  # a second measurement in the same period (REQUEST_MESSAGE) repeats its noise
+            assert srv._measure() == rows[-1]
+            srv.tick += srv.substeps
+        seen.append(rows)
+    assert seen[0] == seen[1]
+    # the noise is there: consecutive periods differ
+    assert seen[0][0] != seen[0][1]
