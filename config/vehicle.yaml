@@ -41,7 +41,8 @@ wind:
   gust_std_n: 0.0                    # [N] [0.0, inf): stationary std of an Ornstein-Uhlenbeck gust force per axis
   gust_tau_s: 1.0                    # [s] (0.0, inf): gust correlation time
 ground:
-  impact_speed_m_s: 2.0              # [m/s] (0.0, inf): touching the ground faster than this counts as a collision
+  impact_speed_m_s: 2.0              # [m/s] (0.0, inf): touching the ground faster than this counts as a collision;
+                                     #   at least 1.5 x autopilot.land_speed_m_s (a LAND touchdown is not one)
 timing:
   control_rate_hz: 250.0             # [Hz] (0.0, 1000.0]: one telemetry period; the lockstep step
   physics_rate_hz: 1000.0            # [Hz] (0.0, 100000.0]: RK4 grid; an integer multiple of control_rate_hz

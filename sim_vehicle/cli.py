@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         server.open()
     except OSError as exc:  # nothing flew: one line, no truth summary
-        for ep in server.endpoints:
+        for ep in getattr(server, "endpoints", []):
             ep.close()
         for s, h in old.items():
             signal.signal(s, h)

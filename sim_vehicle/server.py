@@ -116,6 +116,10 @@ class VehicleServer:
     def tick(self) -> int:
         return self.clock.tick
 
+    @property
+    def substeps(self) -> int:
+        return self.clock.substeps
+
     @tick.setter
     def tick(self, value: int) -> None:
         self.clock.tick = value

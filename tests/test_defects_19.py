@@ -170,7 +170,7 @@ def test_mode_change_addressed_to_broadcast_or_us_is_taken_and_to_another_system
     if target in (0, 1):  # 0: broadcast (MAVLink's convention), 1: this vehicle
         assert srv.autopilot.mode == "LAND" and [a.result for a in acks] == [0]
     else:
-        assert srv.autopilot.mode == "HOLD" and acks == [] and srv.ignored_messages == 1
+        assert srv.autopilot.mode == "HOLD" and acks == [] and srv.commands.ignored_messages == 1
 
 
 # ------------------------------------------------------------------ 5. sim-vehicle on a taken port
@@ -407,21 +407,21 @@ def test_pre_mission_noise_after_an_in_period_timesync_does_not_depend_on_the_st
     for pre_periods in (17, 400):  # how long the wall-clock start-up before the first setpoint took
         srv = VehicleServer(cfg, load_scenario_world(REPO / "config/scenarios/a.yaml"), [], tmp_path, seed=4)
         for _ in range(pre_periods):
-            srv._measure()
+            srv.streams.measure()
             srv.tick += srv.substeps
         # a TIMESYNC request naming the period it arrives in anchors the noise; one naming another does not
         from types import SimpleNamespace
 
-        srv._on_timesync(SimpleNamespace(tc1=0, ts1=(srv.time_boot_ms() - 4) * 1_000_000))
-        assert srv._noise_anchor_tick is None
-        srv._on_timesync(SimpleNamespace(tc1=0, ts1=srv.time_boot_ms() * 1_000_000))
-        assert srv._noise_anchor_tick == srv.tick
+        srv.commands._on_timesync(SimpleNamespace(tc1=0, ts1=(srv.time_boot_ms() - 4) * 1_000_000))
+        assert srv.streams.noise_anchor_tick is None
+        srv.commands._on_timesync(SimpleNamespace(tc1=0, ts1=srv.time_boot_ms() * 1_000_000))
+        assert srv.streams.noise_anchor_tick == srv.tick
         srv.tick += srv.substeps  # the next period is the first one after the anchor
         rows = []
         for _ in range(50):
-            rows.append(srv._measure())
-            srv._measure()  # a second measurement in the same period (REQUEST_MESSAGE) repeats its noise
-            assert srv._measure() == rows[-1]
+            rows.append(srv.streams.measure())
+            srv.streams.measure()  # a second measurement in the same period (REQUEST_MESSAGE) repeats its noise
+            assert srv.streams.measure() == rows[-1]
             srv.tick += srv.substeps
         seen.append(rows)
     assert seen[0] == seen[1]
