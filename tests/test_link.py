@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import time
@@ -279,27 +280,77 @@ def test_unknown_message_ids_are_counted_as_bad_frames(link_and_peer):
     assert c.bad_frames == 1 and c.rejected_source == 0 and c.accepted == 0
 
 
-def test_unread_frames_are_cut_out_of_a_multi_frame_datagram_before_decoding():
-    """The vehicle sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION + ATTITUDE in one datagram: the quaternion is
-    cut without decoding; anything that is not a clean run of unsigned v2 frames is left for the parser."""
-    import os
-
-    os.environ["MAVLINK20"] = "1"
+def _frames(sysid=1, compid=1):
     from pymavlink.dialects.v20 import common
 
-    from companion.mavlink.link import _drop_unread_frames
-
-    enc = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc = common.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     lpn = common.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3).pack(enc)
     attq = common.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc)
     att = common.MAVLink_attitude_message(1000, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0).pack(enc)
-    out, n = _drop_unread_frames(bytes(lpn + attq + att))
-    assert n == 1 and out == bytes(lpn + att)
+    return bytes(lpn), bytes(attq), bytes(att)
+
+
+def test_unread_frames_are_cut_out_of_a_multi_frame_datagram_before_decoding():
+    """The vehicle sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION + ATTITUDE in one datagram: the quaternion is
+    cut from its header, without decoding; so are frames of other senders, v1 frames and a broken tail."""
+    from pymavlink.dialects.v20 import common
+
+    from companion.mavlink.link import TARGET_MSG_IDS, ScreenCounts, screen_datagram
+
+    lpn, attq, att = _frames()
+    c = ScreenCounts()
+    out = screen_datagram(lpn + attq + att, (1, 1), TARGET_MSG_IDS, frozenset({101}), c)
+    assert out == lpn + att and (c.unused, c.total) == (1, 1)
     dec = common.MAVLink(None)
     assert [m.get_type() for m in dec.parse_buffer(out)] == ["LOCAL_POSITION_NED", "ATTITUDE"]
-    assert _drop_unread_frames(bytes(attq)) == (b"", 1)
-    broken = bytes(lpn + attq + att)[:-3]
-    assert _drop_unread_frames(broken) == (broken, 0)  # a truncated frame: the parser counts it, not us
-    junk = b"\x00\x01" + bytes(attq)
-    assert _drop_unread_frames(junk) == (junk, 0)
-    assert _drop_unread_frames(bytes(lpn)) == (bytes(lpn), 0)
+    c = ScreenCounts()
+    assert screen_datagram(attq, (1, 1), TARGET_MSG_IDS, frozenset(), c) == b"" and c.unused == 1
+    clean = lpn + att
+    assert screen_datagram(clean, (1, 1), TARGET_MSG_IDS, frozenset(), ScreenCounts()) is clean  # nothing cut
+    # another sender's frames; an obstacle's position kept, its attitude not
+    olpn, _, oatt = _frames(101, 196)
+    other, _, _ = _frames(2, 1)
+    c = ScreenCounts()
+    out = screen_datagram(other + olpn + oatt + att, (1, 1), TARGET_MSG_IDS, frozenset({101}), c)
+    assert out == olpn + att and (c.source, c.unused) == (1, 1)
+    # a MAVLink 1 frame of the target is refused; junk after a good frame ends the datagram
+    v1 = bytes([0xFE, 1, 0, 1, 1, 0, 0x42, 0x00, 0x00])
+    c = ScreenCounts()
+    assert screen_datagram(v1 + att + b"junk-bytes-here", (1, 1), TARGET_MSG_IDS, frozenset(), c) == att
+    assert (c.v1, c.broken) == (1, 1)
+    c = ScreenCounts()
+    assert screen_datagram(att[:-3], (1, 1), TARGET_MSG_IDS, frozenset(), c) == b"" and c.broken == 1
+
+
+def test_a_mavlink1_heartbeat_and_command_of_the_target_are_refused_and_counted(link_and_peer):
+    from pymavlink.dialects.v10 import common as mav1
+
+    link, peer, rec = link_and_peer
+    enc = mav1.MAVLink(None, srcSystem=1, srcComponent=1)
+    peer.raw(bytes(enc.heartbeat_encode(2, 12, 0x81, 6 << 16, 4).pack(enc)))
+    peer.raw(bytes(enc.attitude_encode(100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc)))
+    peer.send(1, 1, lambda e: e.attitude_encode(104, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    _pump(link)
+    assert rec.hb == [] and [s.time_boot_ms for s, _ in rec.att] == [104]
+    assert link.counters.rejected_v1 == 2 and link.counters.accepted == 1
+
+
+def test_a_poll_reads_at_most_its_budget_and_the_rest_on_the_next_polls(link_and_peer):
+    """A backlog (here 100 junk datagrams, then one ATTITUDE) is read over several polls of at most
+    read_budget_datagrams each, so that the loop gets to answer between them; nothing is lost."""
+    link, peer, rec = link_and_peer
+    link.config = dataclasses.replace(link.config, read_budget_s=10.0, read_budget_datagrams=16)  # count decides
+    other, _, _ = _frames(7, 1)
+    for _ in range(100):
+        peer.raw(other)
+    peer.send(1, 1, lambda e: e.attitude_encode(104, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    deadline = time.monotonic() + 10.0
+    while not link.counters.rejected_source and time.monotonic() < deadline:
+        link.poll(0.05)
+    assert link.counters.rejected_source == 16 and rec.att == [] and link.counters.polls_cut == 1
+    polls = 1
+    while not rec.att and time.monotonic() < deadline:
+        link.poll(0.05)
+        polls += 1
+    assert [s.time_boot_ms for s, _ in rec.att] == [104] and link.counters.rejected_source == 100
+    assert polls == 7 and link.counters.polls_cut == 6  # 101 datagrams: 6 full polls of 16, then 5

@@ -57,27 +57,84 @@ MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 _NEW_STREAM_WINDOW = 6_000_000  # signing: a new stream may start at most 1 min (10 us units) behind us
-# Message ids the companion never reads: skipped undecoded when they come one per datagram, unsigned.
-_SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION})
+# What the companion reads, by sender: every other frame is dropped from its header, before decoding.
+TARGET_MSG_IDS = frozenset({
+    MAV.MAVLINK_MSG_ID_HEARTBEAT, MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    MAV.MAVLINK_MSG_ID_COMMAND_ACK, MAV.MAVLINK_MSG_ID_STATUSTEXT, MAV.MAVLINK_MSG_ID_TIMESYNC,
+    MAV.MAVLINK_MSG_ID_PARAM_VALUE,
+})
+OBSTACLE_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_KNOWN_MSG_IDS = frozenset(MAV.mavlink_map)
+# Reading budget per poll (the loop answers between two polls): at most this many datagrams, and at most
+# ``LinkConfig.read_budget_s`` of reading, whichever comes first. What is left waits in the socket for the
+# next poll, so that a backlog or a flood delays the answer by one budget at most, never for ever.
+READ_BUDGET_DATAGRAMS = 256
 
 
-def _drop_unread_frames(data: bytes) -> tuple[bytes, int]:
-    """Cut the unsigned MAVLink 2 frames of a type nobody reads (``_SKIP_MSG_IDS``) out of a datagram, before
-    decoding. Returns (the rest, how many were cut); a datagram that is not a clean run of unsigned v2 frames
-    is returned whole, for the parser to judge."""
-    i, n, keep, skipped = 0, len(data), [], 0
+@dataclass
+class ScreenCounts:
+    """What :func:`screen_datagram` cut out of one datagram, by reason."""
+
+    v1: int = 0  # MAVLink 1 frames: refused (the companion speaks MAVLink 2 only)
+    source: int = 0  # from a system/component the companion does not listen to
+    unused: int = 0  # a known message id the companion does not read from that sender
+    unknown: int = 0  # a message id not in the dialect
+    broken: int = 0  # not a clean run of frames (junk, truncated, an unknown incompatibility flag)
+
+    @property
+    def total(self) -> int:
+        return self.v1 + self.source + self.unused + self.unknown + self.broken
+
+
+def screen_datagram(data: bytes, target: tuple[int, int], target_ids: frozenset[int],
+                    obstacles: frozenset[int], counts: ScreenCounts) -> bytes:
+    """The frames of one UDP datagram worth decoding, judged from their headers alone.
+
+    A MAVLink frame never spans datagrams, so a datagram is a run of whole frames: v2 frames (0xFD,
+    len, incompat, compat, seq, sysid, compid, msgid x3, payload, crc x2, +13 signature bytes when
+    incompat bit 0 is set) are kept when they come from ``target`` with an id in ``target_ids``, or from
+    an ``obstacles`` sysid with compid 196 and an id in OBSTACLE_MSG_IDS. v1 frames (0xFE) are refused;
+    anything that does not parse as a frame header ends the datagram (the rest is one broken frame).
+    Kept frames still go through the decoder (CRC, signature). Returns the kept bytes (``data`` itself
+    when everything is kept); ``counts`` is incremented."""
+    i, n, keep, cut = 0, len(data), [], False
     while i < n:
-        if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
-            return data, 0
-        end = i + data[i + 1] + 12
+        magic = data[i]
+        if magic == 0xFE and n - i >= 8:
+            counts.v1 += 1
+            cut = True
+            i += data[i + 1] + 8
+            continue
+        if magic != 0xFD or n - i < 12 or data[i + 2] & ~1:
+            counts.broken += 1
+            cut = True
+            break
+        end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
         if end > n:
-            return data, 0
-        if (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in _SKIP_MSG_IDS:
-            skipped += 1
+            counts.broken += 1
+            cut = True
+            break
+        src = (data[i + 5], data[i + 6])
+        msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        if src == target:
+            ok_ids = target_ids
+        elif src[0] in obstacles and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE:
+            ok_ids = OBSTACLE_MSG_IDS
+        else:
+            counts.source += 1
+            cut = True
+            i = end
+            continue
+        if msg_id not in ok_ids:
+            if msg_id in _KNOWN_MSG_IDS:
+                counts.unused += 1
+            else:
+                counts.unknown += 1
+            cut = True
         else:
             keep.append(data[i:end])
         i = end
-    return (b"".join(keep), skipped) if skipped else (data, 0)
+    return b"".join(keep) if cut else data
 
 
 # Linux: kernel receive timestamps (struct timespec) on a UDP socket. Python's socket module does not name it.
@@ -117,6 +174,8 @@ class LinkCounters:
     bad_frames: int = 0
     rejected_unsigned: int = 0  # every frame refused by signing (the sum of signing_refused)
     ignored_type: int = 0
+    rejected_v1: int = 0  # MAVLink 1 frames: refused (MAVLink 2 only)
+    polls_cut: int = 0  # polls that stopped at their reading budget with data still waiting
     sent: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
     signing_refused: dict[str, int] = field(
@@ -133,6 +192,8 @@ class LinkCounters:
             "rejected_unsigned": self.rejected_unsigned,
             "signing_refused": dict(self.signing_refused),
             "ignored_type": self.ignored_type,
+            "rejected_v1": self.rejected_v1,
+            "polls_cut": self.polls_cut,
             "sent": self.sent,
         }
 
@@ -152,6 +213,8 @@ class LinkConfig:
     require_signing: bool = True  # with a key: refuse unsigned frames
     plane_heading_rad: float = 0.0  # where the paper's plane lies in NED (companion/mavlink/frames.py)
     plane_offset_m: float = 0.0
+    read_budget_s: float = 0.001  # at most this long reading per poll (the runtime sets a fraction of its period)
+    read_budget_datagrams: int = READ_BUDGET_DATAGRAMS
 
 
 def _finite(*values: float) -> bool:
@@ -186,6 +249,13 @@ class Link:
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
+        ids = set(TARGET_MSG_IDS)
+        if self._on_param_value is None:
+            ids.discard(MAV.MAVLINK_MSG_ID_PARAM_VALUE)
+        if self._on_timesync is None:
+            ids.discard(MAV.MAVLINK_MSG_ID_TIMESYNC)
+        self._target_ids = frozenset(ids)
+        self._screen = ScreenCounts()
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -271,7 +341,8 @@ class Link:
 
     # -- reading ----------------------------------------------------------------------------------------
     def poll(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` for data, then read and dispatch every message that is there."""
+        """Wait up to ``timeout_s`` for data, then read and dispatch what is there, within the reading budget
+        (``read_budget_datagrams``, ``read_budget_s``): a backlog is read over several polls, never all at once."""
         self.heartbeat_if_due()
         conn = self.conn
         if self._udp and self.config.spin_s > 0.0:
@@ -288,33 +359,36 @@ class Link:
             return 0
         if self._udp:
             return self._poll_datagrams()
+        return self._poll_stream()
+
+    def _poll_stream(self) -> int:
+        """TCP / serial: pymavlink's stream parser, at most ``read_budget_datagrams`` messages per poll."""
         n = 0
-        while True:
+        deadline = time.perf_counter() + self.config.read_budget_s
+        while n < self.config.read_budget_datagrams:
             arrival_ns = time.time_ns()
             try:
-                msg = conn.recv_msg()
+                msg = self.conn.recv_msg()
             except Exception as exc:  # a decoder error must never take the loop down
                 self.counters.bad_frames += 1
                 log.debug("undecodable frame: %s", exc)
                 continue
             if msg is None:
-                break
+                return n
             n += 1
             self._dispatch(msg, arrival_ns)
+            if time.perf_counter() >= deadline:
+                break
+        self.counters.polls_cut += 1
         return n
 
-    def _poll_datagrams(self) -> int:
-        """UDP: parse each datagram on its own. A MAVLink frame never spans datagrams, so bytes left over
-        at a datagram's end are a broken frame: counted and discarded, so that they cannot swallow the
-        start of the next, good datagram (pymavlink's stream parser would carry them over)."""
-        conn, mav = self.conn, self.mav
-        sock = conn.port
-        n = 0
+    def _recv_datagram(self, sock):
+        """(data, kernel arrival ns, peer address), or None when the socket is empty."""
         while True:
             try:
                 data, anc, _flags, addr = sock.recvmsg(65535, 64)
             except (BlockingIOError, InterruptedError):
-                return n
+                return None
             except ConnectionRefusedError:
                 continue
             arrival_ns = 0
@@ -322,25 +396,41 @@ class Link:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     arrival_ns = sec * 1_000_000_000 + nsec
-            if not arrival_ns:
-                arrival_ns = time.time_ns()
-            # What mavudp.recv() does: remember the peer so that we can answer it. With signing required only
-            # a peer that sent an authenticated frame: else every spoofed source address would get a copy of
-            # all we send (udpin answers every peer it heard), a flood of them multiplying our sends.
-            authenticated = not self._require_signed
-            if authenticated:
-                self._remember_peer(addr)
+            return data, arrival_ns or time.time_ns(), addr
+
+    def _take_screen_counts(self) -> None:
+        sc, c = self._screen, self.counters
+        if sc.total:
+            c.received += sc.total
+            c.rejected_v1 += sc.v1
+            c.rejected_source += sc.source
+            c.ignored_type += sc.unused
+            c.bad_frames += sc.unknown + sc.broken
+            self._screen = ScreenCounts()
+
+    def _poll_datagrams(self) -> int:
+        """UDP: screen each datagram by its frame headers (:func:`screen_datagram`), then parse what is kept,
+        each datagram on its own. A MAVLink frame never spans datagrams, so bytes left over at a datagram's
+        end are a broken frame: counted and discarded, so that they cannot swallow the start of the next,
+        good datagram (pymavlink's stream parser would carry them over). At most ``read_budget_datagrams``
+        datagrams and ``read_budget_s`` per call; returns the number of messages dispatched."""
+        sock, mav = self.conn.port, self.mav
+        n = 0
+        budget = self.config.read_budget_datagrams
+        deadline = time.perf_counter() + self.config.read_budget_s
+        for k in range(budget):
+            if k and time.perf_counter() >= deadline:
+                break
+            got = self._recv_datagram(sock)
+            if got is None:
+                self._take_screen_counts()
+                return n
+            data, arrival_ns, addr = got
             if not data:
                 continue
-            # Unsigned MAVLink 2 frames of a type nobody reads are counted and cut out without decoding them
-            # (ATTITUDE_QUATERNION arrives every period, in the datagram with ATTITUDE).
-            if not self._signed:
-                data, skipped = _drop_unread_frames(data)
-                if skipped:
-                    self.counters.received += skipped
-                    self.counters.ignored_type += skipped
-                    if not data:
-                        continue
+            data = screen_datagram(data, self._target, self._target_ids, self._obstacles, self._screen)
+            if not data:
+                continue
             try:
                 msgs = mav.parse_buffer(data) or ()
             except Exception as exc:  # a decoder error must never take the loop down
@@ -352,11 +442,18 @@ class Link:
                 mav.buf = bytearray()
                 mav.buf_index = 0
                 mav.expected_length = MAV.HEADER_LEN_V1 + 2
-            if not authenticated and any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
+            # What mavudp.recv() does: remember the peer so that we can answer it; here only a peer that sent a
+            # frame we accept from its header and that decoded (with signing required: an authenticated one).
+            # Else every spoofed source address, a junk flood's too, would get a copy of all we send (udpin
+            # answers every peer it heard), multiplying our sends.
+            if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
                 self._remember_peer(addr)
             for msg in msgs:
                 n += 1
                 self._dispatch(msg, arrival_ns)
+        self._take_screen_counts()
+        self.counters.polls_cut += 1
+        return n
 
     def _remember_peer(self, addr) -> None:
         conn = self.conn
@@ -370,6 +467,10 @@ class Link:
         c = self.counters
         c.received += 1
         mtype = msg.get_type()
+        buf = msg.get_msgbuf()
+        if buf and buf[0] == 0xFE:  # MAVLink 1 (the stream path; UDP screens it out before decoding)
+            c.rejected_v1 += 1
+            return
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
             if "signature" in str(getattr(msg, "reason", "")):
                 c.rejected_unsigned += 1
