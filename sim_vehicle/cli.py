@@ -17,6 +17,7 @@ import argparse
 import logging
 import math
 import signal
+import threading
 import sys
 from pathlib import Path
 
@@ -68,6 +69,25 @@ def parse_injections(items: list[str]) -> Injections:
     return Injections(**kw)  # type: ignore[arg-type]
 
 
+PRE_MISSION_GRACE_S = 60.0  # --duration S: no mission within S + this (wall): stop, never run for ever
+
+
+def _bound_pre_mission(server: VehicleServer, duration_s: float, grace_s: float = PRE_MISSION_GRACE_S) -> threading.Timer:
+    """A daemon timer that stops the server if its mission has not started within duration_s + grace_s."""
+    limit_s = duration_s + grace_s
+
+    def _expire() -> None:
+        if server.mission_start_tick is None:
+            logging.getLogger("sim_vehicle").warning("no mission started within %.0f s (--duration %g + %g s): "
+                                                     "stopping", limit_s, duration_s, grace_s)
+            server.request_stop("no mission within --duration")
+
+    timer = threading.Timer(limit_s, _expire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle",
@@ -85,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="advance a period only when its setpoint arrived (paced at --speedup when no stream)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and gusts (default 0)")
     p.add_argument("--duration", type=_positive_float, default=None,
-                   help="stop after S seconds of vehicle time from mission start")
+                   help="stop after S seconds of vehicle time from mission start; also stop when no mission has "
+                        f"started within S + {PRE_MISSION_GRACE_S:g} s of wall time (a client that never came)")
     p.add_argument("--config", default=None, help="vehicle YAML (default: built-in, = config/vehicle.yaml); its security section sets "
                         "MAVLink 2 signing")
     p.add_argument("--dynamics", choices=DYNAMICS, default=None,
@@ -134,7 +155,10 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             print(f"sim-vehicle: cannot open {args.connect!r}: {exc}", file=sys.stderr)
             return EXIT_FAILURE
+        timer = _bound_pre_mission(server, args.duration) if args.duration is not None else None
         server.run()
+        if timer is not None:
+            timer.cancel()
     except Exception:
         logging.getLogger("sim_vehicle").exception("vehicle failed")
         server.request_stop("error")

@@ -475,6 +475,7 @@ class VehicleServer:
         self.last_setpoint_wall: float | None = None
         self.lockstep_timeouts = 0
         self.bad_frames = 0
+        self.rejected_v1 = 0
         self.ignored_messages = 0
         self.stop_requested = False
         self.exit_reason = "running"
@@ -1017,6 +1018,9 @@ class VehicleServer:
             if mtype == "BAD_DATA":
                 self.bad_frames += 1
                 return
+            if msg.get_msgbuf()[:1] == b"\xfe":  # MAVLink 1: refused, never acted on (MAVLink 2 only)
+                self.rejected_v1 += 1
+                return
             if self.verifier is not None and not self._signature_accepted(msg):
                 return
             src, comp = msg.get_srcSystem(), msg.get_srcComponent()
@@ -1254,6 +1258,7 @@ class VehicleServer:
             # beyond the contract's keys
             "accepted_setpoints": ap.accepted_setpoints,
             "bad_frames": self.bad_frames,
+            "rejected_v1": self.rejected_v1,
             "ground_impacts": self.plant.ground_impacts,
             "max_ground_impact_speed_m_s": self.plant.max_impact_speed_m_s,
             "scenario": self.scenario.name,

@@ -34,6 +34,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(DEFAULT_COMPANION_CONFIG), help="companion YAML")
     p.add_argument("--controller-config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the controller without its CBF rows")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="run the control loop under SCHED_FIFO at priority N (1..99; 0: normal scheduling); "
+                        "overrides realtime.priority of --config. If the OS refuses, one line says so and the "
+                        "flight goes on at normal priority")
+    p.add_argument("--rt-cpu", type=int, default=None, metavar="CPU", help="pin the control loop to this CPU")
+    p.add_argument("--rt-lock-memory", action="store_true", help="lock the process's memory (mlockall)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
 
@@ -72,6 +78,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
 
+    from companion.runtime.realtime import RealtimeRequest
+
+    rc = cfg.realtime
+    prio = rc.priority if args.rt_priority is None else args.rt_priority
+    if not 0 <= prio <= 99:
+        print(f"companion fly: --rt-priority {prio}: must be in [0, 99] (0: normal scheduling)", file=sys.stderr)
+        return int(ExitCode.USAGE)
+    realtime = RealtimeRequest(prio, rc.cpu if args.rt_cpu is None else args.rt_cpu,
+                               rc.lock_memory or args.rt_lock_memory)
+
     stop = {"requested": False}
 
     def _on_signal(signum, frame):  # noqa: ARG001
@@ -81,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         runner = FlightRunner(
             scenario, cfg, ctrl, ccfg.model, args.out, connect=args.connect, cbf_enabled=not args.no_cbf,
-            stop_requested=lambda: stop["requested"],
+            stop_requested=lambda: stop["requested"], realtime=realtime if realtime.any else None,
+            defer_estimator=True,  # filterpy / scipy after the link is open and the wait announced
         )
         result = runner.run()
     finally:

@@ -6,6 +6,7 @@ the file, the key, the value and the allowed range, and unknown keys are errors.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -125,6 +126,7 @@ class SessionSettings:
     end_action: str
     land_timeout_s: float
     hover_s: float = 10.0
+    retry_rejected_s: float = 5.0  # a command answered TEMPORARILY_REJECTED is retried (with back-off) this long
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,15 @@ class WatchdogSettings:
     max_position_sigma_m: float
     max_angle_sigma_rad: float
     late_step_fraction: float
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """Real-time scheduling of the control loop (companion/runtime/realtime.py)."""
+
+    priority: int = 0  # SCHED_FIFO priority 1..99; 0: normal scheduling
+    cpu: int | None = None  # pin the loop to this CPU; None: any
+    lock_memory: bool = False  # mlockall
 
 
 @dataclass(frozen=True)
@@ -153,6 +164,7 @@ class CompanionConfig:
     out_of_plane: OutOfPlaneSettings = OutOfPlaneSettings(True, OutOfPlaneGains(6.25, 5.0, 0.3, 8.0, 3.0, 3.0, 1.2))
     hover_estimator: HoverEstimatorSettings = HoverEstimatorSettings(0.1, 0.3, 0.01, 0.5, 10.8)
     latency: LatencyCompensationSettings = LatencyCompensationSettings(True, 0.1, 5.0, 9)
+    realtime: RealtimeSettings = RealtimeSettings()
     source: str = ""
 
     @property
@@ -325,6 +337,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         end_action=s.string("end_action", choices=("hold", "land", "hover", "park")),
         land_timeout_s=_pos(s, "land_timeout_s", 600.0),
         hover_s=s.number("hover_s", 10.0, lo=0.0, lo_open=True, hi=3600.0),
+        retry_rejected_s=s.number("retry_rejected_s", 5.0, lo=0.0, hi=600.0),
     )
     s.finish()
 
@@ -339,6 +352,17 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         late_step_fraction=s.number("late_step_fraction", lo=0.0, lo_open=True, hi=100.0),
     )
     s.finish()
+
+    s = top.section("realtime", {})
+    cpu = s.raw("cpu", None)
+    if cpu is not None:
+        cpu = int(s.number("cpu", lo=0, hi=max(0, (os.cpu_count() or 1) - 1), integer=True))
+    rt = RealtimeSettings(
+        priority=int(s.number("priority", 0, lo=0, hi=99, integer=True)),
+        cpu=cpu,
+        lock_memory=s.boolean("lock_memory", False),
+    )
+    s.finish()
     top.finish()
     if wd.telemetry_stale_s <= 1.0 / rate_hz:
         raise ConfigError(
@@ -348,5 +372,5 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
     return CompanionConfig(
         link=link, rate_hz=rate_hz, tau_s=tau_s, thrust_map=tm, estimator=est, tracker=tr, session=ss,
         watchdog=wd, autopilot=ap, plane=plane, out_of_plane=oop, hover_estimator=he, latency=lat,
-        source=str(path),
+        realtime=rt, source=str(path),
     )

@@ -381,7 +381,14 @@ class PlanarEKF:
         """Propagate the estimate from the filter time to ``t_s`` (piecewise over recorded inputs)."""
         self._predict(t_s)
 
-    def _predict(self, t_s: float) -> bool:
+    def catch_up_to(self, t_s: float) -> None:
+        """A loop that fell behind: predict over the whole gap to ``t_s`` in at most 4 sub-steps per recorded
+        input segment (not in ``max_predict_step_s`` sub-steps), so that the work stays bounded however long
+        the gap is; the samples of the gap are not replayed (the caller fuses only the newest)."""
+        if self.t_s is not None and t_s > self.t_s:
+            self._predict(t_s, max(self.cfg.max_predict_step_s, (t_s - self.t_s) / 4.0))
+
+    def _predict(self, t_s: float, max_step_s: float | None = None) -> bool:
         """:meth:`predict_to`; True when it adopted the prediction :meth:`prepare` made (then the filter's P is
         the covariance the precomputed update terms were computed from: nobody else held that array)."""
         assert self.t_s is not None
@@ -403,7 +410,7 @@ class PlanarEKF:
         while self.t_s < t_s - 1e-12:
             nxt, u = self._input_at(self.t_s)
             end = t_s if nxt is None else min(t_s, nxt)
-            dt = min(end - self.t_s, cfg.max_predict_step_s)
+            dt = min(end - self.t_s, cfg.max_predict_step_s if max_step_s is None else max_step_s)
             if u is None:
                 kf.forced = False
                 Fm = 0.0

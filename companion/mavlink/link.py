@@ -242,6 +242,7 @@ class Link:
         self._obstacles = frozenset(config.obstacle_sysids)
         self._target = (config.target_system, config.target_component)
         self.heard_target = False
+        self.backlog = False  # the last poll stopped at its reading budget: more was waiting
         self._udp = False
         self._signed = False
         self._refused_signed: str | None = None
@@ -355,6 +356,7 @@ class Link:
                 if now >= end:
                     break
             timeout_s = max(0.0, timeout_s - self.config.spin_s)
+        self.backlog = False
         if not conn.select(timeout_s):
             return 0
         if self._udp:
@@ -380,6 +382,7 @@ class Link:
             if time.perf_counter() >= deadline:
                 break
         self.counters.polls_cut += 1
+        self.backlog = True
         return n
 
     def _recv_datagram(self, sock):
@@ -453,6 +456,7 @@ class Link:
                 self._dispatch(msg, arrival_ns)
         self._take_screen_counts()
         self.counters.polls_cut += 1
+        self.backlog = True
         return n
 
     def _remember_peer(self, addr) -> None:

@@ -38,6 +38,8 @@ _AUTOPILOT_NAMES = {MAV_AUTOPILOT_PX4: "PX4", MAV_AUTOPILOT_ARDUPILOTMEGA: "Ardu
 
 log = logging.getLogger(__name__)
 
+REJECTED_BACKOFF_S = 0.1  # the first wait after a TEMPORARILY_REJECTED; doubled each time, at most 1 s
+
 _RESULT_NAMES = {
     0: "ACCEPTED",
     1: "TEMPORARILY_REJECTED",
@@ -87,6 +89,7 @@ class OffboardSession:
         *,
         ardupilot_guided_mode: str = "GUIDED",
         ardupilot_hold_mode: str = "LOITER",
+        retry_rejected_s: float = 5.0,
     ) -> None:
         self.profile = "px4"
         self.ardupilot_guided_mode = ardupilot_guided_mode
@@ -96,6 +99,7 @@ class OffboardSession:
         self.clock = clock
         self.command_timeout_s = command_timeout_s
         self.command_attempts = command_attempts
+        self.retry_rejected_s = retry_rejected_s
         self.vehicle = VehicleView()
 
     # -- handler side (called by the runtime's link handler) ---------------------------------------------
@@ -187,33 +191,35 @@ class OffboardSession:
         confirmed: Callable[[VehicleHeartbeat], bool],
         require_ack: bool = False,
     ) -> None:
-        """Send a COMMAND_LONG until a HEARTBEAT after it shows ``confirmed``; a negative ACK is a refusal."""
+        """Send a COMMAND_LONG until a HEARTBEAT after it shows ``confirmed``; a negative ACK is a refusal.
+
+        ``command_attempts`` attempts of ``command_timeout_s`` each for a vehicle that does not answer. An ACK
+        TEMPORARILY_REJECTED (a vehicle that is not ready yet: PX4 wants setpoints for a while before OFFBOARD)
+        does not use up an attempt: it is retried with back-off (:data:`REJECTED_BACKOFF_S`, doubling, at most
+        1 s) for up to ``retry_rejected_s`` from the first such ACK, then it is a refusal."""
         v = self.vehicle
         texts_before = v.statustext_count
-        for attempt in range(1, self.command_attempts + 1):
-            v.acks.pop(command, None)
-            n_hb = v.heartbeats
-            self.link.command_long(command, *params)
-            log.info("-> %s (attempt %d)", what, attempt)
-
-            def done() -> bool:
-                ack = v.acks.get(command)
-                if ack is not None and ack not in (0, 5):
-                    return True
-                if require_ack and ack != 0:
-                    return False
-                return v.heartbeats > n_hb and v.heartbeat is not None and confirmed(v.heartbeat)
-
-            self.wait_until(done, self.command_timeout_s)
-            ack = v.acks.get(command)
-            if ack == 1 and attempt < self.command_attempts:
-                log.warning("%s: TEMPORARILY_REJECTED (%s); retrying", what, v.last_statustext(texts_before))
-                continue
+        attempt, backoff_s, rejected_since = 0, REJECTED_BACKOFF_S, None
+        while attempt < self.command_attempts:
+            attempt += 1
+            ack, n_hb = self._send_and_wait(what, command, params, confirmed, require_ack, attempt)
+            if ack == 1:
+                now = self.clock()
+                rejected_since = now if rejected_since is None else rejected_since
+                if now - rejected_since < self.retry_rejected_s:
+                    log.warning("%s: TEMPORARILY_REJECTED (%s); retrying in %.2f s", what,
+                                v.last_statustext(texts_before), backoff_s)
+                    self.wait_until(lambda: False, backoff_s)
+                    backoff_s = min(1.0, 2.0 * backoff_s)
+                    attempt -= 1  # a rejection is an answer, not a lost attempt
+                    continue
             if ack is not None and ack not in (0, 5):
                 reason = v.last_statustext(texts_before)
+                waited = "" if ack != 1 or rejected_since is None else \
+                    f" for {self.clock() - rejected_since:.1f} s (session.retry_rejected_s = {self.retry_rejected_s:g})"
                 raise SessionError(
                     ExitCode.REFUSED,
-                    f"{what} refused by the vehicle: COMMAND_ACK {_RESULT_NAMES.get(ack, ack)}"
+                    f"{what} refused by the vehicle: COMMAND_ACK {_RESULT_NAMES.get(ack, ack)}{waited}"
                     + (f" ({reason})" if reason else ""),
                 )
             if v.heartbeats > n_hb and v.heartbeat is not None and confirmed(v.heartbeat):
@@ -230,6 +236,28 @@ class OffboardSession:
             f"{what} not confirmed by the vehicle's HEARTBEAT after {self.command_attempts} attempt(s) of "
             f"{self.command_timeout_s:g} s (vehicle: {state})" + (f"; last STATUSTEXT: {reason}" if reason else ""),
         )
+
+    def _send_and_wait(self, what: str, command: int, params: tuple[float, ...],
+                       confirmed: Callable[[VehicleHeartbeat], bool], require_ack: bool,
+                       attempt: int) -> tuple[int | None, int]:
+        """One attempt: send, wait for a negative ACK or a confirming HEARTBEAT. Returns (ACK result or None,
+        the HEARTBEAT count when it was sent)."""
+        v = self.vehicle
+        v.acks.pop(command, None)
+        n_hb = v.heartbeats
+        self.link.command_long(command, *params)
+        log.info("-> %s (attempt %d)", what, attempt)
+
+        def done() -> bool:
+            ack = v.acks.get(command)
+            if ack is not None and ack not in (0, 5):
+                return True
+            if require_ack and ack != 0:
+                return False
+            return v.heartbeats > n_hb and v.heartbeat is not None and confirmed(v.heartbeat)
+
+        self.wait_until(done, self.command_timeout_s)
+        return v.acks.get(command), n_hb
 
     def set_message_interval(self, message_id: int, rate_hz: float) -> int | None:
         """Ask for a stream rate; returns the ACK result (None: no ACK). The rates received are what counts."""

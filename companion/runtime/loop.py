@@ -1,0 +1,379 @@
+"""The per-period loop: what arrived → the estimate → the newest ATTITUDE answered.
+
+Each period the vehicle sends its telemetry stamped with one time_boot_ms T (obstacle LOCAL_POSITION_NED,
+vehicle LOCAL_POSITION_NED, ATTITUDE). :meth:`PeriodLoop._pump` reads the link within its budget
+(companion/mavlink/link.py: a bounded count of datagrams and a bounded time), then :meth:`_flush_answer`
+does the period's work once, for what that poll brought:
+
+- obstacle samples go to their trackers as they arrive (cheap, time-ordered by the tracker);
+- of the vehicle's samples only the newest are fused: the newest position not after the newest ATTITUDE,
+  that ATTITUDE, then (after the answer) a position newer than it. Older ones are counted
+  (``skipped_samples``), never replayed. When the gap to the estimator's time exceeds
+  :data:`CATCH_UP_AFTER_PERIODS`, the estimator first catches up with one prediction over the gap
+  (:meth:`PlanarEKF.catch_up_to`), so a loop that fell behind does bounded work, not work that grows with
+  the backlog;
+- the newest ATTITUDE is answered with one SET_ATTITUDE_TARGET stamped with its T; older ones read in the
+  same poll are not answered (``skipped_stale``). In lockstep, and whenever the loop keeps up, every poll
+  brings one period and every ATTITUDE is answered.
+
+Outside a poll (tests drive the handlers directly) each sample is handled at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from companion.control.barrier import ObstacleState
+from companion.control.controller import StartupError, StepStatus
+from companion.estimation.tracker import StaleTrackError
+from companion.exit_codes import ExitCode
+from companion.mavlink.link import now_ns
+from companion.mavlink.telemetry import AttitudeSample, PositionSample
+
+log = logging.getLogger(__name__)
+
+CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one step (catch_up_to)
+
+
+class StopRequested(Exception):
+    """SIGINT / SIGTERM: end the session safely and exit 0."""
+
+
+class FlightAbort(Exception):
+    def __init__(self, code: ExitCode, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+
+
+class PeriodLoop:
+    """Mixin of :class:`companion.runtime.flight.FlightRunner`: the per-period work (its state is set up
+    in the runner's constructor)."""
+
+    # ------------------------------------------------------------------------------------ pump
+    def _pump(self, timeout_s: float) -> None:
+        """One poll of the link within its budget, the period's work for what it brought, the watchdogs."""
+        self._in_poll = True
+        try:
+            self.link.poll(timeout_s)
+        finally:
+            self._in_poll = False
+        self._flush_answer()
+        if self._ending:
+            return
+        if self.abort is None:
+            why = self.watchdogs.check(self.session.vehicle.heartbeat_wall_s)
+            if why is not None:
+                self._set_abort(ExitCode.WATCHDOG, why)
+        if self.abort is not None:
+            raise FlightAbort(*self.abort)
+        if self.stop_requested():
+            raise StopRequested()
+
+    def _set_abort(self, code: ExitCode, reason: str) -> None:
+        if self.abort is None:
+            self.abort = (code, reason)
+            self.streaming = False  # stop at once: our setpoints are no longer trusted
+
+    # ------------------------------------------------------------------------------------ arrivals
+    def on_position(self, sample: PositionSample, wall_s: float) -> None:
+        self.watchdogs.position.seen(sample.time_boot_ms, wall_s)
+        self._note_time(sample.time_boot_ms)
+        if self._in_poll:
+            self._poll_positions.append(sample)
+        else:
+            self._fuse_position(sample)
+
+    def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
+        self.watchdogs.attitude.seen(sample.time_boot_ms, wall_s)
+        self._note_time(sample.time_boot_ms)
+        # with whether OFFBOARD had been seen when it arrived: mission time zero is the first ATTITUDE received
+        # after that HEARTBEAT, not one read before it in the same poll
+        pending = (sample, arrival_ns, self._offboard_seen)
+        if self._in_poll:
+            if self._pending_answer is not None:
+                self.skipped_stale += 1  # a newer period is here: the older one is not answered
+                self.skipped_samples += 1
+            self._pending_answer = pending
+        else:
+            self._pending_answer = pending
+            self._flush_answer()
+
+    def _note_time(self, t_ms: int) -> None:
+        if self.latest_ms is None or t_ms > self.latest_ms:
+            self.latest_ms = t_ms
+
+    def _flush_answer(self) -> None:
+        """The period's work for what one poll brought (see the module's docstring)."""
+        pending, self._pending_answer = self._pending_answer, None
+        positions, self._poll_positions = self._poll_positions, []
+        if self.ekf is None:
+            return  # the estimator is built when the vehicle is heard: nothing is answered before
+        self._handler_ns = now_ns()
+        if pending is None:
+            if positions:
+                self.skipped_samples += len(positions) - 1
+                self._fuse_position(positions[-1])
+            return
+        T = pending[0].time_boot_ms
+        before = [p for p in positions if p.time_boot_ms <= T]
+        after = [p for p in positions if p.time_boot_ms > T]
+        if before:
+            self.skipped_samples += len(before) - 1
+            self._fuse_position(before[-1])
+        ekf_ns = self._fuse_attitude(pending[0])
+        if self.streaming and self.abort is None and self.link.can_send:
+            self._answer(pending[0], pending[1], ekf_ns, pending[2])
+        if after:
+            self.skipped_samples += len(after) - 1
+            self._fuse_position(after[-1])
+
+    # ------------------------------------------------------------------------------------ estimate
+    def _catch_up(self, t_s: float) -> None:
+        ekf = self.ekf
+        if ekf.initialised and t_s - ekf.t_s > CATCH_UP_AFTER_PERIODS * self.cfg.period_s:
+            ekf.catch_up_to(t_s)
+            self.catch_ups += 1
+
+    def _fuse_position(self, sample: PositionSample) -> None:
+        self._last_pos = sample
+        if not self.ekf.initialised:
+            self._pending_pos = sample
+            return
+        t0 = time.perf_counter_ns()
+        t_s = sample.time_boot_ms / 1000.0
+        self._catch_up(t_s)
+        self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+        self._ekf_ns = time.perf_counter_ns() - t0
+
+    def _fuse_attitude(self, sample: AttitudeSample) -> int:
+        """The attitude update; returns the estimator's time this period (position + attitude, ns)."""
+        t_s = sample.time_boot_ms / 1000.0
+        ekf_ns = 0
+        if not self.ekf.initialised:
+            p = self._pending_pos
+            if p is not None:
+                self.ekf.initialise(
+                    t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s]
+                )
+                self._pending_pos = None
+        elif self.took_over and self.mission_t0_ms is None and self._last_pos is not None \
+                and self._last_pos.time_boot_ms == sample.time_boot_ms:
+            # taken over, before our mission: the vehicle's own hold/land controller flies it with inputs we
+            # do not know, so the estimate follows the measurements (re-initialised each period)
+            p = self._last_pos
+            self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+        else:
+            t0 = time.perf_counter_ns()
+            self._catch_up(t_s)
+            self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s)
+            ekf_ns = time.perf_counter_ns() - t0 + self._ekf_ns
+            self._ekf_ns = 0
+        return ekf_ns
+
+    # ------------------------------------------------------------------------------------ answer
+    def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, offboard_seen: bool | None = None) -> None:
+        """One setpoint for this ATTITUDE. ``offboard_seen``: whether OFFBOARD had been seen when it arrived
+        (None: now)."""
+        T = sample.time_boot_ms
+        seen = self._offboard_seen if offboard_seen is None else offboard_seen
+        if self._last_answered_ms is not None and T <= self._last_answered_ms:
+            return  # a duplicate, or an old ATTITUDE arriving late: its period has been answered
+        interval_ms = None if self._last_answered_ms is None else T - self._last_answered_ms
+        self._last_answered_ms = T
+        # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
+        # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
+        self._maybe_timesync(T)
+        if self.mission_t0_ms is None and seen:
+            self._start_mission(T)
+            if self.abort is not None:
+                return
+        if self.mission_t0_ms is None and self._offboard_commanded and self.ekf.initialised and not self._ending:
+            # OFFBOARD requested, not yet seen: the vehicle may already be flying our setpoints (its HEARTBEAT and
+            # ACK can be lost together), so fly the controller at mission time 0, never the neutral setpoint.
+            self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms, t_override_s=0.0)
+            return
+        if self.mission_t0_ms is None or not self.ekf.initialised:
+            self._sent(T, *self._neutral_setpoint(T))
+            return
+        self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms)
+
+    def _neutral_setpoint(self, T: int) -> tuple[float, float, float, float]:
+        """Hover thrust, zero rates: what is streamed before the mission."""
+        return 0.0, 0.0, 0.0, self.actuator.neutral_thrust(self.model.hover_thrust_n)
+
+    def _sent(self, T: int, p: float, q: float, r: float, thrust: float) -> None:
+        self.link.send_setpoint(T, p, q, r, thrust)
+        self.setpoints_sent += 1
+        now = self.clock()
+        if self._last_setpoint_wall_s is not None and self.mission_t0_ms is not None:
+            self.max_setpoint_gap_ms = max(self.max_setpoint_gap_ms, 1000.0 * (now - self._last_setpoint_wall_s))
+        self._last_setpoint_wall_s = now
+        if self.first_setpoint_ms is None:
+            self.first_setpoint_ms = T
+
+    def _obstacle_states(self, t_mission_s: float, t_vehicle_s: float) -> list[ObstacleState]:
+        """Static obstacles from the scenario; moving ones ONLY from their tracked MAVLink stream, with the
+        scenario's radius for that sysid (never the scenario's analytic motion)."""
+        out = []
+        for o, static in zip(self.scenario.obstacles, self._static_states):
+            if static is not None:
+                out.append(static)
+            else:
+                e = self.trackers[int(o.mavlink_sysid)].estimate(t_vehicle_s)  # type: ignore[arg-type]
+                out.append(ObstacleState(o.id, e.center_m, e.velocity_m_s, e.accel_m_s2, float(o.radius_m)))
+        return out
+
+    def _start_mission(self, T: int) -> None:
+        self.mission_t0_ms = T
+        self.ekf.set_held(False)
+        self.ctrl.reset()
+        try:
+            obstacles = self._obstacle_states(0.0, T / 1000.0)
+            self.ctrl.check_start(0.0, self.ekf.x, obstacles)
+        except (StartupError, StaleTrackError) as exc:
+            self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
+            return
+        self._stage("mission start", f"time_boot_ms {T} is t = 0")
+
+    # ------------------------------------------------------------------------------------ one step
+    def _estimate_sound(self, t: float) -> bool:
+        """The estimate must be sound before anything is computed from it."""
+        wd = self.cfg.watchdog
+        ok, why = self.ekf.healthy(wd.max_position_sigma_m, wd.max_angle_sigma_rad)
+        if not ok:
+            self._set_abort(ExitCode.WATCHDOG, f"estimator diverged at t = {t:.3f} s: {why}")
+            return False
+        if self.ekf.counters.consecutive_gated >= wd.max_consecutive_gated:
+            self._set_abort(
+                ExitCode.WATCHDOG,
+                f"estimator rejected {self.ekf.counters.consecutive_gated} measurements in a row (t = {t:.3f} s)",
+            )
+            return False
+        return True
+
+    def _compensated_state(self, x_est: np.ndarray, t_vehicle_s: float, compensate: bool) -> tuple[np.ndarray, float]:
+        """Dead-time compensation: this setpoint acts from T + D (D the measured round trip, whole periods), so
+        the controller acts on the state predicted to then with the inputs already in flight. Returns (x, D)."""
+        n_comp = self.rtt.periods if (self.rtt is not None and compensate) else 0
+        comp_s = n_comp * self.cfg.period_s
+        if not n_comp:
+            return x_est, 0.0
+        x = np.array(self.inputs.predict(tuple(float(v) for v in x_est), t_vehicle_s, t_vehicle_s + comp_s,
+                                         self.cfg.period_s, self.model))
+        self.comp_periods_max = max(self.comp_periods_max, n_comp)
+        return x, comp_s
+
+    def _reference_at(self, t_c: float, x: np.ndarray):
+        if t_c > self.scenario.duration_s and self.cfg.session.end_action == "park":
+            return self._park_ref(x).sample(t_c)  # the park end action: the CBF stays on, the reference moves away
+        if t_c > self.scenario.duration_s and self._hover_ref is not None:
+            return self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
+        return self.reference.sample(t_c)
+
+    def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
+                      t_override_s: float | None = None) -> None:
+        t_vehicle_s = T / 1000.0
+        t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
+        if not self._estimate_sound(t):
+            return
+        x_est = self.ekf.x
+        x, comp_s = self._compensated_state(x_est, t_vehicle_s, t_override_s is None)
+        t_c = t + comp_s
+        try:
+            obstacles = self._obstacle_states(t_c, t_vehicle_s + comp_s)
+        except StaleTrackError as exc:
+            self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
+            return
+        ref = self._reference_at(t_c, x)
+        c0 = time.perf_counter_ns()
+        try:
+            res = self.ctrl.step(t_c, x, ref, obstacles)
+        except (ValueError, ArithmeticError) as exc:  # never fly what a failed step left behind
+            self._set_abort(ExitCode.WATCHDOG, f"controller step failed at t = {t:.3f} s: {exc}")
+            return
+        ctrl_ns = time.perf_counter_ns() - c0
+        F, M = res.thrust_n, res.moment_nm
+        if not (math.isfinite(F) and math.isfinite(M)):
+            self._set_abort(ExitCode.WATCHDOG, f"controller returned a non-finite input at t = {t:.3f} s: F={F}, M={M}")
+            return
+        q = -float(x[5])
+        pos = self._last_pos
+        act = self.actuator.command(F, M, q, sample, pos, self.actuator.interval_periods(interval_ms, self._period_ms))
+        send_start_ns = now_ns()
+        self._sent(T, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
+        sent_ns = now_ns()
+        # --- after the send: bookkeeping, not in the latency path
+        self._after_send(T, t_override_s, sample, pos, act, q, comp_s)
+        lat = self._record_latency(arrival_ns, send_start_ns, sent_ns, ctrl_ns, ekf_ns)
+        self._log_step(t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
+        self._step_watchdogs(t, res)
+        # idle time until the next period: predict to it now, out of the next period's latency path
+        self.ekf.prepare((T + self._period_ms) / 1000.0)
+
+    def _after_send(self, T: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
+                    comp_s: float) -> None:
+        """The input the vehicle applies from T + D on goes to the schedule and the estimator; the hover-thrust
+        estimator's window; the out-of-plane maxima."""
+        t_vehicle_s = T / 1000.0
+        self.thrust_clips += int(act.clipped)
+        F_in, M_in = self.actuator.applied_input(act, q)
+        t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
+        self.ekf.apply_input(t_apply, F_in, M_in)
+        if pos is not None:
+            self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
+        self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
+        if self.hover is not None:
+            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
+                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
+                self.actuator.thrust.scale_n = self.hover.scale_n
+            else:
+                self.hover.restart()  # before the mission (or a step without its position sample): no window
+
+    def _record_latency(self, arrival_ns: int, send_start_ns: int, sent_ns: int, ctrl_ns: int,
+                        ekf_ns: int) -> tuple[float, float, float, bool]:
+        latency_us = (sent_ns - arrival_ns) / 1000.0
+        queue_us = (self._handler_ns - arrival_ns) / 1000.0 if self._handler_ns else 0.0
+        send_us = (sent_ns - send_start_ns) / 1000.0
+        late = latency_us > self.cfg.watchdog.late_step_fraction * self.cfg.period_s * 1e6
+        self.late_steps += int(late)
+        self.latencies_us.append(latency_us)
+        self.handler_latencies_us.append(latency_us - queue_us)
+        self.ctrl_us.append(ctrl_ns / 1000.0)
+        self.ekf_us.append(ekf_ns / 1000.0)
+        return latency_us, queue_us, send_us, late
+
+    def _log_step(self, t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
+        latency_us, queue_us, send_us, late = lat
+        var = self.ekf.covariance_diagonal()
+        row = [t, T, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+               ref.velocity_m_s[1], res.thrust_n, res.moment_nm, act.thrust, act.pitch_rate_rad_s,
+               act.roll_rate_rad_s, act.yaw_rate_rad_s, res.status.value, int(res.fallback),
+               res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
+        for ob, h, g in zip(obstacles, res.h, res.g_hat):
+            clr = math.hypot(x[0] - ob.center_m[0], x[1] - ob.center_m[1]) - ob.radius_m
+            row += [h, g, ob.center_m[0], ob.center_m[1], clr]
+        row += [self.ctrl_us[-1], self.ekf_us[-1], queue_us, send_us, latency_us, int(late)]
+        scale = self.actuator.thrust.scale_n
+        row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, scale,
+                self.actuator.hover_thrust_of(scale), comp_s]
+        self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
+
+    def _step_watchdogs(self, t: float, res) -> None:
+        wd = self.cfg.watchdog
+        if res.status is not StepStatus.SOLVED or res.fallback:
+            self._consecutive_infeasible += 1
+            if self._consecutive_infeasible >= wd.max_consecutive_infeasible:
+                self._set_abort(
+                    ExitCode.WATCHDOG,
+                    f"controller infeasible/unverified {self._consecutive_infeasible} steps in a row (t = {t:.3f} s, "
+                    f"status {res.status.value}, limit {wd.max_consecutive_infeasible})",
+                )
+        else:
+            self._consecutive_infeasible = 0
+        if t >= self._flight_end_s:
+            self.mission_done = True
