@@ -18,12 +18,29 @@ import pytest
 import yaml
 
 from companion.exit_codes import ExitCode
-from sim_vehicle.testing import free_udp_port, start_vehicle
+from conftest import ProcessGroups, wait_for_text
+from sim_vehicle.testing import free_udp_port, vehicle_command
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "config" / "scenarios"
 
 pytestmark = [pytest.mark.integration]
+
+_GROUPS: list[ProcessGroups] = []
+
+
+@pytest.fixture(autouse=True)
+def _process_groups(process_groups):
+    """Every process a Run starts is in its own group, killed at teardown (also on failure or timeout)."""
+    _GROUPS.append(process_groups)
+    try:
+        yield
+    finally:
+        _GROUPS.remove(process_groups)
+
+# Start-up of the companion under load can take seconds (imports); the vehicle is started when the companion
+# says it listens, not after a fixed sleep.
+READY_TIMEOUT_S = 60.0
 
 
 def _config(tmp_path: Path, **overrides: dict) -> Path:
@@ -48,13 +65,19 @@ class Run:
             cmd += ["--config", str(config)]
         self.clog = tmp_path / "companion.log"
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        groups = _GROUPS[-1]
         with open(self.clog, "wb") as fh:
-            self.companion = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+            self.companion = groups.start(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         self.vehicle = None
         if vehicle is not None:
-            time.sleep(0.3)
-            self.vehicle = start_vehicle(self.scenario, f"udpout:127.0.0.1:{self.port}", self.vdir, "--seed", "3",
-                                         "--duration", "60", *vehicle)
+            if not wait_for_text(self.clog, "waiting for HEARTBEAT", READY_TIMEOUT_S, self.companion):
+                raise AssertionError(f"the companion never said it listens:\n{self.log()}")
+            self.vdir.mkdir(parents=True, exist_ok=True)
+            with open(self.vdir / "vehicle.log", "wb") as vfh:
+                self.vehicle = groups.start(
+                    vehicle_command(self.scenario, f"udpout:127.0.0.1:{self.port}", self.vdir, "--seed", "3",
+                                    "--duration", "60", *vehicle),
+                    stdout=vfh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
 
     def wait_log(self, text: str, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s

@@ -2,7 +2,9 @@
 impairment relay, one run per level, in real time; write DIR/impair.json and DIR/impair.md (a table of
 ground-truth minimum clearance, collisions, failsafes engaged and infeasible steps per level).
 
-Levels: none, loss=P, delay=MS, jitter=MS, blackout=S, restart, mixed (see companion/lab/impair.py).
+Levels: none, loss=P, delay=MS, jitter=MS, blackout=S, restart, mixed, cpu=N, flood=RATE (see
+companion/lab/impair.py). --repeat K flies each level K times; --rt-priority N flies the companion under
+SCHED_FIFO priority N.
 Exit codes: 0 every run met the goal, 1 a run collided against the goal or failed, 2 usage, 3 configuration.
 
 The link-impairment campaign: the demo pair flown through the impairment relay, one run per level.
@@ -16,7 +18,16 @@ Levels (``parse_level``): ``none`` (through the relay, nothing impaired), ``loss
 per datagram, both directions), ``delay=MS`` (one-way delay in each direction, so the round trip is twice
 that), ``jitter=MS`` (20 ms delay ± MS), ``blackout=S`` (both directions silent for S seconds from the
 event time), ``restart`` (SIGKILL the companion at the event time, start a new one on the same port),
-``mixed`` (loss 5 %, delay 20 ms ± 5 ms, duplication 1 %, reordering 1 %).
+``mixed`` (loss 5 %, delay 20 ms ± 5 ms, duplication 1 %, reordering 1 %), ``cpu=N`` (N busy-loop
+processes beside the flight, ``python3 -c 'while True: pass'``, each in its own process group, started
+before the companion and killed with their group after the run), ``flood=RATE`` (junk datagrams at RATE per
+second at the companion's UDP port for the whole run: frames of another system, MAVLink 1 frames, frames of
+ids the companion does not read, random bytes; a process of its own, killed with its group after the run).
+
+Goal: inside the envelope (``Level.nominal``: loss <= 20 %, delay <= 20 ms, cpu, flood, none) the mission
+must start, complete (companion exit 0) and never collide (ground truth): an aborted flight is never "met".
+Beyond it (blackouts, a restart, more loss or delay) the documented failsafe must engage before any
+collision; such a run is reported as "safe (failsafe first)", not "met", when the companion aborted.
 
 Event time: the blackout starts, and the restart happens, at mission time ``at_s`` (default per scenario:
 just before the closest approach to an obstacle, where an outage hurts most). The relay times its
@@ -36,13 +47,19 @@ import csv
 import json
 import logging
 import math
+import os
+import random
 import shlex
+import signal
+import socket
+import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config.scenario import Scenario
-from companion.lab.demo import DemoError, DemoOptions, run_demo
+from companion.lab.demo import DemoError, DemoOptions, free_udp_port, run_demo
 import argparse
 from companion.config import ConfigError, load_scenario
 from companion.exit_codes import ExitCode
@@ -68,6 +85,8 @@ class Level:
     restart: bool = False
     loss: float = 0.0
     delay_ms: float = 0.0
+    cpu: int = 0  # busy-loop processes beside the flight
+    flood_hz: float = 0.0  # junk datagrams per second at the companion's port
 
     @property
     def nominal(self) -> bool:
@@ -108,9 +127,17 @@ def parse_level(text: str) -> Level:
     if kind == "blackout" and val:
         s = _num(val, kind, 0.0, 600.0)
         return Level(f"blackout {s:g} s", (), blackout_s=s)
+    if kind == "cpu" and val:
+        n = _num(val, kind, 1, 64)
+        if n != int(n):
+            raise ValueError(f"impairment level cpu={val!r}: must be a whole number of processes")
+        return Level(f"cpu {int(n)} busy", (), cpu=int(n))
+    if kind == "flood" and val:
+        r = _num(val, kind, 1.0, 100000.0)
+        return Level(f"flood {r:g}/s", (), flood_hz=r)
     raise ValueError(
         f"impairment level {text!r}: expected none, loss=P (0..1), delay=MS, jitter=MS (0..20), blackout=S, "
-        f"restart or mixed"
+        f"restart, mixed, cpu=N (1..64) or flood=RATE (1..100000 datagrams/s)"
     )
 
 
@@ -128,6 +155,8 @@ class CampaignOptions:
     # fraction instead (written into OUT/companion-campaign.yaml); None keeps the configuration's own.
     min_rate_fraction: float | None = 0.6
     linger_s: float | None = None  # None: LINGER_S, or LINGER_MOVING_S with a moving obstacle
+    repeat: int = 1  # fly each level this many times
+    rt_priority: int | None = None  # companion fly --rt-priority N
 
 
 def campaign_companion_config(opts: CampaignOptions) -> Path | None:
@@ -175,6 +204,114 @@ def truth_windows(truth_csv: Path, duration_s: float) -> dict:
             "min_clearance_after_m": after}
 
 
+def _junk_datagrams() -> list[bytes]:
+    """What a flood sends, in turn: frames of another system, a MAVLink 1 HEARTBEAT "from the vehicle" (in
+    OFFBOARD), a frame of an id the companion does not read, random bytes. None of it is a usable frame."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v10 import common as v1
+    from pymavlink.dialects.v20 import common as v2
+
+    other = v2.MAVLink(None, srcSystem=2, srcComponent=1)
+    target = v2.MAVLink(None, srcSystem=1, srcComponent=1)
+    old = v1.MAVLink(None, srcSystem=1, srcComponent=1)
+    return [
+        bytes(other.attitude_encode(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(other)),
+        bytes(old.heartbeat_encode(2, 12, 0x81, 6 << 16, 4).pack(old)),
+        bytes(target.sys_status_encode(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0).pack(target)),
+        random.Random(7).randbytes(64),
+    ]
+
+
+def flood_main(port: int, rate_hz: float, stats_path: str) -> int:
+    """The flood process: junk datagrams at ``rate_hz`` to 127.0.0.1:``port`` until SIGTERM, paced in 1 ms
+    batches; writes what it achieved to ``stats_path``."""
+    junk = _junk_datagrams()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    t0 = time.monotonic()
+    sent = errors = 0
+    while not stop["now"]:
+        due = int((time.monotonic() - t0) * rate_hz)
+        while sent < due:
+            try:
+                sock.sendto(junk[sent % len(junk)], ("127.0.0.1", port))
+            except OSError:
+                errors += 1  # nobody bound yet (ICMP port unreachable): counted, sent on
+            sent += 1
+        time.sleep(0.001)
+    elapsed = time.monotonic() - t0
+    Path(stats_path).write_text(json.dumps({"sent": sent, "send_errors": errors, "elapsed_s": elapsed,
+                                            "rate_hz": sent / elapsed if elapsed > 0 else 0.0}))
+    return 0
+
+
+class BesideTheFlight:
+    """The processes a ``cpu=N`` or ``flood=RATE`` level runs beside the flight, each in its own process group
+    (``start_new_session``), killed with its group on exit, also when the run fails."""
+
+    def __init__(self, level: Level, port: int, run_dir: Path) -> None:
+        self.level, self.port, self.run_dir = level, port, run_dir
+        self.procs: list[subprocess.Popen] = []
+        self.flood: dict | None = None
+
+    def __enter__(self) -> "BesideTheFlight":
+        try:
+            for _ in range(self.level.cpu):
+                self.procs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                                   start_new_session=True, stdin=subprocess.DEVNULL))
+            if self.level.flood_hz > 0.0:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                code = ("import sys; from companion.lab.impair import flood_main; "
+                        f"sys.exit(flood_main({self.port}, {self.level.flood_hz!r}, {str(self._stats)!r}))")
+                self.procs.append(subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+                                                   stdin=subprocess.DEVNULL, cwd=Path(__file__).resolve().parents[2]))
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    @property
+    def _stats(self) -> Path:
+        return self.run_dir / "flood.json"
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs:  # SIGTERM first: the flooder writes its counts
+            _signal_group(p, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                _signal_group(p, signal.SIGKILL)
+                p.wait(timeout=5.0)
+            _signal_group(p, signal.SIGKILL)  # anything its group left behind
+        if self.level.flood_hz > 0.0 and self._stats.exists():
+            self.flood = json.loads(self._stats.read_text())
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _loop_figures(s: dict) -> dict:
+    """From the companion's summary: the setpoint rate achieved over the mission (control steps per second of
+    vehicle time), the longest wall-clock gap between two setpoints in the mission, the p99 latency."""
+    steps, dur = s.get("steps") or 0, s.get("duration_s") or 0.0
+    rate = steps / dur if dur and dur > 0 else None
+    hz = s.get("control_rate_hz")
+    return {
+        "setpoint_rate_hz": rate,
+        "setpoint_rate_fraction": rate / hz if (rate is not None and hz) else None,
+        "setpoint_gap_ms_max": s.get("setpoint_gap_ms_max"),
+        "latency_us_p99": s.get("latency_us_p99"),
+        "skipped_stale_periods": s.get("skipped_stale_periods"),
+        "realtime": s.get("realtime"),
+    }
+
+
 def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: Path,
               companion_config: Path | None = None) -> dict:
     """One run; ``companion_config`` None: :func:`campaign_companion_config`."""
@@ -186,9 +323,12 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
         relay_args += ["--blackout", f"{at_s:g}:{level.blackout_s:g}"]
     dopts_linger = opts.linger_s if opts.linger_s is not None else (
         LINGER_MOVING_S if scenario.moving_obstacles else LINGER_S)
+    port = free_udp_port()
     dopts = DemoOptions(
         scenario_path=opts.scenario_path,
         out_dir=run_dir,
+        port=port,
+        extra_companion_args=[] if opts.rt_priority is None else ["--rt-priority", str(opts.rt_priority)],
         realtime=True,
         seed=opts.seed,
         timeout_s=opts.timeout_s,
@@ -200,9 +340,12 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
     )
     row: dict = {"scenario": scenario.name, "level": level.name, "nominal": level.nominal, "event_at_s": at_s,
                  "relay_args": relay_args, "out_dir": str(run_dir), "companion_config": str(companion_config),
-                 "min_rate_fraction": opts.min_rate_fraction, "linger_s": dopts_linger}
+                 "min_rate_fraction": opts.min_rate_fraction, "linger_s": dopts_linger, "cpu": level.cpu,
+                 "flood_hz": level.flood_hz, "rt_priority": opts.rt_priority}
     try:
-        res = run_demo(dopts, scenario)
+        with BesideTheFlight(level, port, run_dir) as beside:
+            res = run_demo(dopts, scenario)
+        row["flood"] = beside.flood
     except DemoError as exc:
         row.update({"error": str(exc).splitlines()[0], "goal_met": False})
         return row
@@ -221,8 +364,9 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
     vehicle_failsafes = int(veh.get("failsafes", 0))
     engaged = vehicle_failsafes > 0 or watchdog
     collided = bool(s.get("collided"))
+    started = s.get("mission_start_time_boot_ms") is not None
     if level.nominal:
-        goal = not collided
+        goal = started and code == 0 and not collided  # an aborted flight is never "met"
     else:
         # beyond the envelope: no collision, or the failsafe (vehicle out of OFFBOARD) came first
         goal = (not collided) or (engaged and t_left is not None and t_coll is not None and t_left < t_coll)
@@ -255,6 +399,8 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
             "wall_time_s": s.get("wall_time_s"),
             "truth_until_s": veh.get("duration_s"),
             "goal_met": goal,
+            "nominal": level.nominal,
+            **_loop_figures(s),
         }
     )
     return row
@@ -266,11 +412,14 @@ def run_campaign(opts: CampaignOptions, scenario: Scenario) -> list[dict]:
     rows = []
     for i, level in enumerate(opts.levels):
         slug = "".join(ch if ch.isalnum() else "_" for ch in level.name).strip("_")
-        run_dir = opts.out_dir / scenario.name / f"{i:02d}-{slug}"
-        log.info("scenario (%s), level %s -> %s", scenario.name, level.name, run_dir)
-        row = run_level(opts, scenario, level, run_dir, cfg)
-        rows.append(row)
-        log.info("  %s", {k: row.get(k) for k in ("min_clearance_m", "collided", "failsafe_engaged", "goal_met")})
+        for rep in range(opts.repeat):
+            run_dir = opts.out_dir / scenario.name / f"{i:02d}-{slug}" / f"run{rep:02d}" if opts.repeat > 1 \
+                else opts.out_dir / scenario.name / f"{i:02d}-{slug}"
+            log.info("scenario (%s), level %s, run %d -> %s", scenario.name, level.name, rep + 1, run_dir)
+            row = run_level(opts, scenario, level, run_dir, cfg)
+            row["repeat"] = rep
+            rows.append(row)
+            log.info("  %s", {k: row.get(k) for k in ("min_clearance_m", "collided", "failsafe_engaged", "goal_met")})
     return rows
 
 
@@ -302,23 +451,88 @@ def _outcome_text(r: dict) -> str:
     return f"exit {code}: {reason.removeprefix('watchdog: ')[:90]}"
 
 
+def _goal_text(r: dict) -> str:
+    if not r["goal_met"]:
+        return "**NOT met**"
+    if r["collided"]:
+        return (f"**collision after the failsafe** (left OFFBOARD t = {_f(r.get('left_offboard_t_s'), '{:.1f}')} s, "
+                f"hit t = {_f(r.get('first_collision_t_s'), '{:.1f}')} s)")
+    if r.get("companion_exit_code") != 0:
+        return "safe (failsafe first)"  # beyond the envelope: an abort is never "met"
+    return "met"
+
+
+def _loop_text(r: dict) -> str:
+    rate, frac = r.get("setpoint_rate_hz"), r.get("setpoint_rate_fraction")
+    gap, p99 = r.get("setpoint_gap_ms_max"), r.get("latency_us_p99")
+    return (f"{_f(rate, '{:.0f}')} Hz ({_f(None if frac is None else 100 * frac, '{:.0f}')} %) | {_f(gap, '{:.1f}')} "
+            f"| {_f(None if p99 is None else p99 / 1000.0, '{:.2f}')}")
+
+
 def format_table(rows: list[dict]) -> str:
     head = ("| scenario | impairment | min clearance, truth (m): companion flying / after | collisions "
-            "| failsafes engaged | infeasible steps | companion outcome | datagrams dropped (up / down) | goal |")
-    lines = [head, "|" + "---|" * 9]
+            "| failsafes engaged | infeasible steps | companion outcome | datagrams dropped (up / down) "
+            "| setpoint rate | longest setpoint gap (ms) | p99 latency (ms) | goal |")
+    lines = [head, "|" + "---|" * 12]
     for r in rows:
         if "error" in r:
-            lines.append(f"| ({r['scenario']}) | {r['level']} | - | - | - | - | run failed: {r['error'][:80]} | - | no |")
+            lines.append(f"| ({r['scenario']}) | {r['level']} | - | - | - | - | run failed: {r['error'][:80]} | - "
+                         f"| - | - | - | no |")
             continue
         drops = f"{_f(r.get('dropped_up'))} / {_f(r.get('dropped_down'))}"
-        goal = "met" if r["goal_met"] else "**NOT met**"
-        if r["goal_met"] and r["collided"]:
-            goal = (f"**collision after the failsafe** (left OFFBOARD t = {_f(r.get('left_offboard_t_s'), '{:.1f}')} s, "
-                    f"hit t = {_f(r.get('first_collision_t_s'), '{:.1f}')} s)")
         lines.append(
             f"| ({r['scenario']}) | {r['level']} | {_f(r.get('min_clearance_companion_m'))} / "
             f"{_f(r.get('min_clearance_after_m'))} | {1 if r['collided'] else 0} "
-            f"| {_failsafe_text(r)} | {_f(r['infeasible_steps'])} | {_outcome_text(r)} | {drops} | {goal} |"
+            f"| {_failsafe_text(r)} | {_f(r['infeasible_steps'])} | {_outcome_text(r)} | {drops} "
+            f"| {_loop_text(r)} | {_goal_text(r)} |"
+        )
+    return "\n".join(lines)
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """Per (scenario, level, rt priority): runs, watchdog aborts, collisions, goals met, and the loop's figures
+    (setpoint rate: the worst run; longest gap: the worst run; p99 latency: the median and worst run;
+    ground-truth clearance while the companion flew: the worst run)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["level"], r.get("rt_priority")), []).append(r)
+    out = []
+    for (sc, lev, rt), rs in groups.items():
+        ok = [r for r in rs if "error" not in r]
+
+        def vals(key: str) -> list[float]:
+            return sorted(float(r[key]) for r in ok if r.get(key) is not None)
+
+        rate, gap, p99, clr = (vals("setpoint_rate_fraction"), vals("setpoint_gap_ms_max"), vals("latency_us_p99"),
+                               vals("min_clearance_companion_m"))
+        out.append({
+            "scenario": sc, "level": lev, "rt_priority": rt, "runs": len(rs), "failed_runs": len(rs) - len(ok),
+            "watchdog_aborts": sum(bool(r.get("companion_watchdog")) for r in ok),
+            "nonzero_exits": sum(r.get("companion_exit_code") not in (0, None) for r in ok),
+            "collisions": sum(bool(r.get("collided")) for r in ok),
+            "goal_met": sum(bool(r.get("goal_met")) for r in rs),
+            "setpoint_rate_fraction_min": rate[0] if rate else None,
+            "setpoint_gap_ms_max": gap[-1] if gap else None,
+            "latency_ms_p99_median": p99[len(p99) // 2] / 1000.0 if p99 else None,
+            "latency_ms_p99_max": p99[-1] / 1000.0 if p99 else None,
+            "min_clearance_companion_m": clr[0] if clr else None,
+        })
+    return out
+
+
+def format_aggregate(agg: list[dict]) -> str:
+    head = ("| scenario | level | rt priority | runs | watchdog aborts | collisions | goal met | setpoint rate, worst run "
+            "| longest setpoint gap (ms) | p99 latency (ms): median / worst run | min clearance, truth (m) |")
+    lines = [head, "|" + "---|" * 11]
+    for a in agg:
+        frac = a["setpoint_rate_fraction_min"]
+        failed = f" ({a['failed_runs']} failed)" if a["failed_runs"] else ""
+        lines.append(
+            f"| ({a['scenario']}) | {a['level']} | {a['rt_priority'] or 'off'} | {a['runs']}{failed} "
+            f"| {a['watchdog_aborts']} | {a['collisions']} | {a['goal_met']}/{a['runs']} "
+            f"| {_f(None if frac is None else 100 * frac, '{:.1f}')} % | {_f(a['setpoint_gap_ms_max'], '{:.1f}')} "
+            f"| {_f(a['latency_ms_p99_median'], '{:.2f}')} / {_f(a['latency_ms_p99_max'], '{:.2f}')} "
+            f"| {_f(a['min_clearance_companion_m'])} |"
         )
     return "\n".join(lines)
 
@@ -327,8 +541,10 @@ def write_outputs(rows: list[dict], out_dir: Path, command: list[str]) -> tuple[
     out_dir.mkdir(parents=True, exist_ok=True)
     jpath, mpath = out_dir / "impair.json", out_dir / "impair.md"
     cmd = " ".join(shlex.quote(c) for c in command)
-    jpath.write_text(json.dumps({"command": cmd, "python": sys.version.split()[0], "rows": rows}, indent=2))
-    mpath.write_text(f"`{cmd}`\n\n{format_table(rows)}\n")
+    agg = aggregate(rows)
+    jpath.write_text(json.dumps({"command": cmd, "python": sys.version.split()[0], "rows": rows, "aggregate": agg},
+                                indent=2))
+    mpath.write_text(f"`{cmd}`\n\n{format_table(rows)}\n\n{format_aggregate(agg)}\n")
     return jpath, mpath
 
 
@@ -353,6 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "link at start-up); 0 keeps the configuration's own")
     p.add_argument("--linger", type=float, default=None,
                    help="seconds the vehicle flies on after the companion ends (default 4, 16 with a moving obstacle)")
+    p.add_argument("--repeat", type=int, default=1, help="fly each level this many times (default 1)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="fly the companion with --rt-priority N (SCHED_FIFO; default: normal scheduling)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -376,6 +595,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.linger is not None and not (0.0 <= args.linger <= 600.0):
         print(f"companion impair: --linger {args.linger}: must be in [0, 600] s", file=sys.stderr)
         return ExitCode.USAGE
+    if not 1 <= args.repeat <= 1000:
+        print(f"companion impair: --repeat {args.repeat}: must be in [1, 1000]", file=sys.stderr)
+        return ExitCode.USAGE
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        print(f"companion impair: --rt-priority {args.rt_priority}: must be in [0, 99]", file=sys.stderr)
+        return ExitCode.USAGE
     mrf = args.min_rate_fraction if args.min_rate_fraction > 0.0 else None
     rows: list[dict] = []
     try:
@@ -386,7 +611,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"companion impair: {exc}", file=sys.stderr)
                 return ExitCode.CONFIG
             opts = CampaignOptions(scenario_path=path, out_dir=args.out, levels=levels, seed=args.seed, at_s=args.at,
-                                   companion_config=args.config, min_rate_fraction=mrf, linger_s=args.linger)
+                                   companion_config=args.config, min_rate_fraction=mrf, linger_s=args.linger,
+                                   repeat=args.repeat, rt_priority=args.rt_priority)
             rows += run_campaign(opts, scenario)
     except KeyboardInterrupt:
         print("companion impair: interrupted", file=sys.stderr)
@@ -398,6 +624,8 @@ def main(argv: list[str] | None = None) -> int:
         print("companion impair: no run", file=sys.stderr)
         return ExitCode.FAILURE
     print(format_table(rows))
+    print()
+    print(format_aggregate(aggregate(rows)))
     print(f"  table: {mpath}\n  json:  {jpath}")
     return ExitCode.OK if all(r.get("goal_met") for r in rows) else ExitCode.FAILURE
 

@@ -112,6 +112,7 @@ class Lifecycle:
                     f"({s.min_rate_fraction:g} x {self.cfg.rate_hz:g} Hz requested; {st.window_count + 1} samples "
                     f"from time_boot_ms {st.window_start_ms} to {st.last_ms})",
                 )
+            log.info("%s rate %.1f Hz (vehicle clock)", name, r)
         self._streams_established = True
         self.watchdogs.arm()
 
