@@ -111,8 +111,11 @@ def test_accepts_only_the_target_and_configured_obstacles(link_and_peer):
 
 
 def test_non_finite_fields_and_garbage_are_counted_and_dropped(link_and_peer):
+    # Each is read in a poll of its own: of several telemetry datagrams of one kind in one poll only the newest
+    # is decoded (test_a_backlog_of_telemetry_is_read_but_only_the_newest_of_each_kind_decoded).
     link, peer, rec = link_and_peer
     peer.send(1, 1, lambda e: e.attitude_encode(100, 0.0, math.nan, 0.0, 0.0, 0.2, 0.0))
+    _pump(link, 5)
     peer.send(1, 1, lambda e: e.local_position_ned_encode(100, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0))
     peer.send(101, 196, lambda e: e.local_position_ned_encode(100, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0))
     # A frame with a broken checksum, and plain garbage.
@@ -120,6 +123,7 @@ def test_non_finite_fields_and_garbage_are_counted_and_dropped(link_and_peer):
     frame = bytearray(enc.attitude_encode(100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc))
     frame[-1] ^= 0xFF
     peer.raw(bytes(frame))
+    _pump(link, 5)
     peer.raw(b"\x00\x01garbage\xfd\x03")
     peer.send(1, 1, lambda e: e.attitude_encode(104, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))  # still works after
     _pump(link)
@@ -354,3 +358,19 @@ def test_a_poll_reads_at_most_its_budget_and_the_rest_on_the_next_polls(link_and
         polls += 1
     assert [s.time_boot_ms for s, _ in rec.att] == [104] and link.counters.rejected_source == 100
     assert polls == 7 and link.counters.polls_cut == 6  # 101 datagrams: 6 full polls of 16, then 5
+
+
+def test_a_backlog_of_telemetry_is_read_but_only_the_newest_of_each_kind_decoded(link_and_peer):
+    """Ten periods waiting, position and attitude in separate datagrams (as PX4 sends them), a HEARTBEAT in
+    between: one poll decodes the heartbeat and the newest position and attitude only."""
+    link, peer, rec = link_and_peer
+    for k in range(10):
+        peer.send(1, 1, lambda e, k=k: e.local_position_ned_encode(100 + 4 * k, 1.0, 0.0, -2.0, 0.0, 0.0, 0.0))
+        peer.send(1, 1, lambda e, k=k: e.attitude_encode(100 + 4 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if k == 3:
+            peer.send(1, 1, lambda e: e.heartbeat_encode(2, 12, 1, 0, 3))
+    deadline = time.monotonic() + 10.0
+    while not rec.att and time.monotonic() < deadline:
+        link.poll(0.05)
+    assert [s.time_boot_ms for s in rec.pos] == [136] and [s.time_boot_ms for s, _ in rec.att] == [136]
+    assert len(rec.hb) == 1 and link.counters.stale_datagrams == 18

@@ -64,6 +64,7 @@ TARGET_MSG_IDS = frozenset({
     MAV.MAVLINK_MSG_ID_PARAM_VALUE,
 })
 OBSTACLE_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_TELEMETRY_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
 _KNOWN_MSG_IDS = frozenset(MAV.mavlink_map)
 # Reading budget per poll (the loop answers between two polls): at most this many datagrams, and at most
 # ``LinkConfig.read_budget_s`` of reading, whichever comes first. What is left waits in the socket for the
@@ -176,6 +177,7 @@ class LinkCounters:
     ignored_type: int = 0
     rejected_v1: int = 0  # MAVLink 1 frames: refused (MAVLink 2 only)
     polls_cut: int = 0  # polls that stopped at their reading budget with data still waiting
+    stale_datagrams: int = 0  # telemetry-only datagrams not decoded: a newer one came in the same poll
     sent: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
     signing_refused: dict[str, int] = field(
@@ -194,6 +196,7 @@ class LinkCounters:
             "ignored_type": self.ignored_type,
             "rejected_v1": self.rejected_v1,
             "polls_cut": self.polls_cut,
+            "stale_datagrams": self.stale_datagrams,
             "sent": self.sent,
         }
 
@@ -412,52 +415,83 @@ class Link:
             self._screen = ScreenCounts()
 
     def _poll_datagrams(self) -> int:
-        """UDP: screen each datagram by its frame headers (:func:`screen_datagram`), then parse what is kept,
-        each datagram on its own. A MAVLink frame never spans datagrams, so bytes left over at a datagram's
-        end are a broken frame: counted and discarded, so that they cannot swallow the start of the next,
-        good datagram (pymavlink's stream parser would carry them over). At most ``read_budget_datagrams``
-        datagrams and ``read_budget_s`` per call; returns the number of messages dispatched."""
-        sock, mav = self.conn.port, self.mav
-        n = 0
+        """UDP, in two passes. Read: up to ``read_budget_datagrams`` datagrams within ``read_budget_s``, each
+        screened by its frame headers (:func:`screen_datagram`, cheap). Decode: every kept datagram in arrival
+        order, except a datagram of vehicle telemetry alone (ATTITUDE / LOCAL_POSITION_NED of the target)
+        when a newer one with the same message ids follows in the same poll: the loop uses only the newest
+        period, so a backlog costs reading, not decoding (counted in ``stale_datagrams``; not with signing,
+        where every frame's signature is checked and a refused one counted). Returns the number of messages
+        dispatched."""
+        sock = self.conn.port
         budget = self.config.read_budget_datagrams
         deadline = time.perf_counter() + self.config.read_budget_s
+        got: list[tuple[bytes, int, object, frozenset | None]] = []
+        drained = False
         for k in range(budget):
             if k and time.perf_counter() >= deadline:
                 break
-            got = self._recv_datagram(sock)
-            if got is None:
-                self._take_screen_counts()
-                return n
-            data, arrival_ns, addr = got
-            if not data:
-                continue
-            data = screen_datagram(data, self._target, self._target_ids, self._obstacles, self._screen)
-            if not data:
-                continue
-            try:
-                msgs = mav.parse_buffer(data) or ()
-            except Exception as exc:  # a decoder error must never take the loop down
-                self.counters.bad_frames += 1
-                log.debug("undecodable datagram: %s", exc)
-                msgs = ()
-            if mav.buf_len() > 0:
-                self.counters.bad_frames += 1
-                mav.buf = bytearray()
-                mav.buf_index = 0
-                mav.expected_length = MAV.HEADER_LEN_V1 + 2
-            # What mavudp.recv() does: remember the peer so that we can answer it; here only a peer that sent a
-            # frame we accept from its header and that decoded (with signing required: an authenticated one).
-            # Else every spoofed source address, a junk flood's too, would get a copy of all we send (udpin
-            # answers every peer it heard), multiplying our sends.
-            if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
-                self._remember_peer(addr)
-            for msg in msgs:
-                n += 1
-                self._dispatch(msg, arrival_ns)
+            d = self._recv_datagram(sock)
+            if d is None:
+                drained = True
+                break
+            data, arrival_ns, addr = d
+            if data:
+                data = screen_datagram(data, self._target, self._target_ids, self._obstacles, self._screen)
+            if data:
+                # with signing every frame is verified (and a refused one counted): no stale skipping
+                got.append((data, arrival_ns, addr, None if self._signed else self._telemetry_only(data)))
         self._take_screen_counts()
-        self.counters.polls_cut += 1
-        self.backlog = True
+        if not drained:
+            self.counters.polls_cut += 1
+            self.backlog = True
+        last_of_kind = {g[3]: i for i, g in enumerate(got) if g[3] is not None}
+        n = 0
+        for i, (data, arrival_ns, addr, kind) in enumerate(got):
+            if kind is not None and last_of_kind[kind] != i:
+                self.counters.stale_datagrams += 1
+                continue
+            n += self._decode_datagram(data, arrival_ns, addr)
         return n
+
+    def _telemetry_only(self, data: bytes) -> frozenset | None:
+        """The message ids of a screened datagram that holds only the target's ATTITUDE / LOCAL_POSITION_NED
+        frames; None for any other datagram."""
+        i, n, ids = 0, len(data), set()
+        while i < n:
+            if (data[i + 5], data[i + 6]) != self._target:
+                return None
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if msg_id not in _TELEMETRY_IDS:
+                return None
+            ids.add(msg_id)
+            i += data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+        return frozenset(ids)
+
+    def _decode_datagram(self, data: bytes, arrival_ns: int, addr) -> int:
+        """Parse one datagram on its own. A MAVLink frame never spans datagrams, so bytes left over at its end
+        are a broken frame: counted and discarded, so that they cannot swallow the start of the next, good
+        datagram (pymavlink's stream parser would carry them over)."""
+        mav = self.mav
+        try:
+            msgs = mav.parse_buffer(data) or ()
+        except Exception as exc:  # a decoder error must never take the loop down
+            self.counters.bad_frames += 1
+            log.debug("undecodable datagram: %s", exc)
+            msgs = ()
+        if mav.buf_len() > 0:
+            self.counters.bad_frames += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = MAV.HEADER_LEN_V1 + 2
+        # What mavudp.recv() does: remember the peer so that we can answer it; here only a peer that sent a
+        # frame we accept from its header and that decoded (with signing required: an authenticated one).
+        # Else every spoofed source address, a junk flood's too, would get a copy of all we send (udpin
+        # answers every peer it heard), multiplying our sends.
+        if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
+            self._remember_peer(addr)
+        for msg in msgs:
+            self._dispatch(msg, arrival_ns)
+        return len(msgs)
 
     def _remember_peer(self, addr) -> None:
         conn = self.conn

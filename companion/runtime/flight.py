@@ -199,6 +199,10 @@ class FlightRunner(Lifecycle, PeriodLoop):
             self.clock,
         )
 
+    @staticmethod
+    def _estimator_imported() -> bool:
+        return not (_WARM_IMPORTS and _WARM_IMPORTS[-1].is_alive())
+
     def _build_estimator(self) -> None:
         if _WARM_IMPORTS:
             _WARM_IMPORTS[-1].join()

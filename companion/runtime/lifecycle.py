@@ -44,7 +44,10 @@ class Lifecycle:
         lc = self.cfg.link
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         if self.ekf is None:
-            self._build_estimator()  # its imports were started beside the wait (warm_estimator_imports)
+            # its imports were started beside the wait (warm_estimator_imports): let them finish while the link
+            # is read (heartbeats, acks), then build it
+            self.session.wait_until(self._estimator_imported, s.heartbeat_timeout_s + 600.0, 0.05)
+            self._build_estimator()
         self._stage("heartbeat", f"vehicle {lc.target_system}/{lc.target_component} heard: {hb.mode_name()}, "
                     f"{'armed' if hb.armed else 'disarmed'}")
         self.profile = self.session.select_profile(self.cfg.autopilot.profile, hb)
