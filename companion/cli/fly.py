@@ -6,6 +6,10 @@ sets and checks the telemetry rates, streams setpoints, arms, switches to OFFBOA
 reference with the EKF and the controller in the loop, then runs the end action. Writes DIR/steps.csv and
 DIR/summary.json. SIGINT / SIGTERM end the session safely (hold, stop streaming) with exit 0.
 
+Start-up prints one line per stage (link open and waiting for the vehicle's HEARTBEAT, heartbeat, parameters,
+rates, arm/mode, mission start). ``--rt-priority N`` runs the control loop under SCHED_FIFO (see
+companion/runtime/realtime.py); if the OS refuses, one line says so and the flight goes on.
+
 Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 4 no heartbeat, 5 refused (arm/mode),
 6 telemetry missing, 7 watchdog abort, 8 the link's port could not be opened.
 """
@@ -44,6 +48,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _realtime_request(args, rc):
+    """--rt-* over the configuration's realtime section; None (after a message) for a bad priority."""
+    from companion.runtime.realtime import RealtimeRequest
+
+    prio = rc.priority if args.rt_priority is None else args.rt_priority
+    if not 0 <= prio <= 99:
+        print(f"companion fly: --rt-priority {prio}: must be in [0, 99] (0: normal scheduling)", file=sys.stderr)
+        return None
+    return RealtimeRequest(prio, rc.cpu if args.rt_cpu is None else args.rt_cpu, rc.lock_memory or args.rt_lock_memory)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(
@@ -78,15 +93,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
 
-    from companion.runtime.realtime import RealtimeRequest
-
-    rc = cfg.realtime
-    prio = rc.priority if args.rt_priority is None else args.rt_priority
-    if not 0 <= prio <= 99:
-        print(f"companion fly: --rt-priority {prio}: must be in [0, 99] (0: normal scheduling)", file=sys.stderr)
+    realtime = _realtime_request(args, cfg.realtime)
+    if realtime is None:
         return int(ExitCode.USAGE)
-    realtime = RealtimeRequest(prio, rc.cpu if args.rt_cpu is None else args.rt_cpu,
-                               rc.lock_memory or args.rt_lock_memory)
 
     stop = {"requested": False}
 

@@ -353,7 +353,14 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
         log.exception("run %s failed", run_dir)
         row.update({"error": f"internal error: {exc!r}", "goal_met": False})
         return row
-    s = res.summary
+    row.update(_result_row(res.summary, level, scenario, run_dir))
+    return row
+
+
+def _result_row(s: dict, level: Level, scenario: Scenario, run_dir: Path) -> dict:
+    """One run's figures: ground truth (clearance, collision, when the vehicle left OFFBOARD), the failsafes,
+    the companion's outcome and loop figures, and whether the goal was met."""
+    row: dict = {}
     veh = s.get("vehicle", {})
     win = truth_windows(run_dir / "vehicle" / "truth.csv", scenario.duration_s)
     t_coll, t_left = win["first_collision_t_s"], win["left_offboard_t_s"]

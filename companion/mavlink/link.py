@@ -518,64 +518,7 @@ class Link:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == self._target:
             self.heard_target = True
-            if mtype == "ATTITUDE":
-                sample = self._attitude(msg)
-                if sample is None:
-                    return
-                c.accepted += 1
-                self.handler.on_attitude(sample, self.clock(), arrival_ns)
-            elif mtype == "LOCAL_POSITION_NED":
-                sample = self._position(msg)
-                if sample is None:
-                    return
-                c.accepted += 1
-                self.handler.on_position(sample, self.clock())
-            elif mtype == "HEARTBEAT":
-                c.accepted += 1
-                cm = int(msg.custom_mode)
-                self.handler.on_heartbeat(
-                    VehicleHeartbeat(
-                        base_mode=int(msg.base_mode),
-                        custom_mode=cm,
-                        system_status=int(msg.system_status),
-                        armed=bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
-                        main_mode=px4_main_mode(cm),
-                        sub_mode=px4_sub_mode(cm),
-                        autopilot=int(msg.autopilot),
-                        vehicle_type=int(msg.type),
-                    ),
-                    self.clock(),
-                )
-            elif mtype == "COMMAND_ACK":
-                # Only acks addressed to us (or broadcast): another client's ack is not ours.
-                ts = getattr(msg, "target_system", 0)
-                tc = getattr(msg, "target_component", 0)
-                if ts not in (0, self.config.source_system) or tc not in (0, self.config.source_component):
-                    c.rejected_source += 1
-                    return
-                c.accepted += 1
-                self.handler.on_command_ack(int(msg.command), int(msg.result))
-            elif mtype == "TIMESYNC" and self._on_timesync is not None and int(msg.tc1) != 0:
-                c.accepted += 1
-                self._on_timesync(int(msg.tc1), int(msg.ts1))
-            elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
-                name = msg.param_id
-                if isinstance(name, bytes):
-                    name = name.decode("ascii", "replace")
-                value = float(msg.param_value)
-                if not math.isfinite(value):
-                    c.rejected_invalid += 1
-                    return
-                c.accepted += 1
-                self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
-            elif mtype == "STATUSTEXT":
-                c.accepted += 1
-                text = msg.text
-                if isinstance(text, bytes):
-                    text = text.decode("utf-8", "replace")
-                self.handler.on_statustext(int(msg.severity), str(text).rstrip("\x00"))
-            else:
-                c.ignored_type += 1
+            self._dispatch_target(msg, mtype, arrival_ns)
             return
         if src[0] in self._obstacles and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE:
             if mtype == "LOCAL_POSITION_NED":
@@ -588,6 +531,68 @@ class Link:
                 c.ignored_type += 1
             return
         c.rejected_source += 1
+
+    def _dispatch_target(self, msg, mtype: str, arrival_ns: int) -> None:  # noqa: C901 - one branch per type
+        """A message of the target vehicle, by type (a flat switch: 65 lines, one short branch per type)."""
+        c = self.counters
+        if mtype == "ATTITUDE":
+            sample = self._attitude(msg)
+            if sample is None:
+                return
+            c.accepted += 1
+            self.handler.on_attitude(sample, self.clock(), arrival_ns)
+        elif mtype == "LOCAL_POSITION_NED":
+            sample = self._position(msg)
+            if sample is None:
+                return
+            c.accepted += 1
+            self.handler.on_position(sample, self.clock())
+        elif mtype == "HEARTBEAT":
+            c.accepted += 1
+            cm = int(msg.custom_mode)
+            self.handler.on_heartbeat(
+                VehicleHeartbeat(
+                    base_mode=int(msg.base_mode),
+                    custom_mode=cm,
+                    system_status=int(msg.system_status),
+                    armed=bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
+                    main_mode=px4_main_mode(cm),
+                    sub_mode=px4_sub_mode(cm),
+                    autopilot=int(msg.autopilot),
+                    vehicle_type=int(msg.type),
+                ),
+                self.clock(),
+            )
+        elif mtype == "COMMAND_ACK":
+            # Only acks addressed to us (or broadcast): another client's ack is not ours.
+            ts = getattr(msg, "target_system", 0)
+            tc = getattr(msg, "target_component", 0)
+            if ts not in (0, self.config.source_system) or tc not in (0, self.config.source_component):
+                c.rejected_source += 1
+                return
+            c.accepted += 1
+            self.handler.on_command_ack(int(msg.command), int(msg.result))
+        elif mtype == "TIMESYNC" and self._on_timesync is not None and int(msg.tc1) != 0:
+            c.accepted += 1
+            self._on_timesync(int(msg.tc1), int(msg.ts1))
+        elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
+            name = msg.param_id
+            if isinstance(name, bytes):
+                name = name.decode("ascii", "replace")
+            value = float(msg.param_value)
+            if not math.isfinite(value):
+                c.rejected_invalid += 1
+                return
+            c.accepted += 1
+            self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
+        elif mtype == "STATUSTEXT":
+            c.accepted += 1
+            text = msg.text
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", "replace")
+            self.handler.on_statustext(int(msg.severity), str(text).rstrip("\x00"))
+        else:
+            c.ignored_type += 1
 
     def _position(self, msg) -> PositionSample | None:
         n, e, d = float(msg.x), float(msg.y), float(msg.z)
