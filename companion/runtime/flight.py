@@ -421,11 +421,11 @@ class FlightRunner(Lifecycle, PeriodLoop):
         lc = self.link.config
         self._stage("link open", f"waiting for HEARTBEAT from {lc.target_system}/{lc.target_component} on "
                     f"{lc.connect} …")
-        if self.realtime is not None:
-            self.realtime_status = apply_realtime(self.realtime)
-        code, message = ExitCode.FAILURE, "internal error: interrupted"
         if self.ekf is None:
-            warm_estimator_imports()
+            warm_estimator_imports()  # before the real-time switch: the import thread stays at normal priority
+        if self.realtime is not None:
+            self.realtime_status = apply_realtime(self.realtime)  # this (the loop's) thread
+        code, message = ExitCode.FAILURE, "internal error: interrupted"
         try:
             code, message = self._fly()
         finally:
