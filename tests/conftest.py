@@ -50,6 +50,9 @@ class ProcessGroups:
                 pass
 
 
+ACTIVE: list[ProcessGroups] = []  # the running test's groups (helpers such as test_session.Run start in it)
+
+
 @pytest.fixture
 def process_groups():
     groups = ProcessGroups()
@@ -57,6 +60,15 @@ def process_groups():
         yield groups
     finally:
         groups.kill_all()
+
+
+@pytest.fixture(autouse=True)
+def _active_process_groups(process_groups):
+    ACTIVE.append(process_groups)
+    try:
+        yield
+    finally:
+        ACTIVE.remove(process_groups)
 
 
 def wait_for_text(path, text: str, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:

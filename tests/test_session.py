@@ -18,25 +18,14 @@ import pytest
 import yaml
 
 from companion.exit_codes import ExitCode
-from conftest import ProcessGroups, wait_for_text
+import conftest
+from conftest import wait_for_text
 from sim_vehicle.testing import free_udp_port, vehicle_command
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "config" / "scenarios"
 
 pytestmark = [pytest.mark.integration]
-
-_GROUPS: list[ProcessGroups] = []
-
-
-@pytest.fixture(autouse=True)
-def _process_groups(process_groups):
-    """Every process a Run starts is in its own group, killed at teardown (also on failure or timeout)."""
-    _GROUPS.append(process_groups)
-    try:
-        yield
-    finally:
-        _GROUPS.remove(process_groups)
 
 # Start-up of the companion under load can take seconds (imports); the vehicle is started when the companion
 # says it listens, not after a fixed sleep.
@@ -65,7 +54,7 @@ class Run:
             cmd += ["--config", str(config)]
         self.clog = tmp_path / "companion.log"
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        groups = _GROUPS[-1]
+        groups = conftest.ACTIVE[-1]  # killed with its group at teardown, also on failure or timeout
         with open(self.clog, "wb") as fh:
             self.companion = groups.start(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         self.vehicle = None
@@ -210,7 +199,7 @@ def test_sigterm_in_flight_switches_to_hold_and_exits_0(tmp_path):
 @pytest.mark.timeout(60)
 def test_sigint_before_the_vehicle_is_heard_exits_0(tmp_path):
     r = Run(tmp_path, vehicle=None)
-    time.sleep(2.0)
+    r.wait_log("waiting for HEARTBEAT", READY_TIMEOUT_S)  # its signal handlers are in place: readiness, not a sleep
     r.companion.send_signal(signal.SIGINT)
     rc = r.finish()
     assert rc == ExitCode.OK, r.log()
