@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mav2
 class Recorder:
     def __init__(self):
         self.pos, self.att, self.obs, self.hb, self.acks, self.texts = [], [], [], [], [], []
+        self.skipped = []
 
     def on_heartbeat(self, hb, wall_s):
         self.hb.append(hb)
@@ -35,6 +36,9 @@ class Recorder:
 
     def on_statustext(self, severity, text):
         self.texts.append(text)
+
+    def on_telemetry_skipped(self, msg_id, t_ms, wall_s):
+        self.skipped.append((msg_id, t_ms))
 
 
 def _free_port() -> int:
@@ -374,3 +378,5 @@ def test_a_backlog_of_telemetry_is_read_but_only_the_newest_of_each_kind_decoded
         link.poll(0.05)
     assert [s.time_boot_ms for s in rec.pos] == [136] and [s.time_boot_ms for s, _ in rec.att] == [136]
     assert len(rec.hb) == 1 and link.counters.stale_datagrams == 18
+    # the skipped samples are reported (for stream rates), with their ids and times, never as samples
+    assert sorted(rec.skipped) == sorted([(32, 100 + 4 * k) for k in range(9)] + [(30, 100 + 4 * k) for k in range(9)])

@@ -131,3 +131,15 @@ def test_a_stale_attitude_read_late_is_not_answered_after_a_newer_one(tmp_path):
     r.on_position(PositionSample(T + 4, sc.initial_state.x_m, sc.initial_state.y_m, 0.0, 0.0), clock())
     r.on_attitude(AttitudeSample(T + 4, sc.initial_state.theta_rad, 0.0), clock(), 0)
     assert len(link.setpoints) == n  # its period is behind the last answer
+
+
+def test_samples_the_link_skipped_count_for_the_stream_rate_but_are_never_fused(tmp_path):
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start(r, sc, clock)
+    _period(r, sc, T, clock=clock)
+    n_att, updates = r.att_stats.count, r.ekf.counters.attitude_updates + r.ekf.counters.gated_attitude
+    for k in range(1, 5):
+        r.on_telemetry_skipped(30, T + 4 * k, clock())  # ATTITUDE
+        r.on_telemetry_skipped(32, T + 4 * k, clock())  # LOCAL_POSITION_NED
+    assert r.att_stats.count == n_att + 4 and r.pos_stats.last_ms == T + 16
+    assert r.ekf.counters.attitude_updates + r.ekf.counters.gated_attitude == updates and r.skipped_stale == 4

@@ -253,6 +253,7 @@ class Link:
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
+        self._on_skipped = getattr(handler, "on_telemetry_skipped", None)
         ids = set(TARGET_MSG_IDS)
         if self._on_param_value is None:
             ids.discard(MAV.MAVLINK_MSG_ID_PARAM_VALUE)
@@ -449,9 +450,23 @@ class Link:
         for i, (data, arrival_ns, addr, kind) in enumerate(got):
             if kind is not None and last_of_kind[kind] != i:
                 self.counters.stale_datagrams += 1
+                if self._on_skipped is not None:
+                    self._report_skipped(data)
                 continue
             n += self._decode_datagram(data, arrival_ns, addr)
         return n
+
+    def _report_skipped(self, data: bytes) -> None:
+        """Tell the handler which samples a skipped datagram held (message id, time_boot_ms: the first field
+        of both ATTITUDE and LOCAL_POSITION_NED), so that stream rates and staleness count them. Not decoded,
+        so not CRC-checked: only for counting, never for the estimate."""
+        i, n, wall_s = 0, len(data), self.clock()
+        while i < n:
+            length = data[i + 1]
+            payload = data[i + 10:i + 10 + min(4, length)]
+            t_ms = int.from_bytes(payload.ljust(4, b"\x00"), "little")
+            self._on_skipped(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, t_ms, wall_s)
+            i += length + 12 + (13 if data[i + 2] & 1 else 0)
 
     def _telemetry_only(self, data: bytes) -> frozenset | None:
         """The message ids of a screened datagram that holds only the target's ATTITUDE / LOCAL_POSITION_NED

@@ -31,7 +31,7 @@ from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
-from companion.mavlink.link import now_ns
+from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
 from companion.mavlink.telemetry import AttitudeSample, PositionSample
 
 log = logging.getLogger(__name__)
@@ -102,6 +102,16 @@ class PeriodLoop:
         else:
             self._pending_answer = pending
             self._flush_answer()
+
+    def on_telemetry_skipped(self, msg_id: int, t_ms: int, wall_s: float) -> None:
+        """A sample the link read but did not decode (a newer one of its kind was in the same poll): it counts
+        for the stream's rate and staleness, and as skipped; it is never fused."""
+        if msg_id == MSG_ID_ATTITUDE:
+            self.watchdogs.attitude.seen(t_ms, wall_s)
+            self.skipped_stale += 1
+        elif msg_id == MSG_ID_LOCAL_POSITION_NED:
+            self.watchdogs.position.seen(t_ms, wall_s)
+        self.skipped_samples += 1
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
