@@ -82,6 +82,7 @@ session:
                                      # was seen at, then hold there (the autopilot's hold knows no obstacle)
   land_timeout_s: 30.0
   hover_s: 10.0                      # (0, 3600]: vehicle time of the hover or park end action
+  retry_rejected_s: 5.0              # [0, 600]: a command answered TEMPORARILY_REJECTED is retried with back-off this long
 watchdog:
   telemetry_stale_s: 0.5             # wall time without ATTITUDE or LOCAL_POSITION_NED in flight
   heartbeat_lost_s: 10.0             # wall time without a vehicle heartbeat (1 Hz): a dead vehicle shows first as stale
@@ -91,3 +92,7 @@ watchdog:
   max_position_sigma_m: 0.5          # estimator divergence bounds (1 sigma)
   max_angle_sigma_rad: 0.3
   late_step_fraction: 1.0            # a step is late when its latency exceeds this fraction of the period
+realtime:                            # optional section: the control loop's scheduling (docs/realtime.md)
+  priority: 0                        # [0, 99]: SCHED_FIFO priority (--rt-priority); 0: normal scheduling
+  cpu: null                          # pin the loop to this CPU; null: any
+  lock_memory: false                 # mlockall; if the OS refuses any of these, one line says so and the flight goes on

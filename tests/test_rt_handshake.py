@@ -124,3 +124,34 @@ def test_realtime_refused_is_one_line_and_the_process_goes_on(tmp_path):
     assert "STATUS normal 2 True" in lines
     warnings = [ln for ln in lines if ln.startswith("WARNING real time refused")]
     assert len(warnings) == 2 and "SCHED_FIFO priority 20" in warnings[0] and "mlockall" in warnings[1]
+
+
+def test_fly_refuses_a_priority_out_of_range_before_opening_anything(capsys):
+    from companion.cli.fly import main
+
+    rc = main(["--scenario", str(ROOT / "config" / "scenarios" / "a.yaml"), "--out", "/nonexistent/x",
+               "--rt-priority", "100"])
+    assert rc == ExitCode.USAGE and "--rt-priority 100: must be in [0, 99]" in capsys.readouterr().err
+
+
+def test_the_realtime_config_section_is_validated(tmp_path):
+    import yaml
+
+    from companion.config.companion import load_companion_config
+    from companion.config.errors import ConfigError
+
+    data = yaml.safe_load((ROOT / "config" / "companion.yaml").read_text())
+    assert load_companion_config(ROOT / "config" / "companion.yaml").realtime.priority == 0  # off by default
+    data["realtime"] = {"priority": 40, "cpu": 0, "lock_memory": True}
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(data))
+    rt = load_companion_config(p).realtime
+    assert (rt.priority, rt.cpu, rt.lock_memory) == (40, 0, True)
+    data["realtime"] = {"priority": 120}
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="realtime.priority"):
+        load_companion_config(p)
+    data["realtime"] = {"prio": 5}
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="prio"):
+        load_companion_config(p)
