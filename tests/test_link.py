@@ -380,3 +380,13 @@ def test_a_backlog_of_telemetry_is_read_but_only_the_newest_of_each_kind_decoded
     assert len(rec.hb) == 1 and link.counters.stale_datagrams == 18
     # the skipped samples are reported (for stream rates), with their ids and times, never as samples
     assert sorted(rec.skipped) == sorted([(32, 100 + 4 * k) for k in range(9)] + [(30, 100 + 4 * k) for k in range(9)])
+
+
+def test_the_udp_receive_buffer_is_enlarged(link_and_peer):
+    link, peer, rec = link_and_peer
+    import os
+
+    got = link.conn.port.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    assert got == link.receive_buffer_bytes
+    if os.geteuid() == 0:  # SO_RCVBUFFORCE: the kernel grants (and reports twice) what was asked
+        assert got >= link.config.receive_buffer_bytes

@@ -218,6 +218,7 @@ class LinkConfig:
     plane_offset_m: float = 0.0
     read_budget_s: float = 0.001  # at most this long reading per poll (the runtime sets a fraction of its period)
     read_budget_datagrams: int = READ_BUDGET_DATAGRAMS
+    receive_buffer_bytes: int = 4 * 1024 * 1024  # UDP: room for ~1 s of a 10k frames/s flood
 
 
 def _finite(*values: float) -> bool:
@@ -246,6 +247,7 @@ class Link:
         self._target = (config.target_system, config.target_component)
         self.heard_target = False
         self.backlog = False  # the last poll stopped at its reading budget: more was waiting
+        self.receive_buffer_bytes: int | None = None  # UDP: what the kernel granted
         self._udp = False
         self._signed = False
         self._refused_signed: str | None = None
@@ -286,6 +288,8 @@ class Link:
             )
             self.mav.check_signature = self._check_signature  # pymavlink's decode calls it by attribute
         self._udp = isinstance(self.conn, mavutil.mavudp) and hasattr(self.mav, "buf_len")
+        if self._udp:
+            self.receive_buffer_bytes = self._grow_receive_buffer(self.conn.port)
         self._kernel_ts = False
         if self._udp and sys.platform.startswith("linux"):
             try:
@@ -293,6 +297,26 @@ class Link:
                 self._kernel_ts = True
             except OSError:
                 self._kernel_ts = False
+
+    def _grow_receive_buffer(self, sock) -> int:
+        """Ask for a receive buffer of ``receive_buffer_bytes`` (SO_RCVBUFFORCE where allowed, else SO_RCVBUF,
+        which the kernel caps at net.core.rmem_max): a loop that was descheduled for a while, or a flood of
+        junk, then queues instead of overflowing, which would drop the vehicle's datagrams with the junk.
+        Returns what the kernel granted (it reports twice the usable size)."""
+        want = self.config.receive_buffer_bytes
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if opt is None:
+                continue
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, want)
+                break
+            except OSError:
+                continue
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if got < want:
+            log.info("UDP receive buffer %d bytes (asked for %d; net.core.rmem_max caps it without privileges)",
+                     got, want)
+        return got
 
     # -- signing ----------------------------------------------------------------------------------------
     def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:

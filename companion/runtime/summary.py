@@ -141,7 +141,7 @@ def _counters(r: "FlightRunner") -> dict:
             "estimator_gated": hover.gated if hover else 0,
             "estimator_sigma_fraction": hover.sigma_fraction if hover else None,
         },
-        "link": lc.as_dict(),
+        "link": {**lc.as_dict(), "receive_buffer_bytes": getattr(r.link, "receive_buffer_bytes", None)},
         "estimator": {"gated_outliers": ekf_c.gated_position + ekf_c.gated_attitude, **ekf_c.as_dict()},
         "obstacle_tracks": {
             str(k): {"samples": tr.samples, "gated": tr.gated, "reacquired": tr.reacquired,
