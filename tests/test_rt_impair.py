@@ -89,10 +89,19 @@ def test_an_aborted_flight_is_never_met_and_the_loop_figures_are_shown():
     safe = _row(level="blackout 3 s", companion_watchdog=True, companion_exit_code=7, goal_met=True,
                 companion_exit_reason="watchdog: telemetry stale")
     lines = format_table([ok, aborted, safe]).splitlines()
-    assert "| met |" in lines[2] and "248 Hz (99 %) | 9.5 | 1.50" in lines[2]
+    assert "| met |" in lines[2] and "248 Hz (99 %) | 9.5 | - | 1.50" in lines[2]
     assert "NOT met" in lines[3] and "| met |" not in lines[3]
     assert "safe (failsafe first)" in lines[4] and "| met |" not in lines[4]
     agg = aggregate([ok, aborted])
     assert agg[0]["runs"] == 2 and agg[0]["watchdog_aborts"] == 1 and agg[0]["goal_met"] == 1
     assert "| 1/2 |" in format_aggregate(agg)
     assert impair.main(["--levels", "cpu=0"]) == 2
+
+
+def test_the_answered_gap_is_read_from_the_step_log(tmp_path):
+    from companion.lab.impair import _answered_gap_ms
+
+    (tmp_path / "companion").mkdir()
+    (tmp_path / "companion" / "steps.csv").write_text("t_s,time_boot_ms\n0,1000\n0.004,1004\n0.02,1020\n0.024,1024\n")
+    assert _answered_gap_ms(tmp_path) == 16.0
+    assert _answered_gap_ms(tmp_path / "missing") is None

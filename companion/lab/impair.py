@@ -296,9 +296,21 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def _loop_figures(s: dict) -> dict:
+def _answered_gap_ms(run_dir: Path) -> float | None:
+    """The longest gap in vehicle time between two answered periods (companion/steps.csv): what the companion
+    skipped. A longer wall-clock gap than this is the vehicle's (it sent nothing meanwhile)."""
+    try:
+        with open(run_dir / "companion" / "steps.csv", newline="") as fh:
+            t = [int(float(r["time_boot_ms"])) for r in csv.DictReader(fh)]
+    except (OSError, KeyError, ValueError):
+        return None
+    return float(max((b - a for a, b in zip(t, t[1:])), default=0)) if len(t) > 1 else None
+
+
+def _loop_figures(s: dict, run_dir: Path) -> dict:
     """From the companion's summary: the setpoint rate achieved over the mission (control steps per second of
-    vehicle time), the longest wall-clock gap between two setpoints in the mission, the p99 latency."""
+    vehicle time), the longest wall-clock gap between two setpoints in the mission (companion side), the
+    longest vehicle-time gap between answered periods, the p99 latency."""
     steps, dur = s.get("steps") or 0, s.get("duration_s") or 0.0
     rate = steps / dur if dur and dur > 0 else None
     hz = s.get("control_rate_hz")
@@ -306,6 +318,7 @@ def _loop_figures(s: dict) -> dict:
         "setpoint_rate_hz": rate,
         "setpoint_rate_fraction": rate / hz if (rate is not None and hz) else None,
         "setpoint_gap_ms_max": s.get("setpoint_gap_ms_max"),
+        "answered_gap_ms_max": _answered_gap_ms(run_dir),
         "latency_us_p99": s.get("latency_us_p99"),
         "skipped_stale_periods": s.get("skipped_stale_periods"),
         "realtime": s.get("realtime"),
@@ -407,7 +420,7 @@ def _result_row(s: dict, level: Level, scenario: Scenario, run_dir: Path) -> dic
             "truth_until_s": veh.get("duration_s"),
             "goal_met": goal,
             "nominal": level.nominal,
-            **_loop_figures(s),
+            **_loop_figures(s, run_dir),
         }
     )
     return row
@@ -473,18 +486,19 @@ def _loop_text(r: dict) -> str:
     rate, frac = r.get("setpoint_rate_hz"), r.get("setpoint_rate_fraction")
     gap, p99 = r.get("setpoint_gap_ms_max"), r.get("latency_us_p99")
     return (f"{_f(rate, '{:.0f}')} Hz ({_f(None if frac is None else 100 * frac, '{:.0f}')} %) | {_f(gap, '{:.1f}')} "
-            f"| {_f(None if p99 is None else p99 / 1000.0, '{:.2f}')}")
+            f"| {_f(r.get('answered_gap_ms_max'), '{:.0f}')} | {_f(None if p99 is None else p99 / 1000.0, '{:.2f}')}")
 
 
 def format_table(rows: list[dict]) -> str:
     head = ("| scenario | impairment | min clearance, truth (m): companion flying / after | collisions "
             "| failsafes engaged | infeasible steps | companion outcome | datagrams dropped (up / down) "
-            "| setpoint rate | longest setpoint gap (ms) | p99 latency (ms) | goal |")
-    lines = [head, "|" + "---|" * 12]
+            "| setpoint rate | longest setpoint gap, wall (ms) | longest gap between answered periods, vehicle "
+            "time (ms) | p99 latency (ms) | goal |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         if "error" in r:
             lines.append(f"| ({r['scenario']}) | {r['level']} | - | - | - | - | run failed: {r['error'][:80]} | - "
-                         f"| - | - | - | no |")
+                         f"| - | - | - | - | no |")
             continue
         drops = f"{_f(r.get('dropped_up'))} / {_f(r.get('dropped_down'))}"
         lines.append(
