@@ -390,3 +390,21 @@ def test_the_udp_receive_buffer_is_enlarged(link_and_peer):
     assert got == link.receive_buffer_bytes
     if os.geteuid() == 0:  # SO_RCVBUFFORCE: the kernel grants (and reports twice) what was asked
         assert got >= link.config.receive_buffer_bytes
+
+
+def test_a_backlog_of_batched_vehicle_and_obstacle_telemetry_decodes_the_newest_batch(link_and_peer):
+    """The bundled vehicle sends each period as one datagram: obstacle position, own position, attitude."""
+    link, peer, rec = link_and_peer
+    enc, obs = mav2.MAVLink(None, srcSystem=1, srcComponent=1), mav2.MAVLink(None, srcSystem=101, srcComponent=196)
+    for k in range(6):
+        t = 100 + 4 * k
+        peer.raw(bytes(obs.local_position_ned_encode(t, 5.0, 0.0, -2.0, 0.0, 0.0, 0.0).pack(obs))
+                 + bytes(enc.local_position_ned_encode(t, 1.0, 0.0, -2.0, 0.0, 0.0, 0.0).pack(enc))
+                 + bytes(enc.attitude_encode(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc)))
+    deadline = time.monotonic() + 10.0
+    while not rec.att and time.monotonic() < deadline:
+        link.poll(0.05)
+    assert [s.time_boot_ms for _, s in rec.obs] == [120] and [s.time_boot_ms for s, _ in rec.att] == [120]
+    assert link.counters.stale_datagrams == 5
+    # only the vehicle's skipped samples are reported (5 periods x position and attitude)
+    assert len(rec.skipped) == 10 and {m for m, _ in rec.skipped} == {30, 32}

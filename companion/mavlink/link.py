@@ -442,8 +442,8 @@ class Link:
     def _poll_datagrams(self) -> int:
         """UDP, in two passes. Read: up to ``read_budget_datagrams`` datagrams within ``read_budget_s``, each
         screened by its frame headers (:func:`screen_datagram`, cheap). Decode: every kept datagram in arrival
-        order, except a datagram of vehicle telemetry alone (ATTITUDE / LOCAL_POSITION_NED of the target)
-        when a newer one with the same message ids follows in the same poll: the loop uses only the newest
+        order, except a datagram of telemetry alone (the target's ATTITUDE / LOCAL_POSITION_NED, obstacles'
+        LOCAL_POSITION_NED) when a newer one of the same senders and ids follows in the same poll: the loop uses only the newest
         period, so a backlog costs reading, not decoding (counted in ``stale_datagrams``; not with signing,
         where every frame's signature is checked and a refused one counted). Returns the number of messages
         dispatched."""
@@ -481,30 +481,33 @@ class Link:
         return n
 
     def _report_skipped(self, data: bytes) -> None:
-        """Tell the handler which samples a skipped datagram held (message id, time_boot_ms: the first field
-        of both ATTITUDE and LOCAL_POSITION_NED), so that stream rates and staleness count them. Not decoded,
-        so not CRC-checked: only for counting, never for the estimate."""
+        """Tell the handler which of the vehicle's samples a skipped datagram held (message id, time_boot_ms:
+        the first field of both ATTITUDE and LOCAL_POSITION_NED), so that stream rates and staleness count them.
+        Not decoded, so not CRC-checked: only for counting, never for the estimate. (A moving obstacle's
+        skipped samples are not reported: its tracker judges staleness from the samples it is given.)"""
         i, n, wall_s = 0, len(data), self.clock()
         while i < n:
             length = data[i + 1]
-            payload = data[i + 10:i + 10 + min(4, length)]
-            t_ms = int.from_bytes(payload.ljust(4, b"\x00"), "little")
-            self._on_skipped(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, t_ms, wall_s)
+            if (data[i + 5], data[i + 6]) == self._target:
+                payload = data[i + 10:i + 10 + min(4, length)]
+                t_ms = int.from_bytes(payload.ljust(4, b"\x00"), "little")
+                self._on_skipped(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, t_ms, wall_s)
             i += length + 12 + (13 if data[i + 2] & 1 else 0)
 
     def _telemetry_only(self, data: bytes) -> frozenset | None:
-        """The message ids of a screened datagram that holds only the target's ATTITUDE / LOCAL_POSITION_NED
-        frames; None for any other datagram."""
-        i, n, ids = 0, len(data), set()
+        """The kind of a screened datagram that holds only telemetry (the target's ATTITUDE /
+        LOCAL_POSITION_NED, a moving obstacle's LOCAL_POSITION_NED): the set of its (sender, message id);
+        None for any other datagram."""
+        i, n, kind = 0, len(data), set()
         while i < n:
-            if (data[i + 5], data[i + 6]) != self._target:
-                return None
+            src = (data[i + 5], data[i + 6])
             msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            if msg_id not in _TELEMETRY_IDS:
+            if not (msg_id in _TELEMETRY_IDS if src == self._target else msg_id in OBSTACLE_MSG_IDS
+                    and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE):
                 return None
-            ids.add(msg_id)
+            kind.add((src, msg_id))
             i += data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
-        return frozenset(ids)
+        return frozenset(kind)
 
     def _decode_datagram(self, data: bytes, arrival_ns: int, addr) -> int:
         """Parse one datagram on its own. A MAVLink frame never spans datagrams, so bytes left over at its end
