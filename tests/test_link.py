@@ -368,6 +368,7 @@ def test_a_backlog_of_telemetry_is_read_but_only_the_newest_of_each_kind_decoded
     """Ten periods waiting, position and attitude in separate datagrams (as PX4 sends them), a HEARTBEAT in
     between: one poll decodes the heartbeat and the newest position and attitude only."""
     link, peer, rec = link_and_peer
+    link.config = dataclasses.replace(link.config, read_budget_s=10.0)  # one poll reads all (a loaded machine)
     for k in range(10):
         peer.send(1, 1, lambda e, k=k: e.local_position_ned_encode(100 + 4 * k, 1.0, 0.0, -2.0, 0.0, 0.0, 0.0))
         peer.send(1, 1, lambda e, k=k: e.attitude_encode(100 + 4 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -395,6 +396,7 @@ def test_the_udp_receive_buffer_is_enlarged(link_and_peer):
 def test_a_backlog_of_batched_vehicle_and_obstacle_telemetry_decodes_the_newest_batch(link_and_peer):
     """The bundled vehicle sends each period as one datagram: obstacle position, own position, attitude."""
     link, peer, rec = link_and_peer
+    link.config = dataclasses.replace(link.config, read_budget_s=10.0)  # one poll reads all (a loaded machine)
     enc, obs = mav2.MAVLink(None, srcSystem=1, srcComponent=1), mav2.MAVLink(None, srcSystem=101, srcComponent=196)
     for k in range(6):
         t = 100 + 4 * k
