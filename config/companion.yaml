@@ -97,6 +97,8 @@ session:
                                      #   was seen at, then hold there (the autopilot's hold knows no obstacle)
   land_timeout_s: 30.0               # [s] (0.0, 600.0]: give up waiting for the landing after this
   hover_s: 10.0                      # [s] (0.0, 3600.0]: vehicle time of the hover or park end action
+  retry_rejected_s: 5.0              # [s] [0.0, 600.0]: a command answered TEMPORARILY_REJECTED is retried with back-
+                                     #   off this long
 watchdog:
   telemetry_stale_s: 0.5             # [s] (0.0, 60.0]: wall time without ATTITUDE or LOCAL_POSITION_NED in flight
                                      #   (more than one control period)
@@ -108,3 +110,9 @@ watchdog:
   max_angle_sigma_rad: 0.3           # [rad] (0.0, 10.0]: estimator divergence bound (1 sigma)
   late_step_fraction: 1.0            # (0.0, 100.0]: a step is late when its latency exceeds this fraction of the
                                      #   period
+realtime:                            # optional section: the control loop's scheduling (docs/realtime.md)
+  priority: 0                        # [0, 99]: SCHED_FIFO priority (--rt-priority); 0: normal scheduling
+  cpu: null                          # [0, 4095] | null: pin the loop to this CPU (< the machine's CPU count); null:
+                                     #   any
+  lock_memory: false                 # true | false: mlockall; if the OS refuses any of these, one line says so and
+                                     #   the flight goes on

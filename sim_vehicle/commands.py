@@ -62,6 +62,7 @@ class CommandHandler:
         self.streams, self.param_table, self.ardupilot = streams, param_table, ardupilot
         self.verifier, self.require_signing = verifier, require_signing
         self.bad_frames = 0
+        self.rejected_v1 = 0  # MAVLink 1 frames refused
         self.ignored_messages = 0
         self.accepted_unsigned = 0
         self.peers: set[tuple[int, int]] = set()
@@ -90,6 +91,9 @@ class CommandHandler:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 self.bad_frames += 1
+                return
+            if msg.get_msgbuf()[:1] == b"\xfe":  # MAVLink 1: refused, never acted on (MAVLink 2 only)
+                self.rejected_v1 += 1
                 return
             if self.verifier is not None and not self._signature_accepted(msg):
                 return

@@ -317,6 +317,7 @@ class VehicleServer:
             # beyond the contract's keys
             "accepted_setpoints": ap.accepted_setpoints,
             "bad_frames": self.commands.bad_frames,
+            "rejected_v1": self.commands.rejected_v1,
             "ground_impacts": plant.ground_impacts,
             "max_ground_impact_speed_m_s": plant.max_impact_speed_m_s,
             "scenario": self.scenario.name,

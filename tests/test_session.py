@@ -18,12 +18,18 @@ import pytest
 import yaml
 
 from companion.exit_codes import ExitCode
-from sim_vehicle.testing import free_udp_port, start_vehicle
+import conftest
+from conftest import wait_for_text
+from sim_vehicle.testing import free_udp_port, vehicle_command
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "config" / "scenarios"
 
 pytestmark = [pytest.mark.integration]
+
+# Start-up of the companion under load can take seconds (imports); the vehicle is started when the companion
+# says it listens, not after a fixed sleep.
+READY_TIMEOUT_S = 60.0
 
 
 def _config(tmp_path: Path, **overrides: dict) -> Path:
@@ -48,13 +54,19 @@ class Run:
             cmd += ["--config", str(config)]
         self.clog = tmp_path / "companion.log"
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        groups = conftest.ACTIVE[-1]  # killed with its group at teardown, also on failure or timeout
         with open(self.clog, "wb") as fh:
-            self.companion = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+            self.companion = groups.start(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         self.vehicle = None
         if vehicle is not None:
-            time.sleep(0.3)
-            self.vehicle = start_vehicle(self.scenario, f"udpout:127.0.0.1:{self.port}", self.vdir, "--seed", "3",
-                                         "--duration", "60", *vehicle)
+            if not wait_for_text(self.clog, "waiting for HEARTBEAT", READY_TIMEOUT_S, self.companion):
+                raise AssertionError(f"the companion never said it listens:\n{self.log()}")
+            self.vdir.mkdir(parents=True, exist_ok=True)
+            with open(self.vdir / "vehicle.log", "wb") as vfh:
+                self.vehicle = groups.start(
+                    vehicle_command(self.scenario, f"udpout:127.0.0.1:{self.port}", self.vdir, "--seed", "3",
+                                    "--duration", "60", *vehicle),
+                    stdout=vfh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
 
     def wait_log(self, text: str, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -187,7 +199,7 @@ def test_sigterm_in_flight_switches_to_hold_and_exits_0(tmp_path):
 @pytest.mark.timeout(60)
 def test_sigint_before_the_vehicle_is_heard_exits_0(tmp_path):
     r = Run(tmp_path, vehicle=None)
-    time.sleep(2.0)
+    r.wait_log("waiting for HEARTBEAT", READY_TIMEOUT_S)  # its signal handlers are in place: readiness, not a sleep
     r.companion.send_signal(signal.SIGINT)
     rc = r.finish()
     assert rc == ExitCode.OK, r.log()

@@ -6,6 +6,10 @@ sets and checks the telemetry rates, streams setpoints, arms, switches to OFFBOA
 reference with the EKF and the controller in the loop, then runs the end action. Writes DIR/steps.csv and
 DIR/summary.json. SIGINT / SIGTERM end the session safely (hold, stop streaming) with exit 0.
 
+Start-up prints one line per stage (link open and waiting for the vehicle's HEARTBEAT, heartbeat, parameters,
+rates, arm/mode, mission start). ``--rt-priority N`` runs the control loop under SCHED_FIFO (see
+companion/runtime/realtime.py); if the OS refuses, one line says so and the flight goes on.
+
 Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 4 no heartbeat, 5 refused (arm/mode),
 6 telemetry missing, 7 watchdog abort, 8 the link's port could not be opened.
 """
@@ -39,8 +43,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set-controller", action="append", default=[], metavar="KEY.PATH=VALUE",
                    dest="controller_sets", help="change one key of --controller-config, e.g. cbf.gamma_b=2")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the controller without its CBF rows")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="run the control loop under SCHED_FIFO at priority N (1..99; 0: normal scheduling); "
+                        "overrides realtime.priority of --config. If the OS refuses, one line says so and the "
+                        "flight goes on at normal priority")
+    p.add_argument("--rt-cpu", type=int, default=None, metavar="CPU", help="pin the control loop to this CPU")
+    p.add_argument("--rt-lock-memory", action="store_true", help="lock the process's memory (mlockall)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
+
+
+def _realtime_request(args, rc):
+    """--rt-* over the configuration's realtime section; None (after a message) for a bad priority."""
+    from companion.runtime.realtime import RealtimeRequest
+
+    prio = rc.priority if args.rt_priority is None else args.rt_priority
+    if not 0 <= prio <= 99:
+        print(f"companion fly: --rt-priority {prio}: must be in [0, 99] (0: normal scheduling)", file=sys.stderr)
+        return None
+    return RealtimeRequest(prio, rc.cpu if args.rt_cpu is None else args.rt_cpu, rc.lock_memory or args.rt_lock_memory)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
 
+    realtime = _realtime_request(args, cfg.realtime)
+    if realtime is None:
+        return int(ExitCode.USAGE)
+
     stop = {"requested": False}
 
     def _on_signal(signum, frame):  # noqa: ARG001
@@ -94,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         runner = FlightRunner(
             scenario, cfg, ctrl, ccfg.model, args.out, connect=args.connect, cbf_enabled=not args.no_cbf,
-            stop_requested=lambda: stop["requested"],
+            stop_requested=lambda: stop["requested"], realtime=realtime if realtime.any else None,
+            defer_estimator=True,  # filterpy / scipy after the link is open and the wait announced
         )
         result = runner.run()
     finally:

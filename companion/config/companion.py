@@ -9,6 +9,7 @@ complete file; an override file (``base: companion.yaml``) holds only the keys t
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable
@@ -184,6 +185,8 @@ class SessionSettings:
                                 "autopilot's hold knows no obstacle)")
     land_timeout_s: float = param(gt=0.0, le=600.0, unit="s", doc="give up waiting for the landing after this")
     hover_s: float = param(10.0, gt=0.0, le=3600.0, unit="s", doc="vehicle time of the hover or park end action")
+    retry_rejected_s: float = param(5.0, ge=0.0, le=600.0, unit="s",
+                                    doc="a command answered TEMPORARILY_REJECTED is retried with back-off this long")
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,25 @@ class WatchdogSettings:
     max_angle_sigma_rad: float = param(gt=0.0, le=10.0, unit="rad", doc="estimator divergence bound (1 sigma)")
     late_step_fraction: float = param(gt=0.0, le=100.0,
                                       doc="a step is late when its latency exceeds this fraction of the period")
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """Real-time scheduling of the control loop (companion/runtime/realtime.py)."""
+
+    priority: int = 0  # SCHED_FIFO priority 1..99; 0: normal scheduling
+    cpu: int | None = None  # pin the loop to this CPU; None: any
+    lock_memory: bool = False  # mlockall
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """Real-time scheduling of the control loop (companion/runtime/realtime.py, docs/realtime.md)."""
+
+    priority: int = param(0, ge=0, le=99, doc="SCHED_FIFO priority (--rt-priority); 0: normal scheduling")
+    cpu: int | None = param(None, ge=0, le=4095, doc="pin the loop to this CPU (< the machine's CPU count); null: any")
+    lock_memory: bool = param(False, doc="mlockall; if the OS refuses any of these, one line says so and the flight "
+                                         "goes on")
 
 
 @dataclass(frozen=True)
@@ -221,6 +243,7 @@ class CompanionConfig:
     hover_estimator: HoverEstimatorSettings = section(HoverEstimatorSettings,
                                                       doc="a scalar Kalman filter on the thrust scale")
     latency: LatencyCompensationSettings = section(LatencyCompensationSettings, key="latency_compensation")
+    realtime: RealtimeSettings = section(RealtimeSettings, doc="the control loop's scheduling (docs/realtime.md)")
     source: str = internal("")
 
     @property
@@ -272,4 +295,8 @@ def load_companion_config(path: str | Path, *, sets: Iterable[str] = ()) -> Comp
             f, "watchdog.telemetry_stale_s", wd.telemetry_stale_s, "must exceed one control period",
             f"({1.0 / cfg.rate_hz:.6g}, 60]",
         )
+    cpu = cfg.realtime.cpu
+    if cpu is not None and cpu >= (os.cpu_count() or 1):
+        raise ConfigError(f, "realtime.cpu", cpu, f"no such CPU on this machine ({os.cpu_count()} CPUs)",
+                          f"[0, {(os.cpu_count() or 1) - 1}] or null")
     return replace(cfg, link=link, source=f)

@@ -58,27 +58,85 @@ MSG_ID_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
-# Message ids the companion never reads: skipped undecoded when they come one per datagram, unsigned.
-_SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION})
+# What the companion reads, by sender: every other frame is dropped from its header, before decoding.
+TARGET_MSG_IDS = frozenset({
+    MAV.MAVLINK_MSG_ID_HEARTBEAT, MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    MAV.MAVLINK_MSG_ID_COMMAND_ACK, MAV.MAVLINK_MSG_ID_STATUSTEXT, MAV.MAVLINK_MSG_ID_TIMESYNC,
+    MAV.MAVLINK_MSG_ID_PARAM_VALUE,
+})
+OBSTACLE_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_TELEMETRY_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_KNOWN_MSG_IDS = frozenset(MAV.mavlink_map)
+# Reading budget per poll (the loop answers between two polls): at most this many datagrams, and at most
+# ``LinkConfig.read_budget_s`` of reading, whichever comes first. What is left waits in the socket for the
+# next poll, so that a backlog or a flood delays the answer by one budget at most, never for ever.
+READ_BUDGET_DATAGRAMS = 256
 
 
-def _drop_unread_frames(data: bytes) -> tuple[bytes, int]:
-    """Cut the unsigned MAVLink 2 frames of a type nobody reads (``_SKIP_MSG_IDS``) out of a datagram, before
-    decoding. Returns (the rest, how many were cut); a datagram that is not a clean run of unsigned v2 frames
-    is returned whole, for the parser to judge."""
-    i, n, keep, skipped = 0, len(data), [], 0
+@dataclass
+class ScreenCounts:
+    """What :func:`screen_datagram` cut out of one datagram, by reason."""
+
+    v1: int = 0  # MAVLink 1 frames: refused (the companion speaks MAVLink 2 only)
+    source: int = 0  # from a system/component the companion does not listen to
+    unused: int = 0  # a known message id the companion does not read from that sender
+    unknown: int = 0  # a message id not in the dialect
+    broken: int = 0  # not a clean run of frames (junk, truncated, an unknown incompatibility flag)
+
+    @property
+    def total(self) -> int:
+        return self.v1 + self.source + self.unused + self.unknown + self.broken
+
+
+def screen_datagram(data: bytes, target: tuple[int, int], target_ids: frozenset[int],
+                    obstacles: frozenset[int], counts: ScreenCounts) -> bytes:
+    """The frames of one UDP datagram worth decoding, judged from their headers alone.
+
+    A MAVLink frame never spans datagrams, so a datagram is a run of whole frames: v2 frames (0xFD,
+    len, incompat, compat, seq, sysid, compid, msgid x3, payload, crc x2, +13 signature bytes when
+    incompat bit 0 is set) are kept when they come from ``target`` with an id in ``target_ids``, or from
+    an ``obstacles`` sysid with compid 196 and an id in OBSTACLE_MSG_IDS. v1 frames (0xFE) are refused;
+    anything that does not parse as a frame header ends the datagram (the rest is one broken frame).
+    Kept frames still go through the decoder (CRC, signature). Returns the kept bytes (``data`` itself
+    when everything is kept); ``counts`` is incremented."""
+    i, n, keep, cut = 0, len(data), [], False
     while i < n:
-        if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
-            return data, 0
-        end = i + data[i + 1] + 12
+        magic = data[i]
+        if magic == 0xFE and n - i >= 8:
+            counts.v1 += 1
+            cut = True
+            i += data[i + 1] + 8
+            continue
+        if magic != 0xFD or n - i < 12 or data[i + 2] & ~1:
+            counts.broken += 1
+            cut = True
+            break
+        end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
         if end > n:
-            return data, 0
-        if (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in _SKIP_MSG_IDS:
-            skipped += 1
+            counts.broken += 1
+            cut = True
+            break
+        src = (data[i + 5], data[i + 6])
+        msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        if src == target:
+            ok_ids = target_ids
+        elif src[0] in obstacles and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE:
+            ok_ids = OBSTACLE_MSG_IDS
+        else:
+            counts.source += 1
+            cut = True
+            i = end
+            continue
+        if msg_id not in ok_ids:
+            if msg_id in _KNOWN_MSG_IDS:
+                counts.unused += 1
+            else:
+                counts.unknown += 1
+            cut = True
         else:
             keep.append(data[i:end])
         i = end
-    return (b"".join(keep), skipped) if skipped else (data, 0)
+    return b"".join(keep) if cut else data
 
 
 # Linux: kernel receive timestamps (struct timespec) on a UDP socket. Python's socket module does not name it.
@@ -118,6 +176,9 @@ class LinkCounters:
     bad_frames: int = 0
     rejected_unsigned: int = 0  # every frame refused by signing (the sum of signing_refused)
     ignored_type: int = 0
+    rejected_v1: int = 0  # MAVLink 1 frames: refused (MAVLink 2 only)
+    polls_cut: int = 0  # polls that stopped at their reading budget with data still waiting
+    stale_datagrams: int = 0  # telemetry-only datagrams not decoded: a newer one came in the same poll
     sent: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
     signing_refused: dict[str, int] = field(
@@ -134,6 +195,9 @@ class LinkCounters:
             "rejected_unsigned": self.rejected_unsigned,
             "signing_refused": dict(self.signing_refused),
             "ignored_type": self.ignored_type,
+            "rejected_v1": self.rejected_v1,
+            "polls_cut": self.polls_cut,
+            "stale_datagrams": self.stale_datagrams,
             "sent": self.sent,
         }
 
@@ -153,6 +217,9 @@ class LinkConfig:
     require_signing: bool = True  # with a key: refuse unsigned frames
     plane_heading_rad: float = 0.0  # where the paper's plane lies in NED (companion/mavlink/frames.py)
     plane_offset_m: float = 0.0
+    read_budget_s: float = 0.001  # at most this long reading per poll (the runtime sets a fraction of its period)
+    read_budget_datagrams: int = READ_BUDGET_DATAGRAMS
+    receive_buffer_bytes: int = 4 * 1024 * 1024  # UDP: room for ~1 s of a 10k frames/s flood
 
 
 def _finite(*values: float) -> bool:
@@ -185,6 +252,8 @@ class Link:
         self._obstacles = frozenset(config.obstacle_sysids)
         self._target = (config.target_system, config.target_component)
         self.heard_target = False
+        self.backlog = False  # the last poll stopped at its reading budget: more was waiting
+        self.receive_buffer_bytes: int | None = None  # UDP: what the kernel granted
         self._udp = False
         self._signed = False
         self._refused_signed: str | None = None
@@ -193,6 +262,14 @@ class Link:
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
+        self._on_skipped = getattr(handler, "on_telemetry_skipped", None)
+        ids = set(TARGET_MSG_IDS)
+        if self._on_param_value is None:
+            ids.discard(MAV.MAVLINK_MSG_ID_PARAM_VALUE)
+        if self._on_timesync is None:
+            ids.discard(MAV.MAVLINK_MSG_ID_TIMESYNC)
+        self._target_ids = frozenset(ids)
+        self._screen = ScreenCounts()
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -225,6 +302,8 @@ class Link:
             # checks the signature first, as the reference C library does.
             self.mav.check_signature = self._check_signature
         self._udp = isinstance(self.conn, mavutil.mavudp) and hasattr(self.mav, "buf_len")
+        if self._udp:
+            self.receive_buffer_bytes = self._grow_receive_buffer(self.conn.port)
         self._kernel_ts = False
         if self._udp and sys.platform.startswith("linux"):
             try:
@@ -232,6 +311,26 @@ class Link:
                 self._kernel_ts = True
             except OSError:
                 self._kernel_ts = False
+
+    def _grow_receive_buffer(self, sock) -> int:
+        """Ask for a receive buffer of ``receive_buffer_bytes`` (SO_RCVBUFFORCE where allowed, else SO_RCVBUF,
+        which the kernel caps at net.core.rmem_max): a loop that was descheduled for a while, or a flood of
+        junk, then queues instead of overflowing, which would drop the vehicle's datagrams with the junk.
+        Returns what the kernel granted (it reports twice the usable size)."""
+        want = self.config.receive_buffer_bytes
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if opt is None:
+                continue
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, want)
+                break
+            except OSError:
+                continue
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if got < want:
+            log.info("UDP receive buffer %d bytes (asked for %d; net.core.rmem_max caps it without privileges)",
+                     got, want)
+        return got
 
     # -- signing ----------------------------------------------------------------------------------------
     def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
@@ -270,7 +369,8 @@ class Link:
 
     # -- reading ----------------------------------------------------------------------------------------
     def poll(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` for data, then read and dispatch every message that is there."""
+        """Wait up to ``timeout_s`` for data, then read and dispatch what is there, within the reading budget
+        (``read_budget_datagrams``, ``read_budget_s``): a backlog is read over several polls, never all at once."""
         self.heartbeat_if_due()
         conn = self.conn
         if self._udp and self.config.spin_s > 0.0:
@@ -283,53 +383,42 @@ class Link:
                 if now >= end:
                     break
             timeout_s = max(0.0, timeout_s - self.config.spin_s)
+        self.backlog = False
         if not conn.select(timeout_s):
             return 0
         if self._udp:
             return self._poll_datagrams()
+        return self._poll_stream()
+
+    def _poll_stream(self) -> int:
+        """TCP / serial: pymavlink's stream parser, at most ``read_budget_datagrams`` messages per poll."""
         n = 0
-        while True:
+        deadline = time.perf_counter() + self.config.read_budget_s
+        while n < self.config.read_budget_datagrams:
             arrival_ns = time.time_ns()
             try:
-                msg = conn.recv_msg()
+                msg = self.conn.recv_msg()
             except Exception as exc:  # a decoder error must never take the loop down
                 self.counters.bad_frames += 1
                 log.debug("undecodable frame: %s", exc)
                 continue
             if msg is None:
-                break
+                return n
             n += 1
             self._dispatch(msg, arrival_ns)
+            if time.perf_counter() >= deadline:
+                break
+        self.counters.polls_cut += 1
+        self.backlog = True
         return n
 
-    def _poll_datagrams(self) -> int:
-        """UDP: parse each datagram on its own. A MAVLink frame never spans datagrams, so bytes left over
-        at a datagram's end are a broken frame: counted and discarded, so that they cannot swallow the
-        start of the next, good datagram (pymavlink's stream parser would carry them over)."""
-        got: list[tuple[tuple, int]] = self._held
-        self._held = []
-        self._read_datagrams(got)
-        if self.hold_after_last_attitude:
-            last = max((i for i, (msgs, _) in enumerate(got) if any(m.get_type() == "ATTITUDE" for m in msgs)),
-                       default=None)
-            if last is not None:
-                got, self._held = got[:last + 1], got[last + 1:]
-        n = 0
-        for msgs, arrival_ns in got:
-            for msg in msgs:
-                n += 1
-                self._dispatch(msg, arrival_ns)
-        return n
-
-    def _read_datagrams(self, got: list[tuple[tuple, int]]) -> None:
-        """Append (messages, arrival_ns) of every datagram waiting on the socket to ``got``."""
-        conn, mav = self.conn, self.mav
-        sock = conn.port
+    def _recv_datagram(self, sock):
+        """(data, kernel arrival ns, peer address), or None when the socket is empty."""
         while True:
             try:
                 data, anc, _flags, addr = sock.recvmsg(65535, 64)
             except (BlockingIOError, InterruptedError):
-                return
+                return None
             except ConnectionRefusedError:
                 continue
             arrival_ns = 0
@@ -337,39 +426,124 @@ class Link:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     arrival_ns = sec * 1_000_000_000 + nsec
-            if not arrival_ns:
-                arrival_ns = time.time_ns()
-            # What mavudp.recv() does: remember the peer so that we can answer it. With signing required only
-            # a peer that sent an authenticated frame: else every spoofed source address would get a copy of
-            # all we send (udpin answers every peer it heard), a flood of them multiplying our sends.
-            authenticated = not self._require_signed
-            if authenticated:
-                self._remember_peer(addr)
-            if not data:
+            return data, arrival_ns or time.time_ns(), addr
+
+    def _take_screen_counts(self) -> None:
+        sc, c = self._screen, self.counters
+        if sc.total:
+            c.received += sc.total
+            c.rejected_v1 += sc.v1
+            c.rejected_source += sc.source
+            c.ignored_type += sc.unused
+            c.bad_frames += sc.unknown + sc.broken
+            self._screen = ScreenCounts()
+
+    def _poll_datagrams(self) -> int:
+        """UDP, in two passes. Read: up to ``read_budget_datagrams`` datagrams within ``read_budget_s``, each
+        screened by its frame headers (:func:`screen_datagram`, cheap). Decode: every kept datagram in arrival
+        order, except a datagram of telemetry alone (the target's ATTITUDE / LOCAL_POSITION_NED, obstacles'
+        LOCAL_POSITION_NED) when a newer one of the same senders and ids follows in the same poll: the loop uses only the newest
+        period, so a backlog costs reading, not decoding (counted in ``stale_datagrams``; not with signing,
+        where every frame's signature is checked and a refused one counted). Returns the number of messages
+        dispatched."""
+        sock = self.conn.port
+        budget = self.config.read_budget_datagrams
+        deadline = time.perf_counter() + self.config.read_budget_s
+        got: list[tuple[bytes, int, object, frozenset | None]] = []
+        drained = False
+        for k in range(budget):
+            if k and time.perf_counter() >= deadline:
+                break
+            d = self._recv_datagram(sock)
+            if d is None:
+                drained = True
+                break
+            data, arrival_ns, addr = d
+            if data:
+                data = screen_datagram(data, self._target, self._target_ids, self._obstacles, self._screen)
+            if data:
+                # with signing every frame is verified (and a refused one counted): no stale skipping
+                got.append((data, arrival_ns, addr, None if self._signed else self._telemetry_only(data)))
+        self._take_screen_counts()
+        if not drained:
+            self.counters.polls_cut += 1
+            self.backlog = True
+        last_of_kind = {g[3]: i for i, g in enumerate(got) if g[3] is not None}
+        decoded: list[tuple[tuple, int]] = self._held
+        self._held = []
+        for i, (data, arrival_ns, addr, kind) in enumerate(got):
+            if kind is not None and last_of_kind[kind] != i:
+                self.counters.stale_datagrams += 1
+                if self._on_skipped is not None:
+                    self._report_skipped(data)
                 continue
-            # Unsigned MAVLink 2 frames of a type nobody reads are counted and cut out without decoding them
-            # (ATTITUDE_QUATERNION arrives every period, in the datagram with ATTITUDE).
-            if not self._signed:
-                data, skipped = _drop_unread_frames(data)
-                if skipped:
-                    self.counters.received += skipped
-                    self.counters.ignored_type += skipped
-                    if not data:
-                        continue
-            try:
-                msgs = mav.parse_buffer(data) or ()
-            except Exception as exc:  # a decoder error must never take the loop down
-                self.counters.bad_frames += 1
-                log.debug("undecodable datagram: %s", exc)
-                msgs = ()
-            if mav.buf_len() > 0:
-                self.counters.bad_frames += 1
-                mav.buf = bytearray()
-                mav.buf_index = 0
-                mav.expected_length = MAV.HEADER_LEN_V1 + 2
-            if not authenticated and any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
-                self._remember_peer(addr)
-            got.append((tuple(msgs), arrival_ns))
+            decoded.append((self._decode_datagram(data, addr), arrival_ns))
+        if self.hold_after_last_attitude:
+            # before the mission (lockstep repeatability, issue 19): what came after the newest ATTITUDE waits for
+            # the next poll, so that what is handled with a period's answer does not depend on how reads batched
+            last = max((i for i, (msgs, _) in enumerate(decoded) if any(m.get_type() == "ATTITUDE" for m in msgs)),
+                       default=None)
+            if last is not None:
+                decoded, self._held = decoded[:last + 1], decoded[last + 1:]
+        n = 0
+        for msgs, arrival_ns in decoded:
+            for msg in msgs:
+                n += 1
+                self._dispatch(msg, arrival_ns)
+        return n
+
+    def _report_skipped(self, data: bytes) -> None:
+        """Tell the handler which of the vehicle's samples a skipped datagram held (message id, time_boot_ms:
+        the first field of both ATTITUDE and LOCAL_POSITION_NED), so that stream rates and staleness count them.
+        Not decoded, so not CRC-checked: only for counting, never for the estimate. (A moving obstacle's
+        skipped samples are not reported: its tracker judges staleness from the samples it is given.)"""
+        i, n, wall_s = 0, len(data), self.clock()
+        while i < n:
+            length = data[i + 1]
+            if (data[i + 5], data[i + 6]) == self._target:
+                payload = data[i + 10:i + 10 + min(4, length)]
+                t_ms = int.from_bytes(payload.ljust(4, b"\x00"), "little")
+                self._on_skipped(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, t_ms, wall_s)
+            i += length + 12 + (13 if data[i + 2] & 1 else 0)
+
+    def _telemetry_only(self, data: bytes) -> frozenset | None:
+        """The kind of a screened datagram that holds only telemetry (the target's ATTITUDE /
+        LOCAL_POSITION_NED, a moving obstacle's LOCAL_POSITION_NED): the set of its (sender, message id);
+        None for any other datagram."""
+        i, n, kind = 0, len(data), set()
+        while i < n:
+            src = (data[i + 5], data[i + 6])
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if not (msg_id in _TELEMETRY_IDS if src == self._target else msg_id in OBSTACLE_MSG_IDS
+                    and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE):
+                return None
+            kind.add((src, msg_id))
+            i += data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+        return frozenset(kind)
+
+    def _decode_datagram(self, data: bytes, addr) -> tuple:
+        """Parse one datagram on its own. A MAVLink frame never spans datagrams, so bytes left over at its end
+        are a broken frame: counted and discarded, so that they cannot swallow the start of the next, good
+        datagram (pymavlink's stream parser would carry them over)."""
+        mav = self.mav
+        try:
+            msgs = mav.parse_buffer(data) or ()
+        except Exception as exc:  # a decoder error must never take the loop down
+            self.counters.bad_frames += 1
+            log.debug("undecodable datagram: %s", exc)
+            msgs = ()
+        if mav.buf_len() > 0:
+            self.counters.bad_frames += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = MAV.HEADER_LEN_V1 + 2
+        # What mavudp.recv() does: remember the peer so that we can answer it; here only a peer that sent a
+        # frame we accept from its header and that decoded (with signing required: an authenticated one).
+        # Else every spoofed source address, a junk flood's too, would get a copy of all we send (udpin
+        # answers every peer it heard), multiplying our sends.
+        if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN") for m in msgs):
+            self._remember_peer(addr)
+        return tuple(msgs)
 
     def _remember_peer(self, addr) -> None:
         conn = self.conn
@@ -383,6 +557,10 @@ class Link:
         c = self.counters
         c.received += 1
         mtype = msg.get_type()
+        buf = msg.get_msgbuf()
+        if buf and buf[0] == 0xFE:  # MAVLink 1 (the stream path; UDP screens it out before decoding)
+            c.rejected_v1 += 1
+            return
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
             if "signature" in str(getattr(msg, "reason", "")):
                 c.rejected_unsigned += 1
@@ -392,64 +570,7 @@ class Link:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == self._target:
             self.heard_target = True
-            if mtype == "ATTITUDE":
-                sample = self._attitude(msg)
-                if sample is None:
-                    return
-                c.accepted += 1
-                self.handler.on_attitude(sample, self.clock(), arrival_ns)
-            elif mtype == "LOCAL_POSITION_NED":
-                sample = self._position(msg)
-                if sample is None:
-                    return
-                c.accepted += 1
-                self.handler.on_position(sample, self.clock())
-            elif mtype == "HEARTBEAT":
-                c.accepted += 1
-                cm = int(msg.custom_mode)
-                self.handler.on_heartbeat(
-                    VehicleHeartbeat(
-                        base_mode=int(msg.base_mode),
-                        custom_mode=cm,
-                        system_status=int(msg.system_status),
-                        armed=bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
-                        main_mode=px4_main_mode(cm),
-                        sub_mode=px4_sub_mode(cm),
-                        autopilot=int(msg.autopilot),
-                        vehicle_type=int(msg.type),
-                    ),
-                    self.clock(),
-                )
-            elif mtype == "COMMAND_ACK":
-                # Only acks addressed to us (or broadcast): another client's ack is not ours.
-                ts = getattr(msg, "target_system", 0)
-                tc = getattr(msg, "target_component", 0)
-                if ts not in (0, self.config.source_system) or tc not in (0, self.config.source_component):
-                    c.rejected_source += 1
-                    return
-                c.accepted += 1
-                self.handler.on_command_ack(int(msg.command), int(msg.result))
-            elif mtype == "TIMESYNC" and self._on_timesync is not None and int(msg.tc1) != 0:
-                c.accepted += 1
-                self._on_timesync(int(msg.tc1), int(msg.ts1))
-            elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
-                name = msg.param_id
-                if isinstance(name, bytes):
-                    name = name.decode("ascii", "replace")
-                value = float(msg.param_value)
-                if not math.isfinite(value):
-                    c.rejected_invalid += 1
-                    return
-                c.accepted += 1
-                self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
-            elif mtype == "STATUSTEXT":
-                c.accepted += 1
-                text = msg.text
-                if isinstance(text, bytes):
-                    text = text.decode("utf-8", "replace")
-                self.handler.on_statustext(int(msg.severity), str(text).rstrip("\x00"))
-            else:
-                c.ignored_type += 1
+            self._dispatch_target(msg, mtype, arrival_ns)
             return
         if src[0] in self._obstacles and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE:
             if mtype == "LOCAL_POSITION_NED":
@@ -462,6 +583,68 @@ class Link:
                 c.ignored_type += 1
             return
         c.rejected_source += 1
+
+    def _dispatch_target(self, msg, mtype: str, arrival_ns: int) -> None:  # noqa: C901 - one branch per type
+        """A message of the target vehicle, by type (a flat switch: 65 lines, one short branch per type)."""
+        c = self.counters
+        if mtype == "ATTITUDE":
+            sample = self._attitude(msg)
+            if sample is None:
+                return
+            c.accepted += 1
+            self.handler.on_attitude(sample, self.clock(), arrival_ns)
+        elif mtype == "LOCAL_POSITION_NED":
+            sample = self._position(msg)
+            if sample is None:
+                return
+            c.accepted += 1
+            self.handler.on_position(sample, self.clock())
+        elif mtype == "HEARTBEAT":
+            c.accepted += 1
+            cm = int(msg.custom_mode)
+            self.handler.on_heartbeat(
+                VehicleHeartbeat(
+                    base_mode=int(msg.base_mode),
+                    custom_mode=cm,
+                    system_status=int(msg.system_status),
+                    armed=bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED),
+                    main_mode=px4_main_mode(cm),
+                    sub_mode=px4_sub_mode(cm),
+                    autopilot=int(msg.autopilot),
+                    vehicle_type=int(msg.type),
+                ),
+                self.clock(),
+            )
+        elif mtype == "COMMAND_ACK":
+            # Only acks addressed to us (or broadcast): another client's ack is not ours.
+            ts = getattr(msg, "target_system", 0)
+            tc = getattr(msg, "target_component", 0)
+            if ts not in (0, self.config.source_system) or tc not in (0, self.config.source_component):
+                c.rejected_source += 1
+                return
+            c.accepted += 1
+            self.handler.on_command_ack(int(msg.command), int(msg.result))
+        elif mtype == "TIMESYNC" and self._on_timesync is not None and int(msg.tc1) != 0:
+            c.accepted += 1
+            self._on_timesync(int(msg.tc1), int(msg.ts1))
+        elif mtype == "PARAM_VALUE" and self._on_param_value is not None:
+            name = msg.param_id
+            if isinstance(name, bytes):
+                name = name.decode("ascii", "replace")
+            value = float(msg.param_value)
+            if not math.isfinite(value):
+                c.rejected_invalid += 1
+                return
+            c.accepted += 1
+            self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
+        elif mtype == "STATUSTEXT":
+            c.accepted += 1
+            text = msg.text
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", "replace")
+            self.handler.on_statustext(int(msg.severity), str(text).rstrip("\x00"))
+        else:
+            c.ignored_type += 1
 
     def _position(self, msg) -> PositionSample | None:
         n, e, d = float(msg.x), float(msg.y), float(msg.z)
