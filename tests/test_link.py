@@ -303,3 +303,33 @@ def test_unread_frames_are_cut_out_of_a_multi_frame_datagram_before_decoding():
     junk = b"\x00\x01" + bytes(attq)
     assert _drop_unread_frames(junk) == (junk, 0)
     assert _drop_unread_frames(bytes(lpn)) == (bytes(lpn), 0)
+
+
+def _raw_v2(msg_id: int, payload: bytes, sysid: int = 1, compid: int = 1, seq: int = 0) -> bytes:
+    """A MAVLink 2 frame of an id our dialect does not define (the checksum cannot matter: without the
+    dialect's crc_extra nobody can check it)."""
+    hdr = bytes([0xFD, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16])
+    return hdr + payload + b"\x00\x00"
+
+
+def test_autopilot_dialect_messages_are_ignored_not_bad_frames(link_and_peer):
+    """PX4's LINK_NODE_STATUS (8), EVENT (410), CURRENT_MODE (436), ... that pymavlink's common dialect does not
+    define: ignored by id, alone in a datagram (cut before decoding) and when decoded as UNKNOWN (a datagram
+    the cut leaves whole, e.g. signed frames)."""
+    from pymavlink.dialects.v20 import common
+
+    link, peer, rec = link_and_peer
+    enc = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    for mid in (8, 380, 410, 411, 436):
+        peer.raw(_raw_v2(mid, bytes(range(7))))
+    peer.raw(enc.attitude_encode(100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc))
+    _pump(link)
+    assert link.counters.bad_frames == 0 and link.counters.ignored_type == 5
+    assert len(rec.att) == 1
+    for mid in (8, 436):
+        link._dispatch(common.MAVLink_unknown(mid, bytearray(_raw_v2(mid, bytes(3)))), 0)
+    assert link.counters.bad_frames == 0 and link.counters.ignored_type == 7
+    # an id outside the known set is still a bad frame: the rule can fail
+    peer.raw(_raw_v2(60001, bytes(5)))
+    _pump(link)
+    assert link.counters.bad_frames == 1

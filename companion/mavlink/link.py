@@ -57,8 +57,13 @@ MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 _NEW_STREAM_WINDOW = 6_000_000  # signing: a new stream may start at most 1 min (10 us units) behind us
+# Ids that PX4's MAVLink (main of 2025-02) sends and pymavlink's common dialect does not define: 8
+# LINK_NODE_STATUS, 380 TIME_ESTIMATE_TO_TARGET, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE (its newer common.xml),
+# 436 CURRENT_MODE (development.xml). Nobody reads them: ignored by id (``ignored_type``), not
+# counted as bad frames (without the dialect their CRC cannot be checked; an unknown id outside this set is).
+FOREIGN_DIALECT_MSG_IDS = frozenset({8, 380, 410, 411, 436})
 # Message ids the companion never reads: skipped undecoded when they come one per datagram, unsigned.
-_SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION})
+_SKIP_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}) | FOREIGN_DIALECT_MSG_IDS
 
 
 def _drop_unread_frames(data: bytes) -> tuple[bytes, int]:
@@ -371,6 +376,9 @@ class Link:
         c.received += 1
         mtype = msg.get_type()
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+            if mtype.startswith("UNKNOWN_") and mtype[8:].isdigit() and int(mtype[8:]) in FOREIGN_DIALECT_MSG_IDS:
+                c.ignored_type += 1
+                return
             if "signature" in str(getattr(msg, "reason", "")):
                 c.rejected_unsigned += 1
             else:
