@@ -20,7 +20,8 @@ rate_loop:
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
   kind: hover                        # normalised thrust from the hover thrust
   max_thrust_n: 40.0                 # (kind max_thrust) the bundled vehicle: F = thrust * F_max
-  hover_thrust: 0.31                 # the 3D vehicle's: c(u) = m g / (40 N) with k = 0.3 gives u = 0.309
+  hover_thrust: 0.3088               # the 3D vehicle's: c(u) = m g / (40 N) with k = 0.3 gives u = 0.30877 (0.31 would
+                                     # deliver only 39.9 N at full command, below model.max_thrust_n = 40: refused)
   curve_factor: 0.3                  # the 3D vehicle's thrust_curve_factor
   estimate_hover: true
 hover_estimator:                     # optional section; a scalar Kalman filter on the thrust scale

@@ -20,7 +20,9 @@ rate_loop:
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
   kind: hover                      # normalised thrust from the hover thrust
   max_thrust_n: 40.0                 # (kind max_thrust) the bundled vehicle: F = thrust * F_max
-  hover_thrust: 0.5                # YOUR MPC_THR_HOVER (corrected in flight by estimate_hover)
+  hover_thrust: 0.49                 # YOUR hover thrust (corrected in flight by estimate_hover). PX4 SIH quadx: m g / (4 x 5 N)
+                                     # = 0.4905 (sih.cpp:321); PX4's MPC_THR_HOVER default 0.5 would give a thrust map that
+                                     # delivers 19.6 N at full command, below the airframe's 20 N: refused at start
   curve_factor: 0.0                  # [0, 1]: k above (PX4 THR_MDL_FAC); 0: linear
   estimate_hover: true
 hover_estimator:                     # optional section; a scalar Kalman filter on the thrust scale

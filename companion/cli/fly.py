@@ -68,6 +68,21 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return int(ExitCode.CONFIG)
+    # one actuator envelope: the controller must not plan with more thrust than the link can ask for
+    deliverable_n = cfg.thrust_map.scale_n(ccfg.model.mass_kg, ccfg.model.gravity_m_s2)
+    if ccfg.model.max_thrust_n > deliverable_n * (1.0 + 1e-12):
+        src = args.airframe or args.controller_config
+        tm = cfg.thrust_map
+        how = (f"thrust_map.max_thrust_n = {tm.max_thrust_n:g}" if tm.kind == "max_thrust" else
+               f"m g / c(hover_thrust = {tm.hover_thrust:g}) = {ccfg.model.mass_kg * ccfg.model.gravity_m_s2:g} N / "
+               f"{ccfg.model.mass_kg * ccfg.model.gravity_m_s2 / deliverable_n:.4g}")
+        print(
+            f"companion fly: configuration error: {src}: model.max_thrust_n = {ccfg.model.max_thrust_n:g} N: above the "
+            f"{deliverable_n:.4g} N that {args.config}'s thrust map can deliver at full command ({how}) "
+            f"(allowed: (0, {deliverable_n:.4g}]; lower model.max_thrust_n or correct the thrust map)",
+            file=sys.stderr,
+        )
+        return int(ExitCode.CONFIG)
     try:
         ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf)
     except ValueError as exc:

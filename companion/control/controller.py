@@ -136,6 +136,27 @@ class SequentialController:
         self._margin = float(cb.robust_margin)
         self.reset()
 
+    # -- actuator envelope ---------------------------------------------------------------------------
+    @property
+    def envelope(self) -> tuple[float, float]:
+        """(F_max, M_max) the QP and the fallback use now."""
+        return self._lim.max_thrust_n, self._lim.max_moment_nm
+
+    def set_envelope(self, max_thrust_n: float, max_moment_nm: float) -> None:
+        """F_max and M_max for the next steps (the QP's bounds, the fallback's box, the row screening): what
+        the link can deliver now (thrust map, hover estimate, tilt compensation), never above the model's
+        limits. Raises ValueError on a non-finite or non-positive value (the caller keeps the last one)."""
+        f, m = float(max_thrust_n), float(max_moment_nm)
+        if not (math.isfinite(f) and math.isfinite(m) and f > 0.0 and m > 0.0):
+            raise ValueError(f"actuator envelope F_max = {f!r} N, M_max = {m!r} N m: must be finite and > 0")
+        f = min(f, self.model.max_thrust_n)
+        m = min(m, self.model.max_moment_nm)
+        lim = self._lim
+        if f == lim.max_thrust_n and m == lim.max_moment_nm:
+            return
+        self._lim = lim._replace(max_thrust_n=f, max_moment_nm=m)
+        self.backend.set_limits(self._lim)
+
     # -- state ---------------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the θ̇_c filter and the counters (call at mission start or after a gap)."""

@@ -105,6 +105,8 @@ class QPBackend(Protocol):
 
     def solve(self, problem: OrientationProblem) -> QPSolution: ...
 
+    def set_limits(self, lim: "QPLimits") -> None: ...
+
 
 class QPLimits(NamedTuple):
     lambda1: float
@@ -260,6 +262,15 @@ class DaqpBackend:
             self._shapes[k] = buf
         return buf
 
+    def set_limits(self, lim: QPLimits) -> None:
+        """New bounds F_max, M_max (the weights must not change): every cached problem shape follows."""
+        if (lim.lambda1, lim.lambda2) != (self.lim.lambda1, self.lim.lambda2):
+            raise ValueError("set_limits changes the bounds only, not the weights")
+        self.lim = lim
+        for _A, bu, bl, _sense in self._shapes.values():
+            bu[0] = lim.max_thrust_n
+            bu[1], bl[1] = lim.max_moment_nm, -lim.max_moment_nm
+
     def solve(self, problem: OrientationProblem) -> QPSolution:
         rows = problem.rows
         k = len(rows)
@@ -352,6 +363,16 @@ class OsqpBackend:
             entry = (solver, ax.copy(), l, u, np.array([0.0, 0.0, 0.0, 1.0]))
             self._solvers[k] = entry
         return entry
+
+    def set_limits(self, lim: QPLimits) -> None:
+        """New bounds F_max, M_max (the weights must not change): every cached solver follows at its next
+        solve (l and u are passed with every update)."""
+        if (lim.lambda1, lim.lambda2) != (self.lim.lambda1, self.lim.lambda2):
+            raise ValueError("set_limits changes the bounds only, not the weights")
+        self.lim = lim
+        for _solver, _ax, l, u, _q in self._solvers.values():
+            l[1] = -lim.max_moment_nm
+            u[0], u[1] = lim.max_thrust_n, lim.max_moment_nm
 
     def solve(self, problem: OrientationProblem) -> QPSolution:
         rows = problem.rows

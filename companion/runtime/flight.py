@@ -504,6 +504,11 @@ class FlightRunner:
             ref = self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
         else:
             ref = self.reference.sample(t_c)
+        # px4 (actuator envelope): the QP's and the fallback's F_max is what the link delivers at full command
+        # (thrust map with the hover estimate), less the tilt compensation this step will apply
+        tilt_env = (tilt_compensation(sample.thrust_lateral, self.oop.max_tilt_compensation)
+                    if self.oop is not None and self._last_pos is not None else 1.0)
+        self.ctrl.set_envelope(self.thrust.force_n(1.0) / tilt_env, self.model.max_moment_nm)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t_c, x, ref, obstacles)
