@@ -14,7 +14,8 @@ link:
     link_id: 0
     require: true                    # with a key: refuse unsigned / badly signed / replayed frames
 control:
-  rate_hz: 250.0                     # telemetry / control rate requested from the vehicle
+  rate_hz: 100.0                     # telemetry / control rate requested from the vehicle (PX4 SIH streams
+                                     # LOCAL_POSITION_NED at ~125 Hz at most)
 rate_loop:
   tau_s: 0.05                        # YOUR pitch-rate loop's time constant (a tuning value on PX4)
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
@@ -31,6 +32,8 @@ hover_estimator:                     # optional section; a scalar Kalman filter 
   process_noise_fraction_per_sqrt_s: 0.01  # [0, 1]: random walk of the scale (battery sag)
   accel_noise_m_s2: 0.5              # (0, 100]: unmodelled vertical acceleration (drag, gusts), 1 sigma
   gate_chi2: 10.8                    # windows whose innovation exceeds this (1 dof, p ~ 1e-3) are rejected
+  motor_tau_s: 0.05                  # [0, 1]: the motors' first-order lag behind the command; the thrust flown is
+                                     # c(u) s filtered with it. PX4 SIH: SIH_T_TAU 0.05 s (sih_params.c:327)
 autopilot:                           # optional section
   profile: px4
   ardupilot:
@@ -54,17 +57,19 @@ out_of_plane:                        # optional section: roll, yaw and lateral h
   yaw_gain_per_s: 3.0                # yaw rate = -gain * (yaw - heading)
   max_rate_rad_s: 3.0                # roll and yaw rate setpoints clipped to this
   max_tilt_compensation: 1.2         # [1, 2]: thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this
-estimator:                           # tuned for the bundled vehicle's default sensor noise (1 sigma)
-  position_sigma_m: 0.01
-  velocity_sigma_m_s: 0.02
-  angle_sigma_rad: 0.005
-  angle_rate_sigma_rad_s: 0.02
-  accel_noise_m_s2: 0.5              # sqrt spectral density of unmodelled acceleration
-  angular_accel_noise_rad_s2: 5.0    # sqrt spectral density of unmodelled angular acceleration
+estimator:                           # PX4 SIH: LOCAL_POSITION_NED / ATTITUDE are PX4's own (smooth) estimates; the
+                                     # model misses SIH's drag (1 N per m/s) and motor lag (50 ms): larger process noise
+  position_sigma_m: 0.02
+  velocity_sigma_m_s: 0.05
+  angle_sigma_rad: 0.01
+  angle_rate_sigma_rad_s: 0.05
+  accel_noise_m_s2: 3.0              # sqrt spectral density of unmodelled acceleration (drag: 1-3 m/s^2 at 1-3 m/s)
+  angular_accel_noise_rad_s2: 30.0   # sqrt spectral density of unmodelled angular acceleration
   gate_chi2_position: 23.5           # Mahalanobis gate, 4 dof (p ~ 1e-4)
   gate_chi2_attitude: 18.4           # Mahalanobis gate, 2 dof (p ~ 1e-4)
-  held_before_mission: false        # a real vehicle moves before our mission starts
-                                     # real vehicle); false: predict kinematically before mission start
+  held_before_mission: false         # a real vehicle moves before our mission starts
+  max_position_lag_s: 0.03           # [0, 0.1]: PX4 stamps LOCAL_POSITION_NED apart from ATTITUDE (-4..+12 ms):
+                                     # a position sample up to this much older than the filter is shifted and fused
 obstacle_tracker:
   position_sigma_m: 0.01
   velocity_sigma_m_s: 0.02

@@ -57,6 +57,7 @@ class HoverEstimatorSettings:
     process_noise_fraction_per_sqrt_s: float
     accel_noise_m_s2: float
     gate_chi2: float
+    motor_tau_s: float = 0.0  # the motors' first-order lag behind the command (0: none)
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,7 @@ class EstimatorSettings:
     gate_chi2_position: float
     gate_chi2_attitude: float
     held_before_mission: bool
+    max_position_lag_s: float = 0.0  # position samples this much older than the filter time: shifted and fused
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         process_noise_fraction_per_sqrt_s=s.number("process_noise_fraction_per_sqrt_s", 0.01, lo=0.0, hi=1.0),
         accel_noise_m_s2=s.number("accel_noise_m_s2", 0.5, lo=0.0, lo_open=True, hi=100.0),
         gate_chi2=s.number("gate_chi2", 10.8, lo=1.0),
+        motor_tau_s=s.number("motor_tau_s", 0.0, lo=0.0, hi=1.0),
     )
     s.finish()
 
@@ -299,6 +302,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         gate_chi2_position=s.number("gate_chi2_position", lo=1.0),
         gate_chi2_attitude=s.number("gate_chi2_attitude", lo=1.0),
         held_before_mission=s.boolean("held_before_mission", True),
+        max_position_lag_s=s.number("max_position_lag_s", 0.0, lo=0.0, hi=0.1),
     )
     s.finish()
 

@@ -70,6 +70,10 @@ class EkfConfig:
     gate_chi2_attitude: float = 18.4  # 2 dof, p ≈ 1e-4
     max_predict_step_s: float = 0.004  # longer gaps are integrated in sub-steps
     max_time_gap_s: float = 1.0  # a sample this far ahead of (or behind) the filter's time is a fault, not data
+    # A position sample at most this much older than the filter's time (an autopilot that stamps its streams
+    # independently: PX4's LOCAL_POSITION_NED lags its ATTITUDE by a few ms) is shifted to the filter's time
+    # with the model and fused (see PlanarEKF.update_position); 0: dropped as out of order.
+    max_position_lag_s: float = 0.0
 
 
 class UpdateResult(Enum):
@@ -242,6 +246,7 @@ class EkfCounters:
     duplicates: int = 0
     consecutive_gated: int = 0
     time_jumps: int = 0
+    lagged_position_updates: int = 0  # position samples older than the filter's time, shifted and fused
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -476,9 +481,17 @@ class PlanarEKF:
         return (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
 
     def update_position(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> UpdateResult:
+        """Fuse one position sample (x, y, ẋ, ẏ) of vehicle time ``t_s``.
+
+        A sample older than the filter's time by at most ``max_position_lag_s`` (and newer than the last
+        position fused) is shifted to the filter's time: :meth:`_update_lagged_position`."""
         x_m, y_m, vx_m_s, vy_m_s = float(x_m), float(y_m), float(vx_m_s), float(vy_m_s)
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(vx_m_s) and math.isfinite(vy_m_s)):
             return UpdateResult.INVALID
+        lag = self.cfg.max_position_lag_s
+        if (lag > 0.0 and self.t_s is not None and self.t_s - lag - 1e-12 <= t_s < self.t_s - 1e-9
+                and (self._last_pos_t is None or t_s > self._last_pos_t)):
+            return self._update_lagged_position(t_s, x_m, y_m, vx_m_s, vy_m_s)
         bad = self._check_time(t_s, self._last_pos_t)
         if bad is not None:
             return bad
@@ -518,6 +531,44 @@ class PlanarEKF:
             self.update_paths["filterpy"] += 1
         kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
         self.counters.position_updates += 1
+        self.counters.consecutive_gated = 0
+        return UpdateResult.ACCEPTED
+
+    def _update_lagged_position(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> UpdateResult:
+        """A sample of time t_s = t − Δ (t the filter's time) carried to t with the model: the acceleration a
+        of the input applied now (none before any input: constant velocity; none when held) gives
+        p' = p + v Δ + ½ a Δ², v' = v + a Δ; its noise R' = T R Tᵀ + Q(Δ) with T = [[I, Δ I], [0, I]] (the
+        measured velocity's error carried into the position) and Q the white-acceleration noise over Δ."""
+        kf, cfg = self.kf, self.cfg
+        assert self.t_s is not None
+        dt = self.t_s - t_s
+        ax = ay = 0.0
+        if not kf.held:
+            _nxt, u = self._input_at(self.t_s)
+            if u is not None:
+                d = planar_derivative(kf.x, u[0], u[1], cfg.mass_kg, cfg.inertia_kg_m2, cfg.gravity_m_s2)
+                ax, ay = float(d[IVX]), float(d[IVY])
+            z = np.array([x_m + vx_m_s * dt + 0.5 * ax * dt * dt, y_m + vy_m_s * dt + 0.5 * ay * dt * dt,
+                          vx_m_s + ax * dt, vy_m_s + ay * dt])
+            T = np.eye(4)
+            T[0, 2] = T[1, 3] = dt
+            Q = _white_accel_q(dt, cfg.accel_noise_m_s2, cfg.angular_accel_noise_rad_s2)[_POS_IDX][:, _POS_IDX]
+            R = T @ self._R_pos @ T.T + Q
+        else:
+            z = np.array([x_m, y_m, vx_m_s, vy_m_s])
+            R = self._R_pos
+        self._last_pos_t = t_s
+        y = z - kf.x[_POS_IDX]
+        d2 = float(y @ np.linalg.inv(kf.P[_POS_IDX][:, _POS_IDX] + R) @ y)
+        if not d2 <= cfg.gate_chi2_position:
+            self.counters.gated_position += 1
+            self.counters.consecutive_gated += 1
+            return UpdateResult.GATED
+        kf.update(z, _hj_pos, _hx_pos, R=R)
+        self.update_paths["filterpy"] += 1
+        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
+        self.counters.position_updates += 1
+        self.counters.lagged_position_updates += 1
         self.counters.consecutive_gated = 0
         return UpdateResult.ACCEPTED
 

@@ -42,6 +42,10 @@ class HoverEstimatorConfig:
     accel_noise_m_s2: float = 0.5
     window_s: float = 0.1
     gate_chi2: float = 10.8
+    # the motors' first-order lag (PX4 SIH: SIH_T_TAU 0.05 s): the thrust flown is c(u) s filtered with this
+    # time constant, not c(u) s itself (during a take-off-like step the difference biases the estimate).
+    # 0 (the default): no lag, today's model.
+    motor_tau_s: float = 0.0
 
 
 class HoverThrustEstimator:
@@ -55,6 +59,7 @@ class HoverThrustEstimator:
         self._v0: float = 0.0
         self._h = 0.0
         self._prev: tuple[float, float, float] | None = None  # (t_s, c(u) flown from t on, t_up at t)
+        self._c_lag: float | None = None  # the motors' lagged c at the last sample (motor_tau_s > 0)
 
     @property
     def hover_thrust(self) -> float:
@@ -71,6 +76,7 @@ class HoverThrustEstimator:
         self._t0_s = None
         self._prev = None
         self._h = 0.0
+        self._c_lag = None
 
     def add(self, t_s: float, v_up_m_s: float, thrust_up: float, command: float) -> bool:
         """One period's sample: the measured vertical velocity and thrust axis at vehicle time t, and the
@@ -84,7 +90,7 @@ class HoverThrustEstimator:
             if dt > 4.0 * c.window_s:  # a gap: the window does not describe one flight segment
                 self.restart()
             else:
-                self._h += prev[1] * 0.5 * (prev[2] + thrust_up) * dt
+                self._h += self._flown(prev[1], dt) * 0.5 * (prev[2] + thrust_up) * dt
                 span = t_s - (self._t0_s if self._t0_s is not None else t_s)
                 if self._t0_s is not None and span >= c.window_s:
                     used = self._update(v_up_m_s - self._v0 + c.gravity_m_s2 * span, span)
@@ -95,6 +101,18 @@ class HoverThrustEstimator:
             self._t0_s, self._v0, self._h = t_s, v_up_m_s, 0.0
         self._prev = (t_s, cu, thrust_up)
         return used
+
+    def _flown(self, c_cmd: float, dt: float) -> float:
+        """The mean c flown over an interval dt with c_cmd commanded: c_cmd without motor lag; with lag τ the
+        first-order response from the lagged value c₀, mean = c_cmd + (c₀ − c_cmd) τ (1 − e^(−dt/τ)) / dt.
+        The lag state follows the command at every sample, used or not."""
+        tau = self.cfg.motor_tau_s
+        if tau <= 0.0:
+            return c_cmd
+        c0 = c_cmd if self._c_lag is None else self._c_lag
+        decay = math.exp(-dt / tau)
+        self._c_lag = c_cmd + (c0 - c_cmd) * decay
+        return c_cmd + (c0 - c_cmd) * tau * (1.0 - decay) / dt
 
     def _update(self, dv_plus_g_t: float, span_s: float) -> bool:
         c = self.cfg

@@ -194,6 +194,7 @@ class FlightRunner:
                 gate_chi2_position=e.gate_chi2_position,
                 gate_chi2_attitude=e.gate_chi2_attitude,
                 max_predict_step_s=config.period_s,
+                max_position_lag_s=e.max_position_lag_s,  # px4: asynchronous position samples
             )
         )
         self.ekf.set_held(e.held_before_mission)
@@ -218,6 +219,7 @@ class FlightRunner:
             process_noise_fraction_per_sqrt_s=he.process_noise_fraction_per_sqrt_s,
             velocity_sigma_m_s=e.velocity_sigma_m_s, accel_noise_m_s2=he.accel_noise_m_s2, window_s=he.window_s,
             gate_chi2=he.gate_chi2,
+            motor_tau_s=he.motor_tau_s,  # px4: the thrust flown lags the command (SIH_T_TAU)
         )) if tm.estimate_hover else None
         self.initial_hover_thrust = self._hover_thrust_of(self.thrust.scale_n)
         o = config.out_of_plane
@@ -544,8 +546,11 @@ class FlightRunner:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
-            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
-                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
+            # px4: fed at the position sample's own time (its stream is stamped apart from ATTITUDE's); the
+            # estimator skips a sample it has seen, and a stale one (no position for 2 periods) restarts it
+            t_pos_s = pos.time_boot_ms / 1000.0 if pos is not None else -math.inf
+            if t_override_s is None and t_vehicle_s - t_pos_s <= 2.0 * self.cfg.period_s:
+                self.hover.add(t_pos_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_pos_s))
                 self.thrust.scale_n = self.hover.scale_n
             else:
                 self.hover.restart()  # before the mission (or a step without its position sample): no window
