@@ -1,0 +1,167 @@
+"""The SITL harness's world process (lab code, run inside the flight's network namespace).
+
+- records PX4 SIH's ground truth, HIL_STATE_QUATERNION on the SIH link (UDP 19410 + instance), to truth.csv;
+- records PX4's own view from the GCS link (UDP 14550): ATTITUDE and LOCAL_POSITION_NED with their
+  ``time_boot_ms`` (maps PX4's clock to the wall clock, and PX4's estimate beside the truth) and HEARTBEAT
+  (the OFFBOARD switch, mission time 0), to gcs.csv;
+- with ``--scenario``: streams each moving obstacle's position as LOCAL_POSITION_NED from its MAVLink system id
+  (component 196) to the companion's port (14540 + instance), the way the bundled vehicle does: frozen at its
+  mission-time-0 position until PX4 reports OFFBOARD, then moving in mission time; every position sent goes to
+  obstacles.csv.
+
+Every row is flushed at once. Ends on SIGTERM / SIGINT.
+
+    python3 tests/sitl/sitl_world.py --instance N --out DIR [--scenario S.yaml --plane-heading-rad H --plane-offset-m O]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav2  # noqa: E402
+
+PX4_MAIN_MODE_OFFBOARD = 6
+OBSTACLE_COMPID = 196
+OBSTACLE_RATE_HZ = 50.0
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--instance", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--scenario", default=None, help="scenario with moving obstacles to stream")
+    p.add_argument("--plane-heading-rad", type=float, default=0.0)
+    p.add_argument("--plane-offset-m", type=float, default=0.0)
+    return p
+
+
+class Movers:
+    """The scenario's moving obstacles (their motion is the world's, never the companion's)."""
+
+    def __init__(self, scenario: str | None, heading_rad: float, offset_m: float, dest: tuple[str, int]) -> None:
+        self.items = []
+        if scenario:
+            sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+            from sim_vehicle.config import load_scenario_world
+
+            world = load_scenario_world(scenario)
+            for o in world.obstacles:
+                if o.kind == "moving":
+                    enc = mav2.MAVLink(None, srcSystem=int(o.mavlink_sysid), srcComponent=OBSTACLE_COMPID)
+                    self.items.append((o, enc))
+        self.c, self.s = math.cos(heading_rad), math.sin(heading_rad)
+        self.offset_m = offset_m
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.dest = dest
+
+    def ned(self, x_m: float, y_m: float) -> tuple[float, float, float]:
+        # plane (x along the heading, y up, lateral = offset) -> NED
+        return (x_m * self.c - self.offset_m * self.s, x_m * self.s + self.offset_m * self.c, -y_m)
+
+    def send(self, time_boot_ms: int, t_mission_s: float, moving: bool, w) -> None:
+        for o, enc in self.items:
+            mx, my = o.motion_x, o.motion_y
+            n, e, d = self.ned(mx.position(t_mission_s), my.position(t_mission_s))
+            vx, vy = (mx.velocity(t_mission_s), my.velocity(t_mission_s)) if moving else (0.0, 0.0)
+            vn, ve = vx * self.c, vx * self.s
+            msg = enc.local_position_ned_encode(time_boot_ms & 0xFFFFFFFF, n, e, d, vn, ve, -vy)
+            try:
+                self.sock.sendto(msg.pack(enc), self.dest)
+            except OSError:
+                pass  # the companion is not listening yet
+            w.writerow([f"{time.time():.6f}", f"{t_mission_s:.4f}", o.id, time_boot_ms, f"{n:.4f}", f"{e:.4f}",
+                        f"{d:.4f}"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stop = {"now": False}
+
+    def _stop(signum, frame):  # noqa: ARG001
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    n = args.instance
+    sih = mavutil.mavlink_connection(f"udpin:127.0.0.1:{19410 + n}", dialect="common")
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14550", dialect="common")
+    movers = Movers(args.scenario, args.plane_heading_rad, args.plane_offset_m, ("127.0.0.1", 14540 + n))
+    vehicle_sysid = n + 1
+    f_truth = open(out / "truth.csv", "w", newline="")
+    f_gcs = open(out / "gcs.csv", "w", newline="")
+    f_obs = open(out / "obstacles.csv", "w", newline="")
+    wt, wg, wo = csv.writer(f_truth), csv.writer(f_gcs), csv.writer(f_obs)
+    wt.writerow(["wall_s", "mono_s", "lat_e7", "lon_e7", "alt_mm", "vn_cm_s", "ve_cm_s", "vd_cm_s",
+                 "qw", "qx", "qy", "qz", "pitchspeed_rad_s"])
+    wg.writerow(["wall_s", "kind", "time_boot_ms", "a", "b", "c"])
+    wo.writerow(["wall_s", "t_mission_s", "id", "time_boot_ms", "north_m", "east_m", "down_m"])
+    for f in (f_truth, f_gcs, f_obs):
+        f.flush()
+    offset_s = None  # min over ATTITUDE samples of (wall - time_boot_ms / 1000): PX4's clock on the wall clock
+    t0_wall = None  # first OFFBOARD heartbeat: mission time 0
+    next_obstacle = 0.0
+    print(f"sitl_world: recording (instance {n}); movers: {[o.id for o, _ in movers.items]}", flush=True)
+    try:
+        while not stop["now"]:
+            r, _, _ = select.select([sih.port, gcs.port], [], [], 0.01)
+            for conn in (sih, gcs):
+                if conn.port not in r:
+                    continue
+                while True:
+                    try:
+                        msg = conn.recv_msg()
+                    except Exception:  # noqa: BLE001 - a bad frame must not stop the recorder
+                        continue
+                    if msg is None:
+                        break
+                    now = time.time()
+                    t = msg.get_type()
+                    if t == "HIL_STATE_QUATERNION":
+                        q = msg.attitude_quaternion
+                        wt.writerow([f"{now:.6f}", f"{time.monotonic():.6f}", msg.lat, msg.lon, msg.alt, msg.vx, msg.vy,
+                                     msg.vz, q[0], q[1], q[2], q[3], msg.pitchspeed])
+                        f_truth.flush()
+                    elif msg.get_srcSystem() != vehicle_sysid:
+                        continue
+                    elif t == "ATTITUDE":
+                        off = now - msg.time_boot_ms / 1000.0
+                        offset_s = off if offset_s is None else min(offset_s, off)
+                        wg.writerow([f"{now:.6f}", "ATTITUDE", msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw])
+                    elif t == "LOCAL_POSITION_NED":
+                        wg.writerow([f"{now:.6f}", "LPN", msg.time_boot_ms, msg.x, msg.y, msg.z])
+                    elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                        main_mode = (msg.custom_mode >> 16) & 0xFF
+                        wg.writerow([f"{now:.6f}", "HEARTBEAT", "", msg.custom_mode, msg.base_mode, main_mode])
+                        if t0_wall is None and main_mode == PX4_MAIN_MODE_OFFBOARD:
+                            t0_wall = now
+                            wg.writerow([f"{now:.6f}", "OFFBOARD", "", "", "", ""])
+                        f_gcs.flush()
+            now = time.time()
+            if movers.items and offset_s is not None and now >= next_obstacle:
+                next_obstacle = now + 1.0 / OBSTACLE_RATE_HZ
+                tb = int(round((now - offset_s) * 1000.0))
+                t_m = 0.0 if t0_wall is None else now - t0_wall
+                movers.send(tb, t_m, t0_wall is not None, wo)
+                f_obs.flush()
+    finally:
+        for f in (f_truth, f_gcs, f_obs):
+            f.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
