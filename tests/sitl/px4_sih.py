@@ -55,6 +55,9 @@ class FlightOptions:
     settle_s: float = 3.0  # after reaching the take-off height
     fly_timeout_s: float = 180.0
     params: dict = field(default_factory=dict)  # extra PX4 parameters set before take-off
+    # PX4 parameters in effect from boot, for those that need a reboot (e.g. EKF2_HGT_REF): PX4 is booted once
+    # in the fresh working directory, they are set (PX4 saves them there), PX4 is shut down and booted again
+    boot_params: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -107,7 +110,17 @@ def _kill_group(proc: subprocess.Popen | None, grace_s: float = 5.0) -> None:
 
 def free_instance(limit: int = 16) -> int:
     """The first PX4 instance whose lock (/tmp/px4_lock-N, flock) nobody holds."""
+    import socket
+
     for n in range(limit):
+        sock_path = Path(tempfile.gettempdir()) / f"px4-sock-{n}"
+        if sock_path.exists():  # a server answering there holds the instance (PX4 checks this, not only the lock)
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as so:
+                try:
+                    so.connect(str(sock_path))
+                    continue
+                except OSError:
+                    pass
         path = Path(tempfile.gettempdir()) / f"px4_lock-{n}"
         if not path.exists():
             return n
@@ -356,14 +369,34 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
     ns_name = f"cpx4-{os.getpid()}-{instance}"
     try:
         with Netns(ns_name) as ns:
-            px4 = subprocess.Popen(ns.cmd(str(px4_bin), "-d", "-i", str(instance), str(build / "etc")),
-                                   cwd=run_dir / "px4-wd", env=env, stdout=log_px4, stderr=subprocess.STDOUT,
-                                   stdin=subprocess.DEVNULL, start_new_session=True)
             client = lambda name, *a: ns.cmd(str(build / "bin" / f"px4-{name}"), "--instance", str(instance), *a)  # noqa: E731
-            _wait_for(lambda: px4.poll() is not None or "Ready for takeoff" in (run_dir / "px4.log").read_text(),
-                      90.0, "PX4 'Ready for takeoff'")
-            if px4.poll() is not None:
-                raise HarnessError(f"PX4 exited {px4.returncode} at start; see {run_dir / 'px4.log'}")
+
+            def _boot(log):
+                p = subprocess.Popen(ns.cmd(str(px4_bin), "-d", "-i", str(instance), str(build / "etc")),
+                                     cwd=run_dir / "px4-wd", env=env, stdout=log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                path = Path(log.name)
+                _wait_for(lambda: p.poll() is not None or "Ready for takeoff" in path.read_text(), 90.0,
+                          "PX4 'Ready for takeoff'")
+                if p.poll() is not None:
+                    raise HarnessError(f"PX4 exited {p.returncode} at start; see {path}")
+                return p
+
+            if opts.boot_params:
+                with open(run_dir / "px4-boot1.log", "w") as log1:
+                    px4 = _boot(log1)
+                    for name, value in opts.boot_params.items():
+                        _run(client("param", "set", name, str(value)), env=env)
+                    _run(client("param", "save"), env=env)
+                    _run(client("shutdown"), env=env, check=False)
+                    try:
+                        px4.wait(timeout=20)
+                    except subprocess.TimeoutExpired:
+                        pass
+                    _kill_group(px4)
+            px4 = _boot(log_px4)
+            shown = [_run(client("param", "show", name), env=env, check=False).stdout for name in opts.boot_params]
+            (run_dir / "px4-boot-params.txt").write_text("".join(shown))
             plane = ccfg.get("plane", {}) or {}
             world = subprocess.Popen(
                 ns.cmd(sys.executable, str(WORLD), "--instance", str(instance), "--out", str(run_dir / "world"),
@@ -435,14 +468,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller-config", default=str(ROOT / "config" / "controller.yaml"))
     p.add_argument("--airframe", default=str(ROOT / "config" / "airframes" / "px4_sih_quadx.yaml"))
     p.add_argument("--runs", type=int, default=1)
+    p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="PX4 parameter in effect from boot (int or float), e.g. EKF2_HGT_REF=0; repeatable")
     p.add_argument("--out", default=str(ROOT / "runs" / "sitl-px4"))
     a = p.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C, so that every flight's clean-up (process groups, namespace) runs
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if not a.build:
         p.error("--build or PX4_SITL_BUILD is required")
-    opts = FlightOptions(Path(a.build), Path(a.scenario), Path(a.config), Path(a.controller_config), Path(a.airframe))
+    boot = {}
+    for item in a.px4_param:
+        name, _, v = item.partition("=")
+        boot[name] = float(v) if any(ch in v for ch in ".eE") else int(v)
+    opts = FlightOptions(Path(a.build), Path(a.scenario), Path(a.config), Path(a.controller_config), Path(a.airframe),
+                         boot_params=boot)
     rows = []
     for k in range(a.runs):
-        r = fly_once(opts, Path(a.out) / f"run{k:02d}")
+        try:
+            r = fly_once(opts, Path(a.out) / f"run{k:02d}")
+        except HarnessError as exc:  # the harness could not fly (PX4 did not start, no take-off): recorded, go on
+            r = FlightResult(str(Path(a.out) / f"run{k:02d}"), None, note=f"harness: {exc}")
         rows.append(r)
         print(json.dumps({kk: vv for kk, vv in asdict(r).items() if kk != "companion_summary"}, default=str), flush=True)
     return 0 if all(r.exit_code == 0 for r in rows) else 1

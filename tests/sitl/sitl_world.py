@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     wt, wg, wo = csv.writer(f_truth), csv.writer(f_gcs), csv.writer(f_obs)
     wt.writerow(["wall_s", "mono_s", "lat_e7", "lon_e7", "alt_mm", "vn_cm_s", "ve_cm_s", "vd_cm_s",
                  "qw", "qx", "qy", "qz", "pitchspeed_rad_s"])
-    wg.writerow(["wall_s", "kind", "time_boot_ms", "a", "b", "c"])
+    wg.writerow(["wall_s", "kind", "time_boot_ms", "a", "b", "c", "d", "e", "f"])
     wo.writerow(["wall_s", "t_mission_s", "id", "time_boot_ms", "north_m", "east_m", "down_m"])
     for f in (f_truth, f_gcs, f_obs):
         f.flush()
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                         offset_s = off if offset_s is None else min(offset_s, off)
                         wg.writerow([f"{now:.6f}", "ATTITUDE", msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw])
                     elif t == "LOCAL_POSITION_NED":
-                        wg.writerow([f"{now:.6f}", "LPN", msg.time_boot_ms, msg.x, msg.y, msg.z])
+                        wg.writerow([f"{now:.6f}", "LPN", msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz])
                     elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
                         main_mode = (msg.custom_mode >> 16) & 0xFF
                         wg.writerow([f"{now:.6f}", "HEARTBEAT", "", msg.custom_mode, msg.base_mode, main_mode])
