@@ -70,6 +70,9 @@ estimator:                           # PX4 SIH: LOCAL_POSITION_NED / ATTITUDE ar
   held_before_mission: false         # a real vehicle moves before our mission starts
   max_position_lag_s: 0.03           # [0, 0.1]: PX4 stamps LOCAL_POSITION_NED apart from ATTITUDE (-4..+12 ms):
                                      # a position sample up to this much older than the filter is shifted and fused
+  accuracy_margin_sigma: 2.0         # [0, 5]: every barrier widened by this many sigma of PX4's own position accuracy
+                                     # (ESTIMATOR_STATUS pos_horiz/vert_accuracy, 1 Hz): PX4 SIH's estimate was off
+                                     # the truth by up to 0.6 m; 0 = off (the companion trusts PX4's estimate)
 obstacle_tracker:
   position_sigma_m: 0.01
   velocity_sigma_m_s: 0.02

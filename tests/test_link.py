@@ -333,3 +333,30 @@ def test_autopilot_dialect_messages_are_ignored_not_bad_frames(link_and_peer):
     peer.raw(_raw_v2(60001, bytes(5)))
     _pump(link)
     assert link.counters.bad_frames == 1
+
+
+def test_estimator_status_accuracy_reaches_a_handler_that_wants_it():
+    class WithAccuracy(Recorder):
+        def __init__(self):
+            super().__init__()
+            self.acc = []
+
+        def on_estimator_status(self, h, v):
+            self.acc.append((h, v))
+
+    port = _free_port()
+    rec = WithAccuracy()
+    link = Link(LinkConfig(f"udpin:127.0.0.1:{port}", 1, 191, 1, 1), rec)
+    link.open()
+    peer = Peer(port)
+    try:
+        peer.send(1, 1, lambda e: e.estimator_status_encode(0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.45, 0.6))
+        peer.send(1, 1, lambda e: e.estimator_status_encode(0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, float("nan"), 0.6))
+        peer.send(1, 1, lambda e: e.estimator_status_encode(0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, -1.0, 0.6))
+        peer.send(7, 1, lambda e: e.estimator_status_encode(0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 9.0, 9.0))  # not ours
+        _pump(link)
+        assert rec.acc == [(pytest.approx(0.45), pytest.approx(0.6))]
+        assert link.counters.rejected_invalid == 2 and link.counters.rejected_source == 1
+    finally:
+        link.close()
+        peer.sock.close()

@@ -103,6 +103,7 @@ class EstimatorSettings:
     gate_chi2_attitude: float
     held_before_mission: bool
     max_position_lag_s: float = 0.0  # position samples this much older than the filter time: shifted and fused
+    accuracy_margin_sigma: float = 0.0  # barriers widened by this many sigma of the autopilot's position accuracy
 
 
 @dataclass(frozen=True)
@@ -303,6 +304,7 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
         gate_chi2_attitude=s.number("gate_chi2_attitude", lo=1.0),
         held_before_mission=s.boolean("held_before_mission", True),
         max_position_lag_s=s.number("max_position_lag_s", 0.0, lo=0.0, hi=0.1),
+        accuracy_margin_sigma=s.number("accuracy_margin_sigma", 0.0, lo=0.0, hi=5.0),
     )
     s.finish()
 

@@ -191,6 +191,7 @@ class Link:
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
+        self._on_estimator_status = getattr(handler, "on_estimator_status", None)
 
     # -- lifetime ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -437,6 +438,13 @@ class Link:
                     return
                 c.accepted += 1
                 self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
+            elif mtype == "ESTIMATOR_STATUS" and self._on_estimator_status is not None:
+                h, v = float(msg.pos_horiz_accuracy), float(msg.pos_vert_accuracy)
+                if not (_finite(h, v) and h >= 0.0 and v >= 0.0):
+                    c.rejected_invalid += 1
+                    return
+                c.accepted += 1
+                self._on_estimator_status(h, v)
             elif mtype == "STATUSTEXT":
                 c.accepted += 1
                 text = msg.text

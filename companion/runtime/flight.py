@@ -53,6 +53,7 @@ from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator, thrust_curve_inverse
+from companion.estimation.margin import AccuracyMargin, MarginConfig
 from companion.estimation.tracker import ObstacleTracker, StaleTrackError, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, Link, LinkConfig, now_ns
@@ -246,6 +247,8 @@ class FlightRunner:
             if o.kind == "static" and o.center_m is not None else None
             for o in scenario.obstacles
         ]
+        # px4: every barrier widened by k sigma of the autopilot's reported position accuracy (ESTIMATOR_STATUS)
+        self.margin = AccuracyMargin(MarginConfig(sigma_factor=e.accuracy_margin_sigma))
 
         # loop state
         self.streaming = True
@@ -304,6 +307,9 @@ class FlightRunner:
         if command == _MAV_CMD_DO_SET_MODE and result == _MAV_RESULT_ACCEPTED and self._offboard_commanded \
                 and not self._ending:
             self._offboard_seen = True
+
+    def on_estimator_status(self, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float) -> None:
+        self.margin.report(pos_horiz_accuracy_m, pos_vert_accuracy_m)  # px4: the measurement-robust margin
 
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)
@@ -453,6 +459,10 @@ class FlightRunner:
             else:
                 e = self.trackers[int(o.mavlink_sysid)].estimate(t_vehicle_s)  # type: ignore[arg-type]
                 out.append(ObstacleState(o.id, e.center_m, e.velocity_m_s, e.accel_m_s2, float(o.radius_m)))
+        if self.margin.cfg.sigma_factor > 0.0:  # px4: widened by the autopilot's accuracy, at its rate
+            mg, mg_rate = self.margin.at(t_vehicle_s)
+            out = [dataclasses.replace(ob, radius_m=ob.radius_m + mg, radius_rate_m_s=ob.radius_rate_m_s + mg_rate)
+                   for ob in out]
         return out
 
     def _start_mission(self, T: int) -> None:
@@ -965,6 +975,8 @@ class FlightRunner:
                 "gated_outliers": ekf_c.gated_position + ekf_c.gated_attitude,
                 **ekf_c.as_dict(),
             },
+            "accuracy_margin": {"sigma_factor": self.margin.cfg.sigma_factor, "reports": self.margin.reports,  # px4
+                                "max_margin_m": self.margin.max_margin_seen_m, "rejected": self.margin.rejected},
             "obstacle_tracks": {
                 str(k): {"samples": tr.samples, "gated": tr.gated, "reacquired": tr.reacquired,
                          "out_of_order": tr.out_of_order, "duplicates": tr.duplicates}

@@ -76,6 +76,9 @@ class FlightResult:
     hover_final: float | None = None
     companion_summary: dict = field(default_factory=dict)
     note: str = ""
+    min_height_m: float | None = None
+    hit_ground: bool | None = None
+    load_avg_1min: float | None = None  # the machine's load when the companion started (real time: it matters)
 
 
 # ------------------------------------------------------------------------------------------ processes
@@ -318,7 +321,12 @@ def judge(run_dir: Path, scenario_path: Path, companion_cfg: dict) -> dict:
         r0 = min(lpn, key=lambda r: abs(float(r["wall_s"]) - t0_wall))
         up_px4 = -float(r0["c"])
     p0 = min(pts, key=lambda p: abs(p[0] - t0_wall))
+    ground = world.ground_y_m if world.ground_y_m is not None else 0.0
+    min_up = min((p[2] for p in during), default=None)
     return {
+        "min_height_m": min_up,
+        # the truth came within 0.2 m of the ground after mission start (a fall: SIH's ground is its origin)
+        "hit_ground": min_up is not None and min_up < ground + 0.2,
         "truth_samples": len(pts),
         "min_clearance_m": clear_all if during else None,
         "min_clearance_mission_m": clear_mission if during else None,
@@ -422,6 +430,7 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
                              "--controller-config", str(ctl_path), "--airframe", str(opts.airframe),
                              "--scenario", str(opts.scenario), "--out", str(run_dir / "fly"))
             (run_dir / "fly-command.txt").write_text(" ".join(fly_cmd) + "\n")
+            result.load_avg_1min = os.getloadavg()[0]
             with open(run_dir / "fly.log", "w") as lf:
                 fly = subprocess.Popen(fly_cmd, env=env, stdout=lf, stderr=subprocess.STDOUT,
                                        stdin=subprocess.DEVNULL, start_new_session=True, cwd=ROOT)
@@ -460,6 +469,31 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
 # ------------------------------------------------------------------------------------------ CLI
 
 
+def table(out: Path) -> str:
+    """A markdown table of the flights under ``out`` (their result.json), and min / median of the clearance."""
+    rows = []
+    for f in sorted(out.glob("run*/result.json")):
+        rows.append(json.loads(f.read_text()))
+
+    def fmt(v, spec=".3f"):
+        return "-" if v is None else format(v, spec)
+
+    lines = ["| run | exit | min clearance (m) | max abs lateral (m) | final error (m) | PX4 - truth height at t=0 (m) "
+             "| hover updates | hover final | hit ground | load |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        dz = (None if r.get("start_up_px4_m") is None or r.get("start_up_truth_m") is None
+              else r["start_up_px4_m"] - r["start_up_truth_m"])
+        lines.append(f"| {Path(r['run_dir']).name} | {r['exit_code']} | {fmt(r.get('min_clearance_m'))} | "
+                     f"{fmt(r.get('max_abs_lateral_m'))} | {fmt(r.get('final_error_m'))} | {fmt(dz, '+.2f')} | "
+                     f"{r.get('hover_updates')} | {fmt(r.get('hover_final'))} | {'yes' if r.get('hit_ground') else 'no'} | {fmt(r.get('load_avg_1min'), '.1f')} |")
+    cl = sorted(r["min_clearance_m"] for r in rows if r.get("min_clearance_m") is not None)
+    if cl:
+        med = cl[len(cl) // 2] if len(cl) % 2 else 0.5 * (cl[len(cl) // 2 - 1] + cl[len(cl) // 2])
+        lines.append(f"\n{len(rows)} flights, exit 0 in {sum(r['exit_code'] == 0 for r in rows)}; min clearance "
+                     f"min {cl[0]:.3f} m, median {med:.3f} m")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="fly a scenario against PX4 SIH N times, each from a fresh start")
     p.add_argument("--build", default=os.environ.get("PX4_SITL_BUILD"), help="PX4 build dir (PX4_SITL_BUILD)")
@@ -471,7 +505,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
                    help="PX4 parameter in effect from boot (int or float), e.g. EKF2_HGT_REF=0; repeatable")
     p.add_argument("--out", default=str(ROOT / "runs" / "sitl-px4"))
+    p.add_argument("--table", action="store_true", help="print the table of the flights already in --out; fly none")
+    p.add_argument("--rejudge", action="store_true", help="with --table: judge the recorded flights again first")
     a = p.parse_args(argv)
+    if a.table and a.rejudge:
+        for f in sorted(Path(a.out).glob("run*/result.json")):
+            r = json.loads(f.read_text())
+            try:
+                r.update(judge(f.parent, Path(a.scenario), yaml.safe_load((f.parent / "companion.yaml").read_text())))
+            except (HarnessError, OSError, KeyError, ValueError) as exc:
+                r["note"] = (r.get("note") or "") + f"; rejudge: {exc}"
+            f.write_text(json.dumps(r, indent=1, default=str))
+    if a.table:
+        print(table(Path(a.out)))
+        return 0
     # SIGTERM unwinds like Ctrl-C, so that every flight's clean-up (process groups, namespace) runs
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if not a.build:

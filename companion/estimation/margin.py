@@ -1,0 +1,68 @@
+"""Measurement-robust barrier margin from the autopilot's own position accuracy (pure: no clock, no I/O).
+
+The companion's position comes from the autopilot's estimate (PX4: LOCAL_POSITION_NED from EKF2), which can be
+off the true position by more than the companion's EKF knows (it trusts those samples). The autopilot reports
+how far off it may be: PX4's ESTIMATOR_STATUS ``pos_horiz_accuracy`` and ``pos_vert_accuracy`` (1σ, m; 1 Hz on
+its onboard link). Each barrier's radius is widened by
+
+    margin = k · √(σ_h² + σ_v²)      (the plane's x is horizontal, y vertical; k: ``sigma_factor``)
+
+so that a true position within k σ of the estimate stays outside the physical disk whenever the estimate stays
+outside the widened one. The margin moves toward its target at most ``max_rate_m_s`` (a radius that jumps
+would put an estimate that was safe inside a barrier at once); its rate is passed to the barrier as the
+radius rate, which the CBF accounts for. Before any report, and with k = 0, the margin is 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MarginConfig:
+    sigma_factor: float = 0.0  # k; 0: off
+    max_rate_m_s: float = 0.2  # how fast the margin may follow its target
+    max_margin_m: float = 2.0  # never more than this (a diverged autopilot estimate is the watchdog's business)
+
+
+class AccuracyMargin:
+    def __init__(self, cfg: MarginConfig) -> None:
+        if not (cfg.sigma_factor >= 0.0 and cfg.max_rate_m_s > 0.0 and cfg.max_margin_m >= 0.0):
+            raise ValueError(f"margin config {cfg}: sigma_factor >= 0, max_rate_m_s > 0, max_margin_m >= 0")
+        self.cfg = cfg
+        self.target_m = 0.0
+        self.reports = 0
+        self.rejected = 0
+        self._m = 0.0
+        self._t: float | None = None
+        self._rate = 0.0
+        self.max_margin_seen_m = 0.0
+
+    def report(self, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float) -> bool:
+        """A new accuracy report (1σ, m). Non-finite or negative values are counted and ignored."""
+        h, v = float(pos_horiz_accuracy_m), float(pos_vert_accuracy_m)
+        if not (math.isfinite(h) and math.isfinite(v) and h >= 0.0 and v >= 0.0):
+            self.rejected += 1
+            return False
+        self.reports += 1
+        self.target_m = min(self.cfg.sigma_factor * math.hypot(h, v), self.cfg.max_margin_m)
+        return True
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """(margin m, its rate m/s) at vehicle time ``t_s`` (non-decreasing times)."""
+        if self._t is None or t_s <= self._t:
+            self._t = t_s if self._t is None else self._t
+            return self._m, self._rate
+        dt = t_s - self._t
+        step = self.cfg.max_rate_m_s * dt
+        d = self.target_m - self._m
+        if abs(d) <= step:
+            self._m = self.target_m
+            self._rate = d / dt
+        else:
+            self._m += math.copysign(step, d)
+            self._rate = math.copysign(self.cfg.max_rate_m_s, d)
+        self._t = t_s
+        self.max_margin_seen_m = max(self.max_margin_seen_m, self._m)
+        return self._m, self._rate
