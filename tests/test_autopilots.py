@@ -57,8 +57,12 @@ def test_scenario_a_against_the_3d_vehicle_with_a_lateral_gust_and_a_wrong_hover
     })
     ccfg = _yaml(ROOT / "config" / "companion_3d.yaml", tmp_path / "c.yaml",
                  {"thrust_map.hover_thrust": round(1.2 * TRUE_HOVER, 4)})
+    # a 20 % high hover thrust means a thrust map that believes it delivers only 32.6 N at full command:
+    # `companion fly` refuses a model limit above that (one actuator envelope), so the model says 32.5 N
+    ctl = _yaml(ROOT / "config" / "controller.yaml", tmp_path / "ctl.yaml", {"model.max_thrust_n": 32.5})
     sc = load_scenario(SCEN_A)
-    res = run_demo(DemoOptions(SCEN_A, tmp_path / "run", vehicle_config=vcfg, companion_config=ccfg, timeout_s=200), sc)
+    res = run_demo(DemoOptions(SCEN_A, tmp_path / "run", vehicle_config=vcfg, companion_config=ccfg,
+                               controller_config=ctl, timeout_s=200), sc)
     assert res.companion_exit == 0 and res.vehicle_exit == 0
     truth = res.summary["vehicle"]
     assert truth["dynamics"] == "3d" and truth["autopilot"] == "px4"
