@@ -17,6 +17,7 @@ Every row is flushed at once. Ends on SIGTERM / SIGINT.
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import math
 import os
@@ -111,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     wo.writerow(["wall_s", "t_mission_s", "id", "time_boot_ms", "north_m", "east_m", "down_m"])
     for f in (f_truth, f_gcs, f_obs):
         f.flush()
-    offset_s = None  # min over ATTITUDE samples of (wall - time_boot_ms / 1000): PX4's clock on the wall clock
+    # PX4's clock on the wall clock: the least-delayed (wall - time_boot_ms / 1000) of the ATTITUDE samples of the
+    # last 2 s (SIH's clock runs a few % apart from the wall's under load: an all-time minimum would drift)
+    recent: collections.deque = collections.deque()
+    offset_s = None
     t0_wall = None  # first OFFBOARD heartbeat: mission time 0
     next_obstacle = 0.0
     print(f"sitl_world: recording (instance {n}); movers: {[o.id for o, _ in movers.items]}", flush=True)
@@ -138,8 +142,10 @@ def main(argv: list[str] | None = None) -> int:
                     elif msg.get_srcSystem() != vehicle_sysid:
                         continue
                     elif t == "ATTITUDE":
-                        off = now - msg.time_boot_ms / 1000.0
-                        offset_s = off if offset_s is None else min(offset_s, off)
+                        recent.append((now, now - msg.time_boot_ms / 1000.0))
+                        while recent and recent[0][0] < now - 2.0:
+                            recent.popleft()
+                        offset_s = min(o for _, o in recent)
                         wg.writerow([f"{now:.6f}", "ATTITUDE", msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw])
                     elif t == "LOCAL_POSITION_NED":
                         wg.writerow([f"{now:.6f}", "LPN", msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz])
