@@ -1,16 +1,38 @@
-# Companion configuration for PX4 (SITL or hardware): README "Flying PX4 / ArduPilot SITL". Check every value
-# marked YOUR against your airframe and its parameters.
+# Companion configuration for PX4 (SITL or hardware): docs/sitl-px4.md. Check every value marked YOUR against
+# your airframe and its parameters. PX4 SIH quadx values are cited from the PX4 tree.
 # An override file: every key not given here is companion.yaml's.
 base: companion.yaml
 link:
-  connect: "udpin:127.0.0.1:14540"   # a string: PX4 SITL's onboard link sends here; hardware: a serial device or UDP
+  connect: "udpin:127.0.0.1:14540"   # a string: pymavlink connection string; --connect overrides it
+control:
+  rate_hz: 100.0                     # [Hz] [10.0, 2000.0]: telemetry / control rate requested from the vehicle
 rate_loop:
-  tau_s: 0.05                        # [s] [0.0001, 1.0]: YOUR pitch-rate loop's time constant (a tuning value on PX4)
+  tau_s: 0.05                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
+                                     #   - q))
 thrust_map:
-  kind: hover                        # max_thrust | hover: normalised thrust from the hover thrust
-  hover_thrust: 0.5                  # (0.0, 1.0): YOUR MPC_THR_HOVER (corrected in flight by estimate_hover)
-  estimate_hover: true               # true | false: correct the scale in flight (hover_estimator)
+  kind: hover                        # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
+                                     #   c(hover_thrust)
+  hover_thrust: 0.49                 # (0.0, 1.0): (kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)
+  estimate_hover: true               # true | false: correct the scale in flight from the vertical acceleration
+                                     #   (hover_estimator)
+hover_estimator:
+  motor_tau_s: 0.05                  # [s] [0.0, 1.0]: the motors' first-order lag behind the command; the thrust
+                                     #   flown is c(u) s filtered with it (0: none)
 autopilot:
-  profile: px4                       # auto | px4 | ardupilot: the HEARTBEAT must say PX4
-estimator:
-  held_before_mission: false         # true | false: a real vehicle moves before our mission starts
+  profile: px4                       # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
+                                     #   must match
+estimator:                           # LOCAL_POSITION_NED / ATTITUDE are PX4's own (smooth) estimates; the model misses
+                                     # SIH's drag (1 N per m/s) and motor lag (50 ms): larger process noise
+  position_sigma_m: 0.02             # [m] (0.0, 10.0]: position measurement noise, 1 sigma
+  velocity_sigma_m_s: 0.05           # [m/s] (0.0, 10.0]: velocity measurement noise, 1 sigma
+  angle_sigma_rad: 0.01              # [rad] (0.0, 1.0]: pitch measurement noise, 1 sigma
+  angle_rate_sigma_rad_s: 0.05       # [rad/s] (0.0, 10.0]: pitch rate measurement noise, 1 sigma
+  accel_noise_m_s2: 3.0              # [m/s^2/sqrt(Hz)] (0.0, 100.0]: sqrt spectral density of unmodelled acceleration
+  angular_accel_noise_rad_s2: 30.0   # [rad/s^2/sqrt(Hz)] (0.0, 1000.0]: sqrt spectral density of unmodelled angular
+                                     #   acceleration
+  held_before_mission: false         # true | false: the vehicle's state is constant until OFFBOARD (bundled vehicle;
+                                     #   a grounded real vehicle); false: predict kinematically before mission start
+  max_position_lag_s: 0.03           # [s] [0.0, 0.1]: position samples up to this much older than the filter's time
+                                     #   are shifted with the model and fused (0: dropped)
+  accuracy_margin_sigma: 2.0         # [0.0, 5.0]: every barrier widened by this many sigma of the autopilot's own
+                                     #   position accuracy (PX4 ESTIMATOR_STATUS); 0 = off

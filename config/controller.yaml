@@ -1,7 +1,9 @@
 # The sequential CLF-CBF-QP controller (companion/control). Every key is required; unknown keys are errors.
 # Values: math.md's starting values, which fly scenarios (a), (b), (c) of config/scenarios/.
 
-# Nominal model used by the controller (the vehicle's true parameters may differ).
+# Nominal model used by the controller (the vehicle's true parameters may differ). `companion fly --airframe
+# config/airframes/NAME.yaml` replaces this section with that airframe's; the gains below are per unit mass and
+# inertia, so the same file fits every airframe (the CLF rules hold for any m, J once they hold per unit).
 model:
   mass_kg: 1.0                       # [kg] (0.0, inf): m
   inertia_kg_m2: 0.25                # [kg m^2] (0.0, inf): J
@@ -9,24 +11,28 @@ model:
   max_moment_nm: 20.0                # [N m] (0.0, inf): M_max
   gravity_m_s2: 9.81                 # [m/s^2] (0.0, inf): g
 
-# Position level: V = 1/2 m|e_v|^2 + 1/2 k1|e_x|^2 + eps1 e_x.e_v; condition dV/dt + eta1 V <= 0.
-# Rules: eps1^2 < m k1 (V positive definite), eta1 <= 2 eps1 / m (feasible where a = 0).
+# Position level: V = 1/2 m|e_v|^2 + 1/2 k1|e_x|^2 + eps1 e_x.e_v; condition dV/dt + eta1 V <= 0,
+# with k1 = m k1_per_kg and eps1 = m eps1_per_kg (the bundled m = 1 kg: k1 = 6 N/m, eps1 = 2 N s/m).
+# Rules: eps1_per_kg^2 < k1_per_kg (V positive definite), eta1 <= 2 eps1_per_kg (feasible where a = 0).
 position:
-  k1: 6.0                            # [N/m] (0.0, inf): position gain of V
-  eps1: 2.0                          # [N s/m] (0.0, inf): cross term of V; eps1^2 < m k1
+  k1_per_kg: 6.0                     # [1/s^2] (0.0, inf): k1 = m k1_per_kg (omega1^2)
+  eps1_per_kg: 2.0                   # [1/s] (0.0, inf): eps1 = m eps1_per_kg; eps1_per_kg^2 < k1_per_kg
   eta1: 2.0                          # [1/s] (0.0, inf): decay rate of V; eta1 <= 2 eps1 / m
   q_diag: [1.0, 1.0]                 # 2 numbers, each in (0.0, inf): Q = diag(q) in 1/2 f'Qf
   objective: feedforward             # min_norm | feedforward: feedforward: 1/2 (f - m a_d)'Q(f - m a_d) (tracks b, c
                                      #   to ~1 cm); min_norm: 1/2 f'Qf (the paper)
   max_tilt_rad: 1.4                  # [rad] (0.0, 1.5707963267948966): tilt guard on theta_c
 
-# Orientation level: V_th = 1/2 J de^2 + 1/2 k2 e^2 + eps2 e de; QP weights lambda1 (thrust), lambda2 (slack).
-# Rule: eps2^2 < J k2.
+# Orientation level: V_th = 1/2 J de^2 + 1/2 k2 e^2 + eps2 e de; QP cost 1/2 lambda1 (F-F_c)^2 + 1/2 M^2 + 1/2 lambda2 d^2,
+# with k2 = J k2_per_kg_m2, eps2 = J eps2_per_kg_m2, lambda1 = lambda1_accel (J/m)^2 (the same cost in
+# accelerations; the bundled J = 0.25 kg m^2: k2 = 40 N m/rad, eps2 = 1 N m s/rad, lambda1 = 1).
+# Rule: eps2_per_kg_m2^2 < k2_per_kg_m2.
 orientation:
-  k2: 40.0                           # [N m/rad] (0.0, inf): angle gain of V_th
-  eps2: 1.0                          # [N m s/rad] (0.0, inf): cross term of V_th; eps2^2 < J k2
+  k2_per_kg_m2: 160.0                # [1/s^2] (0.0, inf): k2 = J k2_per_kg_m2 (omega2^2)
+  eps2_per_kg_m2: 4.0                # [1/s] (0.0, inf): eps2 = J eps2_per_kg_m2; eps2_per_kg_m2^2 < k2_per_kg_m2
   eta2: 4.0                          # [1/s] (0.0, inf): decay rate of V_th
-  lambda1: 1.0                       # (0.0, inf): QP weight of the thrust
+  lambda1_accel: 16.0                # (0.0, inf): QP weight of the thrust in accelerations: lambda1 = lambda1_accel
+                                     #   (J/m)^2
   lambda2: 100.0                     # (0.0, inf): QP weight of the slack
   theta_rate_c_source: filtered_difference  # filtered_difference | analytic: d(theta_c)/dt
   theta_rate_filter_tau_s: 0.02      # [s] [0.0, 1.0]: low-pass of the filtered_difference estimate

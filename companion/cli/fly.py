@@ -1,5 +1,5 @@
 """``companion fly --connect URL --scenario PATH --out DIR [--config config/companion.yaml]
-[--controller-config config/controller.yaml] [--no-cbf]``
+[--controller-config config/controller.yaml] [--airframe config/airframes/NAME.yaml] [--no-cbf]``
 
 Flies a scenario against a MAVLink vehicle (the bundled one, or a PX4 endpoint): waits for its heartbeat,
 sets and checks the telemetry rates, streams setpoints, arms, switches to OFFBOARD, flies the mission's
@@ -42,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="change one key of --config (validated like the file; repeatable), e.g. session.hover_s=5")
     p.add_argument("--set-controller", action="append", default=[], metavar="KEY.PATH=VALUE",
                    dest="controller_sets", help="change one key of --controller-config, e.g. cbf.gamma_b=2")
+    p.add_argument("--airframe", default=None,
+                   help="airframe YAML (config/airframes/*.yaml): replaces the controller's model; gains rescaled")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the controller without its CBF rows")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run the control loop under SCHED_FIFO at priority N (1..99; 0: normal scheduling); "
@@ -80,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = load_companion_config(args.config, sets=args.sets)
-        ccfg = load_controller_config(args.controller_config, sets=args.controller_sets)
+        ccfg = load_controller_config(args.controller_config, sets=args.controller_sets,
+                                      airframe=args.airframe)
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
@@ -98,6 +101,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion fly: configuration error: {args.scenario}: obstacles[{i}] (id {o.id!r}): "
               f"radius_rate_m_s = {o.radius_rate_m_s:g}, radius_accel_m_s2 = {o.radius_accel_m_s2:g}: a changing "
               f"radius is flown only by companion simulate (allowed here: 0 and 0)", file=sys.stderr)
+        return int(ExitCode.CONFIG)
+    # one actuator envelope: the controller must not plan with more thrust than the link can ask for
+    deliverable_n = cfg.thrust_map.scale_n(ccfg.model.mass_kg, ccfg.model.gravity_m_s2)
+    if ccfg.model.max_thrust_n > deliverable_n * (1.0 + 1e-12):
+        src = args.airframe or args.controller_config
+        tm = cfg.thrust_map
+        how = (f"thrust_map.max_thrust_n = {tm.max_thrust_n:g}" if tm.kind == "max_thrust" else
+               f"m g / c(hover_thrust = {tm.hover_thrust:g}) = {ccfg.model.mass_kg * ccfg.model.gravity_m_s2:g} N / "
+               f"{ccfg.model.mass_kg * ccfg.model.gravity_m_s2 / deliverable_n:.4g}")
+        print(
+            f"companion fly: configuration error: {src}: model.max_thrust_n = {ccfg.model.max_thrust_n:g} N: above the "
+            f"{deliverable_n:.4g} N that {args.config}'s thrust map can deliver at full command ({how}) "
+            f"(allowed: (0, {deliverable_n:.4g}]; lower model.max_thrust_n or correct the thrust map)",
+            file=sys.stderr,
+        )
         return int(ExitCode.CONFIG)
     try:
         ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf,

@@ -78,6 +78,9 @@ class HoverEstimatorSettings:
     accel_noise_m_s2: float = param(0.5, gt=0.0, le=100.0, unit="m/s^2",
                                     doc="unmodelled vertical acceleration (drag, gusts), 1 sigma")
     gate_chi2: float = param(10.8, ge=1.0, doc="windows whose innovation exceeds this (1 dof, p ~ 1e-3) are rejected")
+    motor_tau_s: float = param(0.0, ge=0.0, le=1.0, unit="s",
+                               doc="the motors' first-order lag behind the command; the thrust flown is c(u) s "
+                                   "filtered with it (0: none)")
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,12 @@ class EstimatorSettings:
     gate_chi2_attitude: float = param(ge=1.0, doc="Mahalanobis gate, 2 dof (p ~ 1e-4)")
     held_before_mission: bool = param(True, doc="the vehicle's state is constant until OFFBOARD (bundled vehicle; "
                                                 "a grounded real vehicle); false: predict kinematically before mission start")
+    max_position_lag_s: float = param(0.0, ge=0.0, le=0.1, unit="s",
+                                      doc="position samples up to this much older than the filter's time are shifted "
+                                          "with the model and fused (0: dropped)")
+    accuracy_margin_sigma: float = param(0.0, ge=0.0, le=5.0,
+                                         doc="every barrier widened by this many sigma of the autopilot's own position "
+                                             "accuracy (PX4 ESTIMATOR_STATUS); 0 = off")
 
 
 @dataclass(frozen=True)

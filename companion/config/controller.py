@@ -8,7 +8,7 @@ naming the file, the line, the dotted key, the value and the allowed range; unkn
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable
 
@@ -17,16 +17,19 @@ from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
     EscapeSettings,
+    GainsPerUnit,
     OrientationGains,
     OsqpSettings,
     PositionGains,
     QpSettings,
     controller_config_problems,
+    gains_for_airframe,
+    gains_per_unit_problems,
 )
 from companion.model.params import ModelParams
 from companion.resources import config_path
 
-__all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG", "SCHEMA"]
+__all__ = ["ControllerConfig", "load_controller_config", "load_airframe", "DEFAULT_CONTROLLER_CONFIG", "SCHEMA"]
 
 DEFAULT_CONTROLLER_CONFIG = config_path("controller.yaml")
 
@@ -44,8 +47,7 @@ declare(
 )
 declare(
     PositionGains,
-    k1=Param(**POS, unit="N/m", doc="position gain of V"),
-    eps1=Param(**POS, unit="N s/m", doc="cross term of V; eps1^2 < m k1"),
+    k1=INTERNAL, eps1=INTERNAL,  # m * k1_per_kg, m * eps1_per_kg (GainsPerUnit below)
     eta1=Param(**POS, unit="1/s", doc="decay rate of V; eta1 <= 2 eps1 / m"),
     q_diag=Param(**POS, doc="Q = diag(q) in 1/2 f'Qf"),
     objective=Param(choices=("min_norm", "feedforward"),
@@ -55,10 +57,9 @@ declare(
 )
 declare(
     OrientationGains,
-    k2=Param(**POS, unit="N m/rad", doc="angle gain of V_th"),
-    eps2=Param(**POS, unit="N m s/rad", doc="cross term of V_th; eps2^2 < J k2"),
+    k2=INTERNAL, eps2=INTERNAL,  # J * k2_per_kg_m2, J * eps2_per_kg_m2
     eta2=Param(**POS, unit="1/s", doc="decay rate of V_th"),
-    lambda1=Param(**POS, doc="QP weight of the thrust"),
+    lambda1=INTERNAL,  # lambda1_accel * (J / m)^2
     lambda2=Param(**POS, doc="QP weight of the slack"),
     theta_rate_c_source=Param(choices=("filtered_difference", "analytic"), doc="d(theta_c)/dt"),
     theta_rate_filter_tau_s=Param(ge=0.0, le=1.0, unit="s", doc="low-pass of the filtered_difference estimate"),
@@ -103,8 +104,22 @@ declare(
     max_reference_speed_m_s=Param(0.5, ge=0.0, le=100.0, unit="m/s",
                                   doc="no stall is declared while the reference moves faster than this"),
 )
+# The CLF gains are given per unit mass and inertia (companion/control/settings.py, GainsPerUnit): one file fits
+# every airframe, and the CLF rules, checked per unit, then hold for any m and J.
+declare(
+    GainsPerUnit,
+    k1_per_kg=Param(**POS, unit="1/s^2", key="position.k1_per_kg", doc="k1 = m k1_per_kg (omega1^2)"),
+    eps1_per_kg=Param(**POS, unit="1/s", key="position.eps1_per_kg",
+                      doc="eps1 = m eps1_per_kg; eps1_per_kg^2 < k1_per_kg"),
+    k2_per_kg_m2=Param(**POS, unit="1/s^2", key="orientation.k2_per_kg_m2", doc="k2 = J k2_per_kg_m2 (omega2^2)"),
+    eps2_per_kg_m2=Param(**POS, unit="1/s", key="orientation.eps2_per_kg_m2",
+                         doc="eps2 = J eps2_per_kg_m2; eps2_per_kg_m2^2 < k2_per_kg_m2"),
+    lambda1_accel=Param(**POS, key="orientation.lambda1_accel",
+                        doc="QP weight of the thrust in accelerations: lambda1 = lambda1_accel (J/m)^2"),
+)
 declare(
     ControllerConfig,
+    per_unit=SectionSpec(key=""),
     model=SectionSpec(doc="nominal model used by the controller (the vehicle's true parameters may differ)"),
     position=SectionSpec(), orientation=SectionSpec(), cbf=SectionSpec(),
     qp=SectionSpec(),
@@ -115,13 +130,43 @@ declare(
 SCHEMA = Schema(ControllerConfig, search=[DEFAULT_CONTROLLER_CONFIG.parent])
 
 
-def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG, *,
-                           sets: Iterable[str] = ()) -> ControllerConfig:
-    """Read and validate a controller configuration (``sets``: ``key.path=value``). Raises ConfigError."""
+@dataclass(frozen=True)
+class AirframeFile:
+    """config/airframes/*.yaml: a name, a description and the model of config/controller.yaml."""
+
+    name: str
+    description: str
+    model: ModelParams
+
+
+declare(
+    AirframeFile,
+    name=Param(doc="the airframe"),
+    description=Param("", doc="where its values come from"),
+    model=SectionSpec(doc="replaces the controller file's model; the gains are rescaled for it"),
+)
+AIRFRAME_SCHEMA = Schema(AirframeFile, search=[DEFAULT_CONTROLLER_CONFIG.parent / "airframes"])
+
+
+def load_airframe(path: str | Path) -> ModelParams:
+    """The model of an airframe file. Raises ConfigError."""
+    af: AirframeFile = AIRFRAME_SCHEMA.load(Path(path))
+    return af.model
+
+
+def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG, *, sets: Iterable[str] = (),
+                           airframe: str | Path | None = None) -> ControllerConfig:
+    """Read and validate a controller configuration (``sets``: ``key.path=value``); with ``airframe`` (an
+    airframe file) its model replaces the file's and the gains are computed for it. Raises ConfigError."""
     path = Path(path)
     f = str(path)
     cfg: ControllerConfig = SCHEMA.load(path, sets=sets)
-    cfg = replace(cfg, source=f)
-    for key, value, problem, allowed in controller_config_problems(cfg):
+    for key, value, problem, allowed in gains_per_unit_problems(cfg.per_unit, cfg.position.eta1):
         raise ConfigError(f, key, value, problem, allowed)
+    model = load_airframe(airframe) if airframe is not None else cfg.model
+    position, orientation = gains_for_airframe(cfg.per_unit, model, cfg.position, cfg.orientation)
+    cfg = replace(cfg, model=model, position=position, orientation=orientation, source=f)
+    # holds by construction once the per-unit rules hold (kept as a backstop against a rounding edge)
+    for key, value, problem, allowed in controller_config_problems(cfg):
+        raise ConfigError(f if airframe is None else f"{f} with {airframe}", key, value, problem, allowed)
     return cfg

@@ -58,11 +58,16 @@ MSG_ID_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+# Ids that PX4's MAVLink (main of 2025-02) sends and pymavlink's common dialect does not define: 8
+# LINK_NODE_STATUS, 380 TIME_ESTIMATE_TO_TARGET, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE (its newer common.xml),
+# 436 CURRENT_MODE (development.xml). Nobody reads them: ignored by id from the header (``ignored_type``), not
+# counted as bad frames (an unknown id outside this set is).
+FOREIGN_DIALECT_MSG_IDS = frozenset({8, 380, 410, 411, 436})
 # What the companion reads, by sender: every other frame is dropped from its header, before decoding.
 TARGET_MSG_IDS = frozenset({
     MAV.MAVLINK_MSG_ID_HEARTBEAT, MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     MAV.MAVLINK_MSG_ID_COMMAND_ACK, MAV.MAVLINK_MSG_ID_STATUSTEXT, MAV.MAVLINK_MSG_ID_TIMESYNC,
-    MAV.MAVLINK_MSG_ID_PARAM_VALUE,
+    MAV.MAVLINK_MSG_ID_PARAM_VALUE, MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
 })
 OBSTACLE_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
 _TELEMETRY_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
@@ -128,7 +133,7 @@ def screen_datagram(data: bytes, target: tuple[int, int], target_ids: frozenset[
             i = end
             continue
         if msg_id not in ok_ids:
-            if msg_id in _KNOWN_MSG_IDS:
+            if msg_id in _KNOWN_MSG_IDS or msg_id in FOREIGN_DIALECT_MSG_IDS:
                 counts.unused += 1
             else:
                 counts.unknown += 1
@@ -262,12 +267,15 @@ class Link:
         self._plane = Plane(config.plane_heading_rad, config.plane_offset_m)
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
+        self._on_estimator_status = getattr(handler, "on_estimator_status", None)
         self._on_skipped = getattr(handler, "on_telemetry_skipped", None)
         ids = set(TARGET_MSG_IDS)
         if self._on_param_value is None:
             ids.discard(MAV.MAVLINK_MSG_ID_PARAM_VALUE)
         if self._on_timesync is None:
             ids.discard(MAV.MAVLINK_MSG_ID_TIMESYNC)
+        if self._on_estimator_status is None:
+            ids.discard(MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS)
         self._target_ids = frozenset(ids)
         self._screen = ScreenCounts()
 
@@ -562,6 +570,9 @@ class Link:
             c.rejected_v1 += 1
             return
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+            if mtype.startswith("UNKNOWN_") and mtype[8:].isdigit() and int(mtype[8:]) in FOREIGN_DIALECT_MSG_IDS:
+                c.ignored_type += 1
+                return
             if "signature" in str(getattr(msg, "reason", "")):
                 c.rejected_unsigned += 1
             else:
@@ -637,6 +648,13 @@ class Link:
                 return
             c.accepted += 1
             self._on_param_value(str(name).rstrip("\x00"), value, int(msg.param_type))
+        elif mtype == "ESTIMATOR_STATUS" and self._on_estimator_status is not None:
+            h, v = float(msg.pos_horiz_accuracy), float(msg.pos_vert_accuracy)
+            if not (_finite(h, v) and h >= 0.0 and v >= 0.0):
+                c.rejected_invalid += 1
+                return
+            c.accepted += 1
+            self._on_estimator_status(h, v)
         elif mtype == "STATUSTEXT":
             c.accepted += 1
             text = msg.text
