@@ -33,6 +33,8 @@ hover_estimator:                     # optional section; a scalar Kalman filter 
   accel_noise_m_s2: 0.5              # [m/s^2] (0.0, 100.0]: unmodelled vertical acceleration (drag, gusts), 1 sigma
   gate_chi2: 10.8                    # [1.0, inf): windows whose innovation exceeds this (1 dof, p ~ 1e-3) are
                                      #   rejected
+  motor_tau_s: 0.0                   # [s] [0.0, 1.0]: the motors' first-order lag behind the command; the thrust
+                                     #   flown is c(u) s filtered with it (0: none)
 autopilot:                           # optional section
   profile: auto                      # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
                                      #   must match
@@ -75,6 +77,10 @@ estimator:                           # tuned for the bundled vehicle's default s
   gate_chi2_attitude: 18.4           # [1.0, inf): Mahalanobis gate, 2 dof (p ~ 1e-4)
   held_before_mission: true          # true | false: the vehicle's state is constant until OFFBOARD (bundled vehicle;
                                      #   a grounded real vehicle); false: predict kinematically before mission start
+  max_position_lag_s: 0.0            # [s] [0.0, 0.1]: position samples up to this much older than the filter's time
+                                     #   are shifted with the model and fused (0: dropped)
+  accuracy_margin_sigma: 0.0         # [0.0, 5.0]: every barrier widened by this many sigma of the autopilot's own
+                                     #   position accuracy (PX4 ESTIMATOR_STATUS); 0 = off
 obstacle_tracker:
   position_sigma_m: 0.01             # [m] (0.0, 10.0]: obstacle position measurement noise, 1 sigma
   velocity_sigma_m_s: 0.02           # [m/s] (0.0, 10.0]: obstacle velocity measurement noise, 1 sigma

@@ -72,6 +72,7 @@ def test_fly_refuses_a_model_limit_above_what_the_thrust_map_delivers(tmp_path):
     # PX4's default MPC_THR_HOVER 0.5 with SIH's 1 kg: the thrust map delivers 9.81 / 0.5 = 19.62 N < 20 N
     data = yaml.safe_load((ROOT / "config" / "companion_px4.yaml").read_text())
     data["thrust_map"]["hover_thrust"] = 0.5
+    data["base"] = str(ROOT / "config" / "companion.yaml")  # an override file: its base, wherever the copy lives
     data["control"]["rate_hz"] = 250.0  # agree with controller.yaml: only the envelope is wrong
     bad = tmp_path / "companion.yaml"
     bad.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -567,7 +567,7 @@ class PlanarEKF:
             return UpdateResult.GATED
         kf.update(z, _hj_pos, _hx_pos, R=R)
         self.update_paths["filterpy"] += 1
-        kf.x[ITH] = wrap_angle(float(kf.x[ITH]))
+        kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.position_updates += 1
         self.counters.lagged_position_updates += 1
         self.counters.consecutive_gated = 0
