@@ -4,7 +4,8 @@
 vehicle:
   dynamics: 3d
 dynamics_3d:
-  thrust_curve_factor: 0.3       # ArduPilot's MOT_THST_EXPO (read-only parameter)
+  thrust_curve_factor: 0.3       # the motors' curve = ArduPilot's MOT_THST_EXPO (read-only parameter), which its
+                                 # mixer inverts: force is F_max x the thrust demand (companion curve_factor 0)
 autopilot:
   profile: ardupilot             # HEARTBEAT autopilot 3, ArduCopter mode numbers, GUIDED / GUIDED_NOGPS
   ardupilot_guid_options: 8      # [0, 2^24] integer: GUID_OPTIONS (bit 3 = 8: thrust is thrust, else a

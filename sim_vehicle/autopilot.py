@@ -382,3 +382,31 @@ def level_3d(cfg: AutopilotConfig, af: AirframeConfig, s: State3D) -> tuple[floa
     """ArduPilot GUIDED levelling: zero rates, level attitude (roll = pitch = 0, yaw rate 0), zero climb."""
     f = vertical_thrust_n(cfg, af, 0.0, s.vy, s.thrust_dir[2])
     return f, attitude_rates_3d(cfg, s, 0.0, 0.0, None)
+
+
+# ------------------------------------------------------------------------------------ thrust linearisation
+def ardupilot_linearised_command(thrust: float, curve_k: float) -> float:
+    """ArduCopter's mixer: the motor command for a thrust demand in [0, 1] (GUIDED with GUID_OPTIONS bit 3 passes
+    SET_ATTITUDE_TARGET's thrust to it). It inverts its own motor model c(a) = (1 − e) a + e a² with
+    e = MOT_THST_EXPO (AP_Motors_Thrust_Linearization.cpp thrust_to_actuator / apply_thrust_curve_and_volt_scaling),
+    so that thrust demand and force are proportional when e matches the motors. Here e is the vehicle's own
+    curve (``dynamics_3d.thrust_curve_factor``): c(returned) = thrust."""
+    c = 1.0 if thrust > 1.0 else (0.0 if thrust < 0.0 else thrust)
+    if curve_k <= 1e-12:
+        return c
+    return (-(1.0 - curve_k) + math.sqrt((1.0 - curve_k) ** 2 + 4.0 * curve_k * c)) / (2.0 * curve_k)
+
+
+def thrust_parameters(ardupilot: bool, mass_kg: float, gravity_m_s2: float, thrust_max_n: float,
+                      curve_k: float) -> list[tuple[str, float]]:
+    """The read-only thrust parameters the personality publishes, with the meaning their autopilot gives them.
+
+    ArduPilot linearises the thrust demand (:func:`ardupilot_linearised_command`), so MOT_THST_EXPO is the motor
+    curve it inverts and MOT_THST_HOVER the hover demand on the linear scale: m g / F_max. ATC_ANGLE_BOOST is 0:
+    the thrust demand is not divided by the cosine of the tilt. The PX4 personality passes the thrust setpoint
+    to the motors as it is (no THR_MDL_FAC linearisation: THR_MDL_FAC = 0), so MPC_THR_HOVER is the command
+    that hovers under the motors' own curve."""
+    ratio = min(max(mass_kg * gravity_m_s2 / thrust_max_n, 0.0), 1.0)
+    if ardupilot:
+        return [("MOT_THST_HOVER", ratio), ("MOT_THST_EXPO", curve_k), ("ATC_ANGLE_BOOST", 0.0)]
+    return [("MPC_THR_HOVER", ardupilot_linearised_command(ratio, curve_k)), ("THR_MDL_FAC", 0.0)]

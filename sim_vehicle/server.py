@@ -32,6 +32,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_vehicle import frames
 from sim_vehicle.autopilot import (
+    ardupilot_linearised_command,
+    thrust_parameters,
     FORCE_DISARM_MAGIC,
     MODE_HOLD,
     MODE_LAND,
@@ -435,9 +437,6 @@ class VehicleServer:
             "HEARTBEAT": self._on_heartbeat,
         }
         a = cfg.airframe
-        hover = a.mass_kg * a.gravity_m_s2 / a.thrust_max_n
-        if self.dynamics_3d:  # the command that hovers the nominal airframe under the thrust curve
-            hover = command_for_thrust(a.mass_kg * a.gravity_m_s2, a.thrust_max_n, self.thrust_curve_k)
         sim_params = [
             ("SIM_MASS_KG", a.mass_kg),
             ("SIM_INERTIA", a.inertia_kg_m2),
@@ -452,8 +451,7 @@ class VehicleServer:
             self.param_table: list[tuple[str, float]] = [
                 ("GUID_OPTIONS", float(self.autopilot.guid_options)),
                 ("GUID_TIMEOUT", self.autopilot.guid_timeout_s),
-                ("MOT_THST_HOVER", hover),
-                ("MOT_THST_EXPO", self.thrust_curve_k),
+                *thrust_parameters(True, a.mass_kg, a.gravity_m_s2, a.thrust_max_n, self.thrust_curve_k),
                 ("SYSID_THISMAV", float(VEHICLE_SYSID)),
                 *sim_params,
             ]
@@ -462,7 +460,7 @@ class VehicleServer:
         else:
             self.param_table = [
                 ("COM_OF_LOSS_T", cfg.autopilot.offboard_loss_timeout_s),
-                ("MPC_THR_HOVER", hover),
+                *thrust_parameters(False, a.mass_kg, a.gravity_m_s2, a.thrust_max_n, self.thrust_curve_k),
                 ("MAV_SYS_ID", float(VEHICLE_SYSID)),
                 *sim_params,
             ]
@@ -705,6 +703,7 @@ class VehicleServer:
         fy_plane = w.force_n[1] + self.gust[1]
         heading = self.cfg.plane.heading_rad
         fmax, k = self.plant.p.thrust_max_n, self.thrust_curve_k
+        linearise = companion and self.ardupilot
         g = d3.gust
         for _ in range(self.substeps):
             if delayed:
@@ -716,7 +715,8 @@ class VehicleServer:
                 f_lat += g.force_n
             f_ext = (fx_plane * fr.un + f_lat * fr.en, fx_plane * fr.ue + f_lat * fr.ee, -fy_plane)
             rates = (sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s)
-            thrust_n = thrust_from_command(sp.thrust, fmax, k) if motors_on else 0.0
+            u = ardupilot_linearised_command(sp.thrust, k) if linearise else sp.thrust  # ArduPilot's mixer
+            thrust_n = thrust_from_command(u, fmax, k) if motors_on else 0.0
             self._truth_row_3d(t_m, tick, rates, thrust_n, motors_on, mode, armed)
             plant.step(dt, thrust_n, rates, f_ext, motors_on)
             self.tick = tick + 1

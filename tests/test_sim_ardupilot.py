@@ -190,8 +190,9 @@ def test_with_bit_3_thrust_is_thrust(tmp_path):
     srv = make(tmp_path, options=8)
     _arm_guided(srv)
     _fly(srv, 250, lambda s, t: s.autopilot.setpoint(t, 0.0, 0.0, 0.0, 0.5, 128))
-    # F = 40 (0.7 · 0.5 + 0.3 · 0.25) = 17 N on 1 kg: climbs at ~7.2 m/s² from the first period on
-    assert -srv.plant.vd == pytest.approx((17.0 - 9.81) * (1.0 - 0.004), rel=0.01)
+    # ArduPilot's mixer inverts MOT_THST_EXPO (the vehicle's k = 0.3): F = 40 · 0.5 = 20 N on 1 kg, not the raw
+    # curve's 40 (0.7 · 0.5 + 0.3 · 0.25) = 17 N: climbs at ~10.2 m/s² from the first period on
+    assert -srv.plant.vd == pytest.approx((20.0 - 9.81) * (1.0 - 0.004), rel=0.01)
 
 
 def test_params_read_by_name_and_index_set_and_list(tmp_path):
@@ -215,17 +216,19 @@ def test_params_read_by_name_and_index_set_and_list(tmp_path):
     out = deliver(srv, ENC.param_set_encode(1, 1, b"GUID_TIMEOUT", float("nan"), 9))
     assert of(out, "PARAM_VALUE")[0].param_value == 1.5
     out = deliver(srv, ENC.param_set_encode(1, 1, b"MOT_THST_HOVER", 0.9, 9))  # read-only
-    assert of(out, "PARAM_VALUE")[0].param_value == pytest.approx(srv._command_for(9.81))
+    # MOT_THST_HOVER on ArduPilot's linear (linearised) scale: m g / F_max, not the motor command _command_for(m g)
+    assert of(out, "PARAM_VALUE")[0].param_value == pytest.approx(9.81 / 40.0)
     out = deliver(srv, ENC.param_request_list_encode(1, 1))
     names = [p.param_id for p in of(out, "PARAM_VALUE")]
     assert "GUID_OPTIONS" in names and "GUID_TIMEOUT" in names and "MOT_THST_EXPO" in names
+    assert "ATC_ANGLE_BOOST" in names
     assert len(names) == of(out, "PARAM_VALUE")[0].param_count
     assert "COM_OF_LOSS_T" not in names
 
 
 def test_px4_profile_keeps_its_parameters_and_heartbeat(tmp_path):
     srv = VehicleServer(VehicleConfig(), load_scenario_world("config/scenarios/a.yaml"), [], tmp_path)
-    assert [n for n, _ in srv.param_table] == ["COM_OF_LOSS_T", "MPC_THR_HOVER", "MAV_SYS_ID", "SIM_MASS_KG",
+    assert [n for n, _ in srv.param_table] == ["COM_OF_LOSS_T", "MPC_THR_HOVER", "THR_MDL_FAC", "MAV_SYS_ID", "SIM_MASS_KG",
                                                "SIM_INERTIA", "SIM_F_MAX_N", "SIM_M_MAX_NM", "SIM_RATE_TAU_S"]
     srv._send_heartbeat()
     hb = mavlink2.MAVLink(None).parse_buffer(b"".join(srv._batch.parts))[0]

@@ -30,6 +30,7 @@ from companion.mavlink.telemetry import (
     PX4_SUB_MODE_AUTO_LOITER,
     VehicleHeartbeat,
 )
+from companion.mavlink.thrust_params import ANGLE_BOOST_PARAM, THRUST_PARAMS, check_thrust_map
 
 PROFILES = ("px4", "ardupilot")
 _PROFILE_OF_AUTOPILOT = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}
@@ -278,3 +279,37 @@ class OffboardSession:
             return
         self._set_mode("switch to AUTO.LAND", PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND,
                        lambda hb: hb.landing or not hb.armed)
+
+
+# -- start-up thrust parameters (kept apart from the handshake above) ----------------------------------------
+def read_thrust_params(session: OffboardSession, profile: str) -> dict[str, float]:
+    """PARAM_REQUEST_READ the profile's thrust parameters (thrust_params.THRUST_PARAMS, ArduPilot also
+    ATC_ANGLE_BOOST); a name the vehicle never answers is left out."""
+    names = list(THRUST_PARAMS.get(profile, ()))
+    if profile == "ardupilot":
+        names.append(ANGLE_BOOST_PARAM)
+    got: dict[str, float] = {}
+    for name in names:
+        v = session.read_param(name)
+        if v is None:
+            log.warning("%s did not answer PARAM_REQUEST_READ %s", profile, name)
+        else:
+            got[name] = float(v[0])
+    return got
+
+
+def check_thrust_params(session: OffboardSession, profile: str, *, curve_factor: float, scale_n: float,
+                        mass_kg: float, gravity_m_s2: float, estimate_hover: bool,
+                        hover_sigma_fraction: float) -> dict[str, float]:
+    """Read the thrust parameters and compare them with the companion's thrust map (thrust_params.py).
+    Raises SessionError: CONFIG (3) when the thrust map does not fit the vehicle's parameters, REFUSED (5) when a
+    vehicle setting must change (ATC_ANGLE_BOOST). Returns what was read, for the summary."""
+    params = read_thrust_params(session, profile)
+    verdict = check_thrust_map(profile, params, curve_factor=curve_factor, scale_n=scale_n, mass_kg=mass_kg,
+                               gravity_m_s2=gravity_m_s2, estimate_hover=estimate_hover,
+                               hover_sigma_fraction=hover_sigma_fraction)
+    if not verdict.ok:
+        code = ExitCode.REFUSED if verdict.kind == "angle_boost" else ExitCode.CONFIG
+        raise SessionError(code, verdict.message)
+    (log.info if verdict.kind == "consistent" else log.warning)("%s", verdict.message)
+    return params

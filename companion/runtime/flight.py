@@ -56,7 +56,7 @@ from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimato
 from companion.estimation.tracker import ObstacleTracker, StaleTrackError, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, Link, LinkConfig, now_ns
-from companion.mavlink.session import OffboardSession, SessionError
+from companion.mavlink.session import OffboardSession, SessionError, check_thrust_params
 from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleHeartbeat
 from companion.runtime.steplog import settle_time_s
 from companion.model.params import ModelParams
@@ -179,6 +179,7 @@ class FlightRunner:
         )
         self.profile: str | None = None
         self.autopilot_params: dict[str, float] = {}
+        self.thrust_params: dict[str, float] = {}  # the autopilot's thrust parameters as read (check_thrust_params)
         e = config.estimator
         self.ekf = PlanarEKF(
             EkfConfig(
@@ -717,6 +718,11 @@ class FlightRunner:
                     f"GUID_OPTIONS {opts | 8}) and reboot it",
                 )
             log.info("ArduPilot GUID_OPTIONS = %d: thrust is read as thrust", opts)
+        tm = self.cfg.thrust_map
+        self.thrust_params = check_thrust_params(
+            self.session, self.profile or "", curve_factor=tm.curve_factor, scale_n=self.thrust.scale_n,
+            mass_kg=self.model.mass_kg, gravity_m_s2=self.model.gravity_m_s2, estimate_hover=tm.estimate_hover,
+            hover_sigma_fraction=self.cfg.hover_estimator.initial_sigma_fraction)
         name = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}.get(self.profile or "")
         if name:
             attempts = self.session.command_attempts
@@ -930,6 +936,7 @@ class FlightRunner:
                 "hover_thrust_initial": self.initial_hover_thrust,
                 "hover_thrust_final": self._hover_thrust_of(self.thrust.scale_n),
                 "curve_factor": self.thrust.curve_factor,
+                "autopilot_params": dict(self.thrust_params),
                 "estimated": self.hover is not None,
                 "estimator_updates": self.hover.updates if self.hover else 0,
                 "estimator_gated": self.hover.gated if self.hover else 0,
