@@ -53,14 +53,15 @@ def test_shipped_file_loads_with_math_md_starting_values():
     "changes, key, fragment",
     [
         # positive-definite CLFs and the feasibility rule
-        ([("position.eps1", 2.5)], "position.eps1", "positive definite"),  # 6.25 ≥ m k1 = 6
-        ([("position.eta1", 4.5)], "position.eta1", "2*eps1/mass_kg"),  # > 2·2/1
-        ([("orientation.eps2", 3.2)], "orientation.eps2", "positive definite"),  # 10.24 ≥ J k2 = 10
-        ([("model.mass_kg", 2.0), ("position.eps1", 3.5)], "position.eps1", "positive definite"),  # 12.25 ≥ 12
+        ([("position.eps1_per_kg", 2.5)], "position.eps1_per_kg", "positive definite"),  # 6.25 ≥ k1_per_kg = 6
+        ([("position.eta1", 4.5)], "position.eta1", "2*eps1_per_kg"),  # > 2·2
+        ([("orientation.eps2_per_kg_m2", 12.7)], "orientation.eps2_per_kg_m2", "positive definite"),  # 161.29 ≥ 160
+        ([("model.mass_kg", 2.0), ("position.eps1_per_kg", 2.45)], "position.eps1_per_kg", "positive definite"),
         # ranges and types
         ([("model.mass_kg", -1.0)], "model.mass_kg", "out of range"),
         ([("model.max_thrust_n", 0.0)], "model.max_thrust_n", "out of range"),
-        ([("position.k1", "six")], "position.k1", "must be a number"),
+        ([("position.k1_per_kg", "six")], "position.k1_per_kg", "must be a number"),
+        ([("orientation.lambda1_accel", 0.0)], "orientation.lambda1_accel", "out of range"),
         ([("position.q_diag", [1.0, 0.0])], "position.q_diag[1]", "out of range"),
         ([("position.q_diag", [1.0])], "position.q_diag", "list of 2"),
         ([("position.max_tilt_rad", math.pi / 2)], "position.max_tilt_rad", "out of range"),
@@ -94,7 +95,7 @@ def test_each_rule_fails_naming_file_key_and_value(tmp_path, changes, key, fragm
 
 def test_boundary_values_that_the_rules_allow(tmp_path):
     # η1 = 2ε1/m exactly is allowed (≤); ε1² just below m k1 too
-    cfg = load_controller_config(_write(tmp_path, _with([("position.eta1", 4.0), ("position.eps1", 2.44)])))
+    cfg = load_controller_config(_write(tmp_path, _with([("position.eta1", 4.0), ("position.eps1_per_kg", 2.44)])))
     assert cfg.position.eta1 == 4.0
 
 

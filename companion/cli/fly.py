@@ -1,5 +1,5 @@
 """``companion fly --connect URL --scenario PATH --out DIR [--config config/companion.yaml]
-[--controller-config config/controller.yaml] [--no-cbf]``
+[--controller-config config/controller.yaml] [--airframe config/airframes/NAME.yaml] [--no-cbf]``
 
 Flies a scenario against a MAVLink vehicle (the bundled one, or a PX4 endpoint): waits for its heartbeat,
 sets and checks the telemetry rates, streams setpoints, arms, switches to OFFBOARD, flies the mission's
@@ -33,6 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--config", default=str(DEFAULT_COMPANION_CONFIG), help="companion YAML")
     p.add_argument("--controller-config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
+    p.add_argument("--airframe", default=None,
+                   help="airframe YAML (config/airframes/*.yaml): replaces the controller's model; gains rescaled")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the controller without its CBF rows")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = load_companion_config(args.config)
-        ccfg = load_controller_config(args.controller_config)
+        ccfg = load_controller_config(args.controller_config, airframe=args.airframe)
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)

@@ -14,15 +14,18 @@ from companion.config.errors import ConfigError, Section, load_yaml_mapping
 from companion.control.settings import (
     CbfSettings,
     ControllerConfig,
+    GainsPerUnit,
     OrientationGains,
     OsqpSettings,
     PositionGains,
     QpSettings,
     controller_config_problems,
+    gains_for_airframe,
+    gains_per_unit_problems,
 )
 from companion.model.params import ModelParams
 
-__all__ = ["ControllerConfig", "load_controller_config", "DEFAULT_CONTROLLER_CONFIG"]
+__all__ = ["ControllerConfig", "load_controller_config", "load_airframe", "DEFAULT_CONTROLLER_CONFIG"]
 
 DEFAULT_CONTROLLER_CONFIG = Path(__file__).resolve().parents[2] / "config" / "controller.yaml"
 
@@ -31,11 +34,7 @@ def _pos(sec: Section, name: str) -> float:
     return sec.number(name, lo=0.0, lo_open=True)
 
 
-def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> ControllerConfig:
-    path = Path(path)
-    f = str(path)
-    top = Section(path, "", load_yaml_mapping(path))
-
+def _model(top: Section) -> ModelParams:
     ms = top.section("model")
     model = ModelParams(
         mass_kg=_pos(ms, "mass_kg"),
@@ -45,15 +44,41 @@ def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> Cont
         gravity_m_s2=_pos(ms, "gravity_m_s2"),
     )
     ms.finish()
+    return model
+
+
+def load_airframe(path: str | Path) -> ModelParams:
+    """An airframe file (config/airframes/*.yaml): ``name``, optional ``description``, and a ``model`` section
+    with the keys of config/controller.yaml's."""
+    path = Path(path)
+    top = Section(path, "", load_yaml_mapping(path))
+    top.string("name")
+    top.string("description", "")
+    model = _model(top)
+    top.finish()
+    return model
+
+
+def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG,
+                           airframe: str | Path | None = None) -> ControllerConfig:
+    """Load and validate; with ``airframe`` (an airframe file), its model replaces the file's ``model``
+    section and the gains are computed for it (they are given per unit mass and inertia)."""
+    path = Path(path)
+    f = str(path)
+    top = Section(path, "", load_yaml_mapping(path))
+
+    model = _model(top)
+    if airframe is not None:
+        model = load_airframe(airframe)
 
     ps = top.section("position")
     q = ps.vector("q_diag", 2)
     for i, v in enumerate(q):
         if not v > 0.0:
             raise ConfigError(f, f"position.q_diag[{i}]", v, "out of range", "(0, inf)")
+    k1_per_kg = _pos(ps, "k1_per_kg")
+    eps1_per_kg = _pos(ps, "eps1_per_kg")
     position = PositionGains(
-        k1=_pos(ps, "k1"),
-        eps1=_pos(ps, "eps1"),
         eta1=_pos(ps, "eta1"),
         q_diag=(q[0], q[1]),
         objective=ps.string("objective", choices=("min_norm", "feedforward")),  # type: ignore[arg-type]
@@ -62,11 +87,15 @@ def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> Cont
     ps.finish()
 
     os_ = top.section("orientation")
+    per_unit = GainsPerUnit(
+        k1_per_kg=k1_per_kg,
+        eps1_per_kg=eps1_per_kg,
+        k2_per_kg_m2=_pos(os_, "k2_per_kg_m2"),
+        eps2_per_kg_m2=_pos(os_, "eps2_per_kg_m2"),
+        lambda1_accel=_pos(os_, "lambda1_accel"),
+    )
     orientation = OrientationGains(
-        k2=_pos(os_, "k2"),
-        eps2=_pos(os_, "eps2"),
         eta2=_pos(os_, "eta2"),
-        lambda1=_pos(os_, "lambda1"),
         lambda2=_pos(os_, "lambda2"),
         theta_rate_c_source=os_.string("theta_rate_c_source", choices=("filtered_difference", "analytic")),  # type: ignore[arg-type]
         theta_rate_filter_tau_s=os_.number("theta_rate_filter_tau_s", lo=0.0, hi=1.0),
@@ -105,15 +134,20 @@ def load_controller_config(path: str | Path = DEFAULT_CONTROLLER_CONFIG) -> Cont
     qs.finish()
     top.finish()
 
+    for key, value, problem, allowed in gains_per_unit_problems(per_unit, position.eta1):
+        raise ConfigError(f, key, value, problem, allowed)
+    position, orientation = gains_for_airframe(per_unit, model, position, orientation)
     cfg = ControllerConfig(
         model=model,
         position=position,
         orientation=orientation,
+        per_unit=per_unit,
         cbf=cbf,
         qp=QpSettings(backend=backend, residual_tol=residual_tol, osqp=osqp),  # type: ignore[arg-type]
         rate_hz=rate_hz,
         source=f,
     )
+    # holds by construction once the per-unit rules hold (kept as a backstop against a rounding edge)
     for key, value, problem, allowed in controller_config_problems(cfg):
-        raise ConfigError(f, key, value, problem, allowed)
+        raise ConfigError(f if airframe is None else f"{f} with {airframe}", key, value, problem, allowed)
     return cfg

@@ -7,7 +7,8 @@ range. The controller checks the same rules again when it is built from code (``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import sys
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from companion.model.params import ModelParams
@@ -41,6 +42,69 @@ class OrientationGains:
     #   analytic: the closed form differentiated along the motion, with p̈ from the thrust last returned
     theta_rate_c_source: Literal["filtered_difference", "analytic"] = "filtered_difference"
     theta_rate_filter_tau_s: float = 0.02
+
+
+@dataclass(frozen=True)
+class GainsPerUnit:
+    """The CLF gains per unit mass and inertia: the form in which one controller file fits any airframe.
+
+    Dividing the position CLF by m and the orientation CLF by J leaves forms in accelerations only::
+
+        V̂/m  = ½|e_v|² + ½ k1_per_kg |e_x|² + eps1_per_kg e_x·e_v        (k1_per_kg = ω1², 1/s²; eps1_per_kg 1/s)
+        V_θ/J = ½ ė_θ² + ½ k2_per_kg_m2 e_θ² + eps2_per_kg_m2 e_θ ė_θ     (k2_per_kg_m2 = ω2², 1/s²; eps2 1/s)
+
+    so that with ``k1 = m k1_per_kg``, ``eps1 = m eps1_per_kg``, ``k2 = J k2_per_kg_m2``, ``eps2 = J eps2_per_kg_m2``
+    the commanded accelerations do not depend on m or J, and the rules of math.md hold for every m, J > 0 as
+    soon as they hold per unit: eps1² < m k1 ⇔ eps1_per_kg² < k1_per_kg, eta1 ≤ 2 eps1/m ⇔
+    eta1 ≤ 2 eps1_per_kg, eps2² < J k2 ⇔ eps2_per_kg_m2² < k2_per_kg_m2.
+
+    The orientation QP's cost ½ λ1 (F − F_c)² + ½ M² + ½ λ2 δ² is, in accelerations, J² times
+    ½ lambda1_accel ((F − F_c)/m)² + ½ (M/J)² + ½ λ2 (δ/J)², hence ``lambda1 = lambda1_accel (J/m)²`` (λ2 is
+    unchanged: δ is in units of V_θ̇, which scale with J like M).
+
+    The defaults give the bundled vehicle's (m = 1 kg, J = 0.25 kg m²) gains exactly: k1 = 6, eps1 = 2,
+    k2 = 40, eps2 = 1, lambda1 = 1.
+    """
+
+    k1_per_kg: float = 6.0
+    eps1_per_kg: float = 2.0
+    k2_per_kg_m2: float = 160.0
+    eps2_per_kg_m2: float = 4.0
+    lambda1_accel: float = 16.0
+
+
+def gains_per_unit_problems(g: GainsPerUnit, eta1: float) -> list["Problem"]:
+    """math.md's rules per unit mass / inertia (then they hold for every airframe)."""
+    out: list[Problem] = []
+    if not g.eps1_per_kg**2 < g.k1_per_kg:
+        out.append(("position.eps1_per_kg", g.eps1_per_kg,
+                    f"V̂ not positive definite for any mass: eps1_per_kg^2 = {g.eps1_per_kg**2:.6g} must be < "
+                    f"k1_per_kg = {g.k1_per_kg:.6g}", f"(0, {g.k1_per_kg ** 0.5:.6g})"))
+    if not eta1 <= 2.0 * g.eps1_per_kg:
+        out.append(("position.eta1", eta1, f"the position QP can be infeasible where a = 0 unless "
+                    f"eta1 <= 2*eps1_per_kg = {2.0 * g.eps1_per_kg:.6g}", f"(0, {2.0 * g.eps1_per_kg:.6g}]"))
+    if not g.eps2_per_kg_m2**2 < g.k2_per_kg_m2:
+        out.append(("orientation.eps2_per_kg_m2", g.eps2_per_kg_m2,
+                    f"V_θ not positive definite for any inertia: eps2_per_kg_m2^2 = {g.eps2_per_kg_m2**2:.6g} "
+                    f"must be < k2_per_kg_m2 = {g.k2_per_kg_m2:.6g}", f"(0, {g.k2_per_kg_m2 ** 0.5:.6g})"))
+    return out
+
+
+def gains_for_airframe(g: GainsPerUnit, model: ModelParams, position: "PositionGains",
+                       orientation: "OrientationGains") -> tuple["PositionGains", "OrientationGains"]:
+    """The absolute gains the controller uses, for the airframe ``model`` (see :class:`GainsPerUnit`)."""
+    m = model.mass_kg
+    J = model.inertia_kg_m2
+    pos = replace(position, k1=m * g.k1_per_kg, eps1=m * g.eps1_per_kg)
+    ori = replace(orientation, k2=J * g.k2_per_kg_m2, eps2=J * g.eps2_per_kg_m2,
+                  lambda1=g.lambda1_accel * (J / m) ** 2)
+    return pos, ori
+
+
+def with_airframe(cfg: "ControllerConfig", model: ModelParams) -> "ControllerConfig":
+    """``cfg`` for another airframe: its model, and the absolute gains recomputed from ``cfg.per_unit``."""
+    pos, ori = gains_for_airframe(cfg.per_unit, model, cfg.position, cfg.orientation)
+    return replace(cfg, model=model, position=pos, orientation=ori)
 
 
 @dataclass(frozen=True)
@@ -87,10 +151,14 @@ class ControllerConfig:
     qp: QpSettings = field(default_factory=QpSettings)
     rate_hz: float = 250.0
     source: str = field(default="", compare=False)
+    # the form the gains were given in (config/controller.yaml); position/orientation hold them for ``model``
+    per_unit: GainsPerUnit = field(default_factory=GainsPerUnit)
 
 
 # (key, value, problem, allowed)
 Problem = tuple[str, object, str, str]
+
+_ROUNDING = 1.0 + 8.0 * sys.float_info.epsilon
 
 
 def controller_config_problems(cfg: ControllerConfig) -> list[Problem]:
@@ -103,7 +171,8 @@ def controller_config_problems(cfg: ControllerConfig) -> list[Problem]:
     if not p.eps1**2 < m * p.k1:
         out.append(("position.eps1", p.eps1, f"V̂ not positive definite: eps1^2 = {p.eps1**2:.6g} must be < "
                     f"mass_kg*k1 = {m * p.k1:.6g}", f"(0, {(m * p.k1) ** 0.5:.6g})"))
-    if not p.eta1 <= 2.0 * p.eps1 / m:
+    # (≤ with a few ulp: eps1 = m eps1_per_kg, and eta1 = 2 eps1_per_kg exactly is allowed per unit)
+    if not p.eta1 <= 2.0 * p.eps1 / m * _ROUNDING:
         out.append(("position.eta1", p.eta1, f"the position QP can be infeasible where a = 0 unless "
                     f"eta1 <= 2*eps1/mass_kg = {2.0 * p.eps1 / m:.6g}", f"(0, {2.0 * p.eps1 / m:.6g}]"))
     rm = cfg.cbf.robust_margin
