@@ -14,14 +14,15 @@ link:
     link_id: 0
     require: true                    # with a key: refuse unsigned / badly signed / replayed frames
 control:
-  rate_hz: 250.0                     # telemetry / control rate requested from the vehicle
+  rate_hz: 100.0                     # telemetry / control rate requested (SET_MESSAGE_INTERVAL); see docs/sitl-ardupilot.md
 rate_loop:
   tau_s: 0.05                        # YOUR pitch-rate loop's time constant (a tuning value)
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
   kind: hover                      # normalised thrust from the hover thrust
   max_thrust_n: 40.0                 # (kind max_thrust) the bundled vehicle: F = thrust * F_max
-  hover_thrust: 0.35               # YOUR MOT_THST_HOVER (corrected in flight by estimate_hover)
-  curve_factor: 0.0                  # [0, 1]: k above (PX4 THR_MDL_FAC); 0: linear
+  hover_thrust: 0.39                 # YOUR MOT_THST_HOVER (SITL copter.parm: 0.39; checked against the vehicle's at start-up,
+                                     # corrected in flight by estimate_hover)
+  curve_factor: 0.0                  # 0: ArduPilot's mixer linearises with MOT_THST_EXPO (checked at start-up)
   estimate_hover: true
 hover_estimator:                     # optional section; a scalar Kalman filter on the thrust scale
   window_s: 0.1                      # [0.01, 2]: vertical velocity change measured over this much vehicle time

@@ -1,0 +1,73 @@
+"""Opt-in: the companion against real ArduCopter SITL (docs/sitl-ardupilot.md). Skipped unless
+ARDUPILOT_SITL_BUILD points at an ArduPilot SITL build (the arducopter binary, build/sitl or the tree) and the
+machine lets us make a network namespace (root, `ip`). Every figure is SITL's own ground truth (SIM_STATE),
+recorded by tests/sitl/ardupilot.py, never the companion's estimate."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+pytestmark = [pytest.mark.sitl, pytest.mark.integration, pytest.mark.slow]
+
+
+def _build() -> str:
+    b = os.environ.get("ARDUPILOT_SITL_BUILD")
+    if not b:
+        pytest.skip("ARDUPILOT_SITL_BUILD is not set (opt-in ArduCopter SITL tests)")
+    sys.path.insert(0, str(HERE))
+    from ardupilot import resolve_build  # noqa: E402  (tests/sitl is not a package)
+
+    try:
+        resolve_build(b)
+    except FileNotFoundError as exc:
+        pytest.skip(str(exc))
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 for a loopback-only network namespace")
+    return b
+
+
+def _fly(tmp_path: Path, *args: str) -> dict:
+    run = tmp_path / "run"
+    r = subprocess.run([sys.executable, str(HERE / "ardupilot.py"), "--ap", _build(), "--run", str(run), *args],
+                       timeout=900)
+    res = json.loads((run / "result.json").read_text())
+    res["_harness_exit"] = r.returncode
+    return res
+
+
+@pytest.mark.timeout(960)
+def test_a_sitl_direct_tcp_is_safe_on_sitl_truth(tmp_path):
+    res = _fly(tmp_path)
+    assert "harness_error" not in res, res
+    assert res["companion_exit"] == 0, res.get("companion")
+    assert res["mission_span_s"] > 11.0 and res["truth_rows"] > 500  # the whole mission on truth (50 Hz)
+    assert res["min_clearance_m"] > 0.0
+    assert res["max_abs_lateral_m"] < 0.3
+    assert res["final_error_m"] < 0.10
+    assert res["mode_at_end"] == 5 and res["armed_at_end"]  # handed over to LOITER, still flying
+
+
+@pytest.mark.timeout(960)
+def test_a_sitl_through_mavproxy(tmp_path):
+    res = _fly(tmp_path, "--mavproxy")
+    assert "harness_error" not in res, res
+    assert res["companion_exit"] == 0, res.get("companion")
+    assert res["min_clearance_m"] > 0.0 and res["max_abs_lateral_m"] < 0.3 and res["final_error_m"] < 0.10
+
+
+@pytest.mark.timeout(600)
+def test_guid_options_unset_is_refused_before_arming(tmp_path):
+    res = _fly(tmp_path, "--guid-options", "0", "--no-takeoff", "--after-s", "2")
+    assert "harness_error" not in res, res
+    assert res["companion_exit"] == 5
+    log = (tmp_path / "run" / "companion.log").read_text()
+    assert "GUID_OPTIONS = 0: bit 3 (value 8) is not set" in log and "param set GUID_OPTIONS 8" in log
+    assert "-> arming" not in log and not res["ever_armed"]  # the recorder's HEARTBEATs: never armed
