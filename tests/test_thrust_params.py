@@ -119,3 +119,43 @@ def test_personality_publishes_parameters_in_their_autopilot_meaning():
     # the companion's shipped configs fit them
     assert _check("ardupilot", ap).ok  # config/companion.yaml: linear 40 N
     assert _check("px4", px, curve_factor=0.3, scale_n=1.0 * G / curve(0.31, 0.3), estimate_hover=True).ok  # companion_3d
+
+
+# ---------------------------------------------------------------------------- the session's side
+class _Params:
+    """Stands in for OffboardSession.read_param: answers from a table, None for a name it does not know."""
+
+    def __init__(self, table):
+        self.table, self.asked = table, []
+
+    def read_param(self, name):
+        self.asked.append(name)
+        return (self.table[name], 9) if name in self.table else None
+
+
+def _session_check(table, profile="ardupilot", **kw):
+    from companion.mavlink.session import check_thrust_params
+
+    base = dict(curve_factor=0.0, scale_n=40.0, mass_kg=1.0, gravity_m_s2=G, estimate_hover=False,
+                hover_sigma_fraction=0.3)
+    base.update(kw)
+    s = _Params(table)
+    return s, check_thrust_params(s, profile, **base)
+
+
+def test_session_reads_the_profiles_names_and_maps_refusals_to_exit_codes():
+    from companion.exit_codes import ExitCode
+    from companion.mavlink.session import SessionError
+
+    s, got = _session_check({"MOT_THST_EXPO": 0.65, "MOT_THST_HOVER": 0.24525, "ATC_ANGLE_BOOST": 0.0})
+    assert s.asked == ["MOT_THST_EXPO", "MOT_THST_HOVER", "ATC_ANGLE_BOOST"] and got["MOT_THST_EXPO"] == 0.65
+    s, got = _session_check({"THR_MDL_FAC": 0.0, "MPC_THR_HOVER": 0.24525}, profile="px4")
+    assert s.asked == ["THR_MDL_FAC", "MPC_THR_HOVER"]
+    with pytest.raises(SessionError) as e:  # the companion's configuration does not fit: 3
+        _session_check({"MOT_THST_EXPO": 0.65, "MOT_THST_HOVER": 0.24525}, curve_factor=0.3)
+    assert e.value.code == ExitCode.CONFIG
+    with pytest.raises(SessionError) as e:  # a vehicle setting must change: 5, like GUID_OPTIONS
+        _session_check({"MOT_THST_EXPO": 0.65, "MOT_THST_HOVER": 0.24525, "ATC_ANGLE_BOOST": 1.0})
+    assert e.value.code == ExitCode.REFUSED
+    s, got = _session_check({})  # nothing answered: flown, with a warning (the check could not run)
+    assert got == {}

@@ -512,8 +512,29 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def table(paths: list[str]) -> str:
+    """A markdown table of result.json files (``ardupilot.py table RUN/*/result.json``)."""
+    def f(v, fmt="{:.3f}"):
+        return "-" if v is None else fmt.format(v)
+
+    lines = ["| run | route | exit | min clearance (truth) m | median clearance m | max abs lateral m | final error m "
+             "| EKF vs truth max m | after: modes, drift m |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for path in paths:
+        r = json.loads(Path(path).read_text())
+        after = r.get("after") or {}
+        lines.append(f"| {Path(path).parent.name} | {r.get('route')} | {r.get('companion_exit')} | "
+                     f"{f(r.get('min_clearance_m'))} | {f(r.get('median_clearance_m'))} | "
+                     f"{f(r.get('max_abs_lateral_m'))} | {f(r.get('final_error_m'))} | "
+                     f"{f(r.get('ekf_vs_truth_max_m'))} | {after.get('modes', '-')}, {f(after.get('max_drift_m'))} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["table"]:
+        print(table(argv[1:]))
+        return 0
     a = parser().parse_args(argv)
     if not a.ap:
         print("no ArduPilot build: pass --ap or set ARDUPILOT_SITL_BUILD", file=sys.stderr)
