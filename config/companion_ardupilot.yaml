@@ -14,7 +14,7 @@ link:
     link_id: 0
     require: true                    # with a key: refuse unsigned / badly signed / replayed frames
 control:
-  rate_hz: 100.0                     # telemetry / control rate requested (SET_MESSAGE_INTERVAL); see docs/sitl-ardupilot.md
+  rate_hz: 250.0                     # telemetry / control rate requested (SET_MESSAGE_INTERVAL); SITL delivers it: docs/sitl-ardupilot.md
 rate_loop:
   tau_s: 0.05                        # YOUR pitch-rate loop's time constant (a tuning value)
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent

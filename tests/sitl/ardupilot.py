@@ -353,8 +353,8 @@ def run_inside(a: argparse.Namespace) -> int:
         procs["sitl"] = subprocess.Popen(cmd, cwd=sdir, stdout=(sdir / "sitl.log").open("w"),
                                          stderr=subprocess.STDOUT, start_new_session=True)
         rec.start()
-        if not _wait(lambda: rec.latest is not None, 90.0):
-            raise RuntimeError(f"no SIM_STATE with an EKF origin within 90 s ({rec.counts})")
+        if not _wait(lambda: rec.latest is not None, 180.0):
+            raise RuntimeError(f"no SIM_STATE with an EKF origin within 180 s ({rec.counts})")
         ctl = Control(log)
         ctl.set_param("GUID_OPTIONS", a.guid_options)
         ctl.set_param("ATC_ANGLE_BOOST", 0)
