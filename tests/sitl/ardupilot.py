@@ -41,7 +41,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 HOME = "-35.363261,149.165230,584,353"  # ArduPilot's usual SITL home (CMAC)
 M_PER_E7_DEG = 0.011131884502145034  # metres per 1e-7 degree of latitude (ArduPilot's flat-earth scale)
-TAKEOFF_M = 3.0
 RC_CENTRED = (1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800)  # SITL's defaults, throttle (ch 3) centred
 MODE_GUIDED, MODE_LOITER = 4, 5
 
@@ -233,6 +232,14 @@ def centre_rc() -> None:
         s.sendto(struct.pack("<8H", *RC_CENTRED), ("127.0.0.1", 5501))
 
 
+def _start_height(scenario: Path) -> float:
+    """The scenario's initial height above the ground: where the companion expects to find the vehicle."""
+    import yaml
+
+    sc = yaml.safe_load(scenario.read_text())
+    return float(sc["initial_state"]["y_m"]) - float(sc.get("world", {}).get("ground_y_m", 0.0))
+
+
 def _wait(cond, timeout_s: float, step_s: float = 0.1) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -261,9 +268,12 @@ def _kill_group(p: subprocess.Popen | None, log, name: str) -> None:
 # ------------------------------------------------------------------------------------------------ analysis
 def analyse(run: Path, scenario_path: Path) -> dict:
     """Truth figures over the mission window, from truth.csv and the companion's steps.csv (time_boot_ms)."""
-    import yaml
+    sys.path.insert(0, str(REPO))
+    from companion.config import load_scenario
+    from companion.control.reference import reference_from_scenario
 
-    sc = yaml.safe_load(scenario_path.read_text())
+    scn = load_scenario(scenario_path)
+    ref_of = reference_from_scenario(scn.reference)
     steps = run / "companion" / "steps.csv"
     out: dict = {}
     rows = list(csv.DictReader((run / "truth.csv").open())) if (run / "truth.csv").exists() else []
@@ -277,11 +287,10 @@ def analyse(run: Path, scenario_path: Path) -> dict:
     out["mission_t0_ms"] = t0_ms
     if t0_ms is None or not rows:
         return out
-    dur = float(sc["duration_s"])
-    ref = sc["reference"]
-    gx, gy = float(ref["x_m"]), float(ref["y_m"])
-    obs = [o for o in sc.get("obstacles", []) if o.get("kind") == "static"]
-    ground = float(sc.get("world", {}).get("ground_y_m", 0.0))
+    dur = float(scn.duration_s)
+    obs = [(float(o.center_m[0]), float(o.center_m[1]), float(o.radius_m)) for o in scn.obstacles
+           if o.kind == "static"]
+    ground = float(scn.ground_y_m)
     mission = []
     after = []
     for r in rows:
@@ -296,11 +305,12 @@ def analyse(run: Path, scenario_path: Path) -> dict:
         return out
     clear = []
     for t, x, y, lat, _ in mission:
-        c = [math.hypot(x - o["center_m"][0], y - o["center_m"][1]) - o["radius_m"] for o in obs]
+        c = [math.hypot(x - ox, y - oy) - r for ox, oy, r in obs]
         c.append(y - ground)
         clear.append(min(c))
     srt = sorted(clear)
     last = mission[-1]
+    goal = ref_of.sample(last[0]).position_m  # the reference at the last sample's time (a setpoint: its point)
     ekf_dev = [math.hypot(float(r["ekf_x_m"]) - x, -float(r["ekf_z_m"]) - y) for _, x, y, _, r in mission
                if r["ekf_x_m"] != "nan"]
     out.update({
@@ -309,7 +319,9 @@ def analyse(run: Path, scenario_path: Path) -> dict:
         "min_clearance_m": srt[0],
         "median_clearance_m": srt[len(srt) // 2],
         "max_abs_lateral_m": max(abs(m[3]) for m in mission),
-        "final_error_m": math.hypot(last[1] - gx, last[2] - gy),
+        "final_error_m": math.hypot(last[1] - goal[0], last[2] - goal[1]),
+        "max_tracking_error_m": max(math.hypot(m[1] - ref_of.sample(m[0]).position_m[0],
+                                               m[2] - ref_of.sample(m[0]).position_m[1]) for m in mission),
         "final_t_s": last[0],
         "final_truth": {"north_m": last[1], "up_m": last[2], "east_m": last[3]},
         "ekf_vs_truth_max_m": max(ekf_dev) if ekf_dev else None,
@@ -370,10 +382,11 @@ def run_inside(a: argparse.Namespace) -> int:
                 time.sleep(2.0)
             result["armed_after_s"] = time.monotonic() - t_start
             log(f"armed after {result['armed_after_s']:.1f} s")
-            res = ctl.command(22, 0, 0, 0, 0, 0, 0, TAKEOFF_M)
-            log(f"takeoff ack {res}")
-            if not _wait(lambda: rec.latest is not None and rec.latest["up_m"] > TAKEOFF_M - 0.3, 40.0):
-                raise RuntimeError(f"take-off to {TAKEOFF_M} m not reached (truth {rec.latest})")
+            alt = a.takeoff_m if a.takeoff_m is not None else _start_height(Path(a.scenario))
+            res = ctl.command(22, 0, 0, 0, 0, 0, 0, alt)
+            log(f"takeoff to {alt:g} m: ack {res}")
+            if not _wait(lambda: rec.latest is not None and rec.latest["up_m"] > alt - 0.3, 40.0):
+                raise RuntimeError(f"take-off to {alt:g} m not reached (truth {rec.latest})")
             centre_rc()
             time.sleep(1.0)
             centre_rc()
@@ -505,6 +518,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--interrupt", choices=("term", "stop"), default=None,
                    help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time")
     p.add_argument("--interrupt-at-s", type=float, default=4.0)
+    p.add_argument("--takeoff-m", type=float, default=None, help="take-off height (default: the scenario's start)")
     p.add_argument("--settle-s", type=float, default=3.0, help="LOITER this long before the companion")
     p.add_argument("--after-s", type=float, default=6.0, help="truth recorded this long after the companion")
     p.add_argument("--fly-timeout-s", type=float, default=150.0)
