@@ -227,9 +227,58 @@ class Control:
         self.m.close()
 
 
+def probe_rates(m, rates_hz: list[float], log, window_s: float = 4.0) -> list[dict]:
+    """Ask for ATTITUDE and LOCAL_POSITION_NED at each rate (SET_MESSAGE_INTERVAL) and count what arrives over
+    ``window_s`` of vehicle time (their time_boot_ms), after 1 s to settle."""
+    out = []
+    for hz in rates_hz:
+        for mid in (30, 32):
+            m.mav.command_long_send(1, 1, 511, 0, float(mid), 1e6 / hz, 0, 0, 0, 0, 0)
+        acks = []
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            msg = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if msg is not None and msg.command == 511:
+                acks.append(msg.result)
+        stamps: dict[str, list[int]] = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
+        t_end = time.monotonic() + window_s + 2.0
+        while time.monotonic() < t_end:
+            msg = m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            st = stamps[msg.get_type()]
+            st.append(msg.time_boot_ms)
+            if st[-1] - st[0] >= window_s * 1000.0 and all(len(v) > 1 for v in stamps.values()):
+                break
+        row = {"requested_hz": hz, "acks": acks}
+        for name, st in stamps.items():
+            row[name] = (len(st) - 1) / ((st[-1] - st[0]) / 1000.0) if len(st) > 1 and st[-1] > st[0] else None
+            gaps = [b - a for a, b in zip(st, st[1:])]
+            row[name + "_max_gap_ms"] = max(gaps) if gaps else None
+        log(f"rate probe {row}")
+        out.append(row)
+    return out
+
+
 def centre_rc() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(struct.pack("<8H", *RC_CENTRED), ("127.0.0.1", 5501))
+
+
+def derived_configs(config: Path, controller: Path, rate_hz: float | None, run: Path) -> tuple[Path, Path]:
+    """The companion and controller files with one control rate (``companion fly`` wants them equal): as given
+    when ``rate_hz`` is None and they agree, else copies in ``run`` with control.rate_hz replaced."""
+    import yaml
+
+    c, k = yaml.safe_load(config.read_text()), yaml.safe_load(controller.read_text())
+    rate = float(rate_hz if rate_hz is not None else c["control"]["rate_hz"])
+    if float(c["control"]["rate_hz"]) == rate and float(k["control"]["rate_hz"]) == rate:
+        return config, controller
+    c["control"]["rate_hz"] = k["control"]["rate_hz"] = rate
+    out_c, out_k = run / f"companion_{rate:g}hz.yaml", run / f"controller_{rate:g}hz.yaml"
+    out_c.write_text(yaml.safe_dump(c, sort_keys=False))
+    out_k.write_text(yaml.safe_dump(k, sort_keys=False))
+    return out_c, out_k
 
 
 def _start_height(scenario: Path) -> float:
@@ -370,6 +419,8 @@ def run_inside(a: argparse.Namespace) -> int:
         ctl = Control(log)
         ctl.set_param("GUID_OPTIONS", a.guid_options)
         ctl.set_param("ATC_ANGLE_BOOST", 0)
+        if a.rate_probe:
+            result["rate_probe"] = probe_rates(ctl.m, [float(r) for r in a.rate_probe.split(",")], log)
         if a.takeoff:
             ctl.mode(MODE_GUIDED)
             t_arm = time.monotonic()
@@ -407,8 +458,10 @@ def run_inside(a: argparse.Namespace) -> int:
                                                  start_new_session=True)
             connect = "udpin:127.0.0.1:14551"
             time.sleep(5.0)  # MAVProxy's connection to 5760 first
-        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(a.config), "--airframe", str(a.airframe),
-                "--scenario", str(a.scenario), "--out", str(run / "companion"), "--connect", connect]
+        cfg, ctl_cfg = derived_configs(Path(a.config), Path(a.controller_config), a.rate_hz, run)
+        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(cfg), "--controller-config", str(ctl_cfg),
+                "--airframe", str(a.airframe), "--scenario", str(a.scenario), "--out", str(run / "companion"),
+                "--connect", connect]
         log("companion: " + " ".join(ccmd))
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t_fly = time.monotonic()
@@ -511,6 +564,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run", required=True, help="output folder")
     p.add_argument("--scenario", default=str(REPO / "config" / "scenarios" / "a_sitl.yaml"))
     p.add_argument("--config", default=str(REPO / "config" / "companion_ardupilot.yaml"))
+    p.add_argument("--controller-config", default=str(REPO / "config" / "controller.yaml"))
+    p.add_argument("--rate-hz", type=float, default=None,
+                   help="control / telemetry rate for both files (copies in RUN; default: the companion file's)")
     p.add_argument("--airframe", default=str(REPO / "config" / "airframes" / "arducopter_quad.yaml"))
     p.add_argument("--mavproxy", action="store_true", help="through MAVProxy (--out udp:127.0.0.1:14551)")
     p.add_argument("--guid-options", type=int, default=8)
@@ -518,6 +574,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--interrupt", choices=("term", "stop"), default=None,
                    help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time")
     p.add_argument("--interrupt-at-s", type=float, default=4.0)
+    p.add_argument("--rate-probe", default=None, help="comma-separated rates (Hz) to request and measure first")
     p.add_argument("--takeoff-m", type=float, default=None, help="take-off height (default: the scenario's start)")
     p.add_argument("--settle-s", type=float, default=3.0, help="LOITER this long before the companion")
     p.add_argument("--after-s", type=float, default=6.0, help="truth recorded this long after the companion")

@@ -5,6 +5,7 @@ recorded by tests/sitl/ardupilot.py, never the companion's estimate."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -71,3 +72,36 @@ def test_guid_options_unset_is_refused_before_arming(tmp_path):
     log = (tmp_path / "run" / "companion.log").read_text()
     assert "GUID_OPTIONS = 0: bit 3 (value 8) is not set" in log and "param set GUID_OPTIONS 8" in log
     assert "-> arming" not in log and not res["ever_armed"]  # the recorder's HEARTBEATs: never armed
+
+
+@pytest.mark.timeout(960)
+def test_stop_requested_mid_mission_hands_over_to_loiter(tmp_path):
+    """SIGTERM 4 s into the mission: the companion switches to LOITER (confirmed) and stops streaming, exit 0;
+    on truth the vehicle then holds near where it was (RC throttle centred by the harness)."""
+    res = _fly(tmp_path, "--interrupt", "term", "--interrupt-at-s", "4", "--after-s", "10")
+    assert "harness_error" not in res, res
+    assert res["companion_exit"] == 0
+    log = (tmp_path / "run" / "companion.log").read_text()
+    assert "stop requested (SIGINT/SIGTERM): switched to hold" in log
+    assert res["mode_at_end"] == 5 and res["armed_at_end"]
+    after = res["after"]
+    assert after["span_s"] > 5.0 and after["min_up_m"] > 1.0  # still flying, well above the ground
+
+
+@pytest.mark.timeout(960)
+def test_a_frozen_companion_leaves_guided_levelled_after_guid_timeout(tmp_path):
+    """SIGSTOP 4 s into the mission (no setpoint, no mode change from us): ArduPilot stays in GUIDED and, after
+    GUID_TIMEOUT (3 s), levels and holds its altitude (mode_guided.cpp angle_control_run); truth says it did not
+    fall."""
+    res = _fly(tmp_path, "--interrupt", "stop", "--interrupt-at-s", "4", "--after-s", "10")
+    assert "harness_error" not in res, res
+    assert res["mode_while_frozen"] == 4 and res["armed_at_end"]
+    assert res["companion"]["autopilot_params"]["GUID_TIMEOUT"] == pytest.approx(3.0)
+    t_int = res["interrupted_at_truth"]["time_boot_ms"]
+    up_int = res["interrupted_at_truth"]["up_m"]
+    with (tmp_path / "run" / "truth.csv").open() as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["time_boot_ms"]) > t_int]
+    assert rows and (int(rows[-1]["time_boot_ms"]) - t_int) / 1000.0 > 8.0
+    assert min(float(r["up_m"]) for r in rows) > up_int - 1.0  # altitude held (climb rate 0), no fall
+    levelled = [r for r in rows if int(r["time_boot_ms"]) > t_int + 5000]  # GUID_TIMEOUT 3 s + 2 s
+    assert max(abs(float(r["pitch_rad"])) + abs(float(r["roll_rad"])) for r in levelled) < 0.05
