@@ -52,6 +52,7 @@ MAV_COMP_ID_OBSTACLE_AVOIDANCE = 196
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE = 128
+ATTITUDE_TARGET_TYPEMASK_BODY_RATES_IGNORE = 1 | 2 | 4  # roll, pitch and yaw rate ignored
 MSG_ID_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -514,6 +515,17 @@ class Link:
             yaw_rate_rad_s,
             thrust,
         )
+        self.counters.sent += 1
+
+    def send_level_setpoint(self, time_boot_ms: int, yaw_rad: float, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 7 (body rates ignored): a level attitude at ``yaw_rad`` (NED, from north)
+        and normalised thrust. ArduPilot flies the quaternion (mode_guided set_angle -> input_quaternion): it stops
+        a rotation that our last body-rate setpoint would otherwise keep up until GUID_TIMEOUT."""
+        if not _finite(yaw_rad, thrust) or not 0.0 <= thrust <= 1.0:
+            raise ValueError(f"refusing to send a non-finite or out-of-range level setpoint: yaw={yaw_rad} thrust={thrust}")
+        q = (math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad))
+        self.mav.set_attitude_target_send(int(time_boot_ms), self.config.target_system, self.config.target_component,
+                                          ATTITUDE_TARGET_TYPEMASK_BODY_RATES_IGNORE, q, 0.0, 0.0, 0.0, thrust)
         self.counters.sent += 1
 
     def command_long(self, command: int, *params: float) -> None:

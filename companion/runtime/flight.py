@@ -800,6 +800,8 @@ class FlightRunner:
         done = "streaming stopped"
         try:
             if hb is not None and self.link.can_send:
+                if not keep_streaming_until_hold and self.profile == "ardupilot" and self._offboard_commanded:
+                    self._level_now()  # ArduPilot keeps flying our last body rates until GUID_TIMEOUT otherwise
                 if hb.armed or hb.offboard:
                     self.session.set_hold()
                     done = "switched to hold, streaming stopped"
@@ -813,6 +815,17 @@ class FlightRunner:
             done = f"hold NOT confirmed ({exc}), streaming stopped"
         self.streaming = False
         return done
+
+    def _level_now(self) -> None:
+        """Level-attitude setpoints at the plane's heading with the hover thrust (ArduPilot aborts; three, since
+        a datagram may be lost)."""
+        try:
+            for _ in range(3):
+                self.link.send_level_setpoint(self.latest_ms or 0, self.cfg.plane.heading_rad,
+                                              self.thrust.normalised(self.model.hover_thrust_n)[0])
+            log.warning("abort: level attitude sent (ArduPilot would keep the last body rates for GUID_TIMEOUT)")
+        except (OSError, ValueError) as exc:
+            log.error("abort: level setpoint not sent: %s", exc)
 
     def _statustext(self, severity: int, text: str) -> None:
         log.log(logging.ERROR if severity <= MAV_SEVERITY_CRITICAL else logging.INFO, "STATUSTEXT: companion: %s", text)

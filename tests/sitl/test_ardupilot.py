@@ -58,7 +58,7 @@ def test_a_sitl_direct_tcp_is_safe_on_sitl_truth(tmp_path):
 
 @pytest.mark.timeout(960)
 def test_a_sitl_through_mavproxy(tmp_path):
-    res = _fly(tmp_path, "--mavproxy")
+    res = _fly(tmp_path, "--mavproxy", "--rate-hz", "50")  # MAVProxy does not forward 2 x 250 Hz here (docs)
     assert "harness_error" not in res, res
     assert res["companion_exit"] == 0, res.get("companion")
     assert res["min_clearance_m"] > 0.0 and res["max_abs_lateral_m"] < 0.3 and res["final_error_m"] < 0.10
