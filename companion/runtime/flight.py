@@ -715,7 +715,7 @@ class FlightRunner:
                     ExitCode.REFUSED,
                     f"ArduPilot: GUID_OPTIONS = {opts}: bit 3 (value 8) is not set, so the vehicle would read our "
                     f"thrust as a climb rate; refusing to fly. Set it on the vehicle (e.g. MAVProxy: param set "
-                    f"GUID_OPTIONS {opts | 8}) and reboot it",
+                    f"GUID_OPTIONS {opts | 8}); it takes effect at once, no reboot needed",
                 )
             log.info("ArduPilot GUID_OPTIONS = %d: thrust is read as thrust", opts)
         tm = self.cfg.thrust_map

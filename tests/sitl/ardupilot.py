@@ -419,6 +419,8 @@ def run_inside(a: argparse.Namespace) -> int:
         ctl = Control(log)
         ctl.set_param("GUID_OPTIONS", a.guid_options)
         ctl.set_param("ATC_ANGLE_BOOST", 0)
+        if a.guid_timeout_s is not None:
+            ctl.set_param("GUID_TIMEOUT", a.guid_timeout_s, int32=False)
         if a.rate_probe:
             result["rate_probe"] = probe_rates(ctl.m, [float(r) for r in a.rate_probe.split(",")], log)
         if a.takeoff:
@@ -570,6 +572,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", default=str(REPO / "config" / "airframes" / "arducopter_quad.yaml"))
     p.add_argument("--mavproxy", action="store_true", help="through MAVProxy (--out udp:127.0.0.1:14551)")
     p.add_argument("--guid-options", type=int, default=8)
+    p.add_argument("--guid-timeout-s", type=float, default=None, help="GUID_TIMEOUT to set (default: ArduPilot's 3 s)")
     p.add_argument("--no-takeoff", dest="takeoff", action="store_false", help="leave it on the ground, disarmed")
     p.add_argument("--interrupt", choices=("term", "stop"), default=None,
                    help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time")
