@@ -734,6 +734,9 @@ class FlightRunner:
             if got is not None:
                 self.autopilot_params[name] = got[0]
                 log.info("%s offboard-loss failsafe: %s = %g s", self.profile, name, got[0])
+                if name == "GUID_TIMEOUT" and got[0] > 0.5:  # docs/sitl-ardupilot.md section 5
+                    log.warning("GUID_TIMEOUT = %g s: if this process stops, ArduPilot flies our last body rates that "
+                                "long (SITL: 3 s was a crash); set it to 0.3 s or less", got[0])
             else:
                 log.warning("%s did not answer PARAM_REQUEST_READ %s: its offboard-loss timing is unknown",
                             self.profile, name)
