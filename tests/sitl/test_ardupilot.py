@@ -84,8 +84,21 @@ def test_stop_requested_mid_mission_hands_over_to_loiter(tmp_path):
     log = (tmp_path / "run" / "companion.log").read_text()
     assert "stop requested (SIGINT/SIGTERM): switched to hold" in log
     assert res["mode_at_end"] == 5 and res["armed_at_end"]
-    after = res["after"]
-    assert after["span_s"] > 5.0 and after["min_up_m"] > 1.0  # still flying, well above the ground
+    _held_after_interrupt(tmp_path / "run", res)
+
+
+def _held_after_interrupt(run: Path, res: dict) -> None:
+    """On truth, from the interrupt on: still flying well above the ground, and at rest within 3.5 m of where it
+    was handed over (LOITER stops a moving vehicle over a few metres: docs, section 5)."""
+    t_int, p = res["interrupted_at_truth"]["time_boot_ms"], res["interrupted_at_truth"]
+    with (run / "truth.csv").open() as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["time_boot_ms"]) > t_int]
+    assert rows and (int(rows[-1]["time_boot_ms"]) - t_int) / 1000.0 > 8.0
+    assert min(float(r["up_m"]) for r in rows) > 1.0
+    dist = [((float(r["north_m"]) - p["north_m"]) ** 2 + (float(r["up_m"]) - p["up_m"]) ** 2) ** 0.5 for r in rows]
+    assert max(dist) < 3.5
+    last = rows[-1]
+    assert (float(last["vn_m_s"]) ** 2 + float(last["vd_m_s"]) ** 2) ** 0.5 < 0.2 and last["mode"] == "5"
 
 
 @pytest.mark.timeout(960)
