@@ -1,4 +1,4 @@
-# Companion configuration for ArduCopter >= 4.2 (SITL or hardware): README "Flying PX4 / ArduPilot SITL".
+# Companion configuration for ArduCopter >= 4.2 (SITL or hardware): docs/sitl-ardupilot.md.
 # The vehicle needs GUID_OPTIONS bit 3 (8) set. Check every value marked YOUR against your airframe.
 # An override file: every key not given here is companion.yaml's.
 base: companion.yaml
@@ -10,7 +10,8 @@ rate_loop:
 thrust_map:
   kind: hover                        # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
                                      #   c(hover_thrust)
-  hover_thrust: 0.35                 # (0.0, 1.0): (kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)
+  hover_thrust: 0.39                 # (0.0, 1.0): (kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)
+  curve_factor: 0.0                  # [0.0, 1.0]: k above (PX4 THR_MDL_FAC); 0: linear
   estimate_hover: true               # true | false: correct the scale in flight from the vertical acceleration
                                      #   (hover_estimator)
 autopilot:

@@ -4,7 +4,8 @@
 vehicle:
   dynamics: 3d                       # planar | 3d: 3d: a 6-DOF rigid body (dynamics_3d, config/vehicle_3d.yaml)
 dynamics_3d:
-  thrust_curve_factor: 0.3           # [0.0, 1.0]: ArduPilot's MOT_THST_EXPO (read-only parameter)
+  thrust_curve_factor: 0.3           # [0.0, 1.0]: the motors' curve = ArduPilot's MOT_THST_EXPO (read-only
+                                     #   parameter), which its mixer inverts: force is F_max x the thrust demand
 autopilot:
   profile: ardupilot                 # px4 | ardupilot: HEARTBEAT autopilot 3, ArduCopter mode numbers, GUIDED /
                                      #   GUIDED_NOGPS

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from sim_vehicle.autopilot import (
+    ardupilot_linearised_command,
     MODE_LAND,
     MODE_OFFBOARD,
     Autopilot,
@@ -213,6 +214,7 @@ class PeriodIntegrator:
         fx_plane = w.force_n[0] + self.gust[0]
         fy_plane = w.force_n[1] + self.gust[1]
         fmax, k = self.plant.p.thrust_max_n, self.thrust_curve_k
+        linearise = companion and self.cfg.autopilot.profile == "ardupilot"  # ArduPilot's mixer inverts its curve
         g = d3.gust
         for _ in range(clock.substeps):
             if delayed:
@@ -224,7 +226,8 @@ class PeriodIntegrator:
                 f_lat += g.force_n
             f_ext = (fx_plane * fr.un + f_lat * fr.en, fx_plane * fr.ue + f_lat * fr.ee, -fy_plane)
             rates = (sp.roll_rate_rad_s, sp.pitch_rate_rad_s, sp.yaw_rate_rad_s)
-            thrust_n = thrust_from_command(sp.thrust, fmax, k) if motors_on else 0.0
+            u = ardupilot_linearised_command(sp.thrust, k) if linearise else sp.thrust
+            thrust_n = thrust_from_command(u, fmax, k) if motors_on else 0.0
             self._truth_row_3d(t_m, tick, rates, thrust_n, motors_on, mode, armed)
             plant.step(dt, thrust_n, rates, f_ext, motors_on)
             clock.tick = tick + 1

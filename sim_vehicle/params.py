@@ -11,9 +11,8 @@ import logging
 import math
 from typing import Any, Iterator
 
-from sim_vehicle.autopilot import Autopilot
+from sim_vehicle.autopilot import Autopilot, thrust_parameters
 from sim_vehicle.config import VehicleConfig
-from sim_vehicle.physics3d import command_for_thrust
 from sim_vehicle.protocol import (
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
@@ -29,9 +28,6 @@ class ParamTable:
     def __init__(self, cfg: VehicleConfig, autopilot: Autopilot, thrust_curve_k: float) -> None:
         self.autopilot = autopilot
         a = cfg.airframe
-        hover = a.mass_kg * a.gravity_m_s2 / a.thrust_max_n
-        if cfg.dynamics == "3d":  # the command that hovers the nominal airframe under the thrust curve
-            hover = command_for_thrust(a.mass_kg * a.gravity_m_s2, a.thrust_max_n, thrust_curve_k)
         sim_params = [
             ("SIM_MASS_KG", a.mass_kg),
             ("SIM_INERTIA", a.inertia_kg_m2),
@@ -45,8 +41,7 @@ class ParamTable:
             self.entries: list[tuple[str, float]] = [
                 ("GUID_OPTIONS", float(autopilot.guid_options)),
                 ("GUID_TIMEOUT", autopilot.guid_timeout_s),
-                ("MOT_THST_HOVER", hover),
-                ("MOT_THST_EXPO", thrust_curve_k),
+                *thrust_parameters(True, a.mass_kg, a.gravity_m_s2, a.thrust_max_n, thrust_curve_k),
                 ("SYSID_THISMAV", float(VEHICLE_SYSID)),
                 *sim_params,
             ]
@@ -55,7 +50,7 @@ class ParamTable:
         else:
             self.entries = [
                 ("COM_OF_LOSS_T", cfg.autopilot.offboard_loss_timeout_s),
-                ("MPC_THR_HOVER", hover),
+                *thrust_parameters(False, a.mass_kg, a.gravity_m_s2, a.thrust_max_n, thrust_curve_k),
                 ("MAV_SYS_ID", float(VEHICLE_SYSID)),
                 *sim_params,
             ]
