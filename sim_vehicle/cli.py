@@ -22,6 +22,7 @@ import threading
 import sys
 from pathlib import Path
 
+from sim_vehicle.resources import config_path
 from sim_vehicle.config import DYNAMICS, PROFILES, load_scenario_world, load_vehicle_config, with_overrides
 from sim_vehicle.errors import VehicleConfigError
 from sim_vehicle.server import Injections, TimeMode, VehicleServer
@@ -96,6 +97,9 @@ def _bound_pre_mission(server: VehicleServer, duration_s: float, grace_s: float 
     return timer
 
 
+DEFAULT_CONNECT = "udpout:127.0.0.1:14540"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle",
@@ -104,15 +108,19 @@ def build_parser() -> argparse.ArgumentParser:
         + ". Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 8 a link cannot be opened (port taken).",
     )
     p.add_argument("-V", "--version", action="version", version=_version())
-    p.add_argument("--scenario", required=True, help="scenario YAML (config/scenarios/*.yaml)")
-    p.add_argument("--connect", required=True, help="pymavlink connection string, e.g. udpout:127.0.0.1:14540")
-    p.add_argument("--out", required=True, help="directory for truth.csv and truth_summary.json")
+    # the defaults meet `companion fly`'s: its link is udpin:127.0.0.1:14540 (PX4 SITL's onboard link) and
+    # `companion demo` flies seed 1
+    p.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped config/scenarios/a.yaml)")
+    p.add_argument("--connect", default=DEFAULT_CONNECT,
+                   help=f"pymavlink connection string (default {DEFAULT_CONNECT}: where companion fly listens)")
+    p.add_argument("--out", default="runs/sim-vehicle",
+                   help="directory for truth.csv and truth_summary.json (default runs/sim-vehicle)")
     p.add_argument("--gcs", action="append", default=[], help="a further endpoint for a ground station")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock (the default)")
     p.add_argument("--speedup", type=_positive_float, default=None, help="pace at N times real time")
     p.add_argument("--lockstep", action="store_true",
                    help="advance a period only when its setpoint arrived (paced at --speedup when no stream)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and gusts (default 0)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the sensor noise and gusts (default 1, as companion demo)")
     p.add_argument("--duration", type=_positive_float, default=None,
                    help="stop after S seconds of vehicle time from mission start; also stop when no mission has "
                         f"started within S + {PRE_MISSION_GRACE_S:g} s of wall time (a client that never came)")
@@ -148,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s sim-vehicle %(levelname)s %(message)s")
     try:
         cfg = with_overrides(load_vehicle_config(args.config, sets=args.sets), dynamics=args.dynamics, profile=args.autopilot)
-        scenario = load_scenario_world(args.scenario)
+        scenario = load_scenario_world(args.scenario if args.scenario is not None else config_path("scenarios/a.yaml"))
     except VehicleConfigError as exc:
         print(f"sim-vehicle: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Iterable
 
 from sim_vehicle.declare import Schema, internal, param, section
+from sim_vehicle.resources import config_path
 from sim_vehicle.errors import Section, VehicleConfigError, load_yaml_mapping
 
 INF = math.inf
@@ -192,7 +193,7 @@ class VehicleConfig:
     source: str = internal("<defaults>", compare=False)
 
 
-DEFAULT_VEHICLE_CONFIG = Path(__file__).resolve().parents[1] / "config" / "vehicle.yaml"
+DEFAULT_VEHICLE_CONFIG = config_path("vehicle.yaml")
 SCHEMA = Schema(VehicleConfig, search=[DEFAULT_VEHICLE_CONFIG.parent])
 
 

@@ -181,14 +181,14 @@ def test_lost_heartbeat_trips_its_own_watchdog(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_sigterm_in_flight_switches_to_hold_and_exits_0(tmp_path):
+def test_sigterm_in_flight_switches_to_hold_and_exits_143(tmp_path):
     r = Run(tmp_path, vehicle=("--realtime",))
     r.wait_log("mission start", 20)
     time.sleep(1.0)
     r.companion.send_signal(signal.SIGTERM)
     rc = r.finish()
     out = r.log()
-    assert rc == ExitCode.OK, out
+    assert rc == ExitCode.TERMINATED, out  # 143: stopped after a clean hold, not a completed mission
     assert "stop requested (SIGINT/SIGTERM): switched to hold, streaming stopped" in out
     assert "-> switch to hold (AUTO.LOITER)" in out
     t = r.truth()
@@ -197,12 +197,12 @@ def test_sigterm_in_flight_switches_to_hold_and_exits_0(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_sigint_before_the_vehicle_is_heard_exits_0(tmp_path):
+def test_sigint_before_the_vehicle_is_heard_exits_130(tmp_path):
     r = Run(tmp_path, vehicle=None)
     r.wait_log("waiting for HEARTBEAT", READY_TIMEOUT_S)  # its signal handlers are in place: readiness, not a sleep
     r.companion.send_signal(signal.SIGINT)
     rc = r.finish()
-    assert rc == ExitCode.OK, r.log()
+    assert rc == ExitCode.INTERRUPTED, r.log()  # 130
     assert "stop requested (SIGINT/SIGTERM): vehicle never heard: nothing to hold, streaming stopped" in r.log()
 
 

@@ -128,10 +128,11 @@ def main(argv: list[str] | None = None) -> int:
     if realtime is None:
         return int(ExitCode.USAGE)
 
-    stop = {"requested": False}
+    stop = {"requested": False, "signal": None}
 
     def _on_signal(signum, frame):  # noqa: ARG001
         stop["requested"] = True
+        stop["signal"] = stop["signal"] or signum
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -147,10 +148,14 @@ def main(argv: list[str] | None = None) -> int:
     s = result.summary
     keys = ("scenario", "cbf", "steps", "min_clearance_m", "infeasible_steps", "fallback_steps", "final_error_m",
             "settle_time_s", "latency_us_median", "latency_us_p99", "late_steps")
-    print(f"companion fly: {result.message} (exit {int(result.code)})")
+    code = int(result.code)
+    if stop["signal"] is not None and code == ExitCode.OK:
+        # stopped by SIGINT / SIGTERM after a clean hold, logs written: not a completed mission
+        code = int(ExitCode.INTERRUPTED if stop["signal"] == signal.SIGINT else ExitCode.TERMINATED)
+    print(f"companion fly: {result.message} (exit {code})")
     if s:
         print({k: s.get(k) for k in keys})
-    return int(result.code)
+    return code
 
 
 if __name__ == "__main__":

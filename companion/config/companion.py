@@ -14,11 +14,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable
 
+from companion.resources import config_path
 from companion.config.declare import INTERNAL, ConfigError, Param, Schema, declare, internal, param, section
 from companion.control.outofplane import OutOfPlaneGains
 from companion.estimation.hover import thrust_curve
 
-DEFAULT_COMPANION_CONFIG = Path(__file__).resolve().parents[2] / "config" / "companion.yaml"
+DEFAULT_COMPANION_CONFIG = config_path("companion.yaml")
 POS = dict(gt=0.0)  # (0, inf)
 
 

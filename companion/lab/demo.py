@@ -93,6 +93,8 @@ class DemoOptions:
     # how the processes start: None = subprocess.Popen (a fresh interpreter each); the campaign passes
     # companion.lab.spawn.fork_popen (a fork of a worker that has imported everything already)
     spawn: Callable[..., Any] | None = None
+    # draw OUT/plots/*.png (about 2 s of matplotlib a run: a campaign, which keeps only the figures, does not)
+    plots: bool = True
     # Polled while the flight runs: a signal number once SIGINT/SIGTERM reached the demo, else None. The demo
     # then forwards it to the companion (which holds the vehicle and writes its logs), waits up to
     # ``handover_timeout_s`` for it to end, and only then stops the vehicle (which writes its truth log).
@@ -428,7 +430,7 @@ def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summ
     flew = bool((truth["t_s"] >= 0.0).any())
     if flew:
         summary.update(truth_metrics(scenario, truth, reference))
-    plots = _plots(scenario, truth, out / "plots", comp_summary, steps_csv) if flew else []
+    plots = _plots(scenario, truth, out / "plots", comp_summary, steps_csv) if (flew and opts.plots) else []
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     return summary, plots
 
