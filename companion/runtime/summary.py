@@ -54,6 +54,7 @@ def _mission(r: "FlightRunner") -> dict:
         "infeasible_steps": int(sum(s == StepStatus.INFEASIBLE.value for s in status)),
         "unverified_steps": int(sum(s == StepStatus.UNVERIFIED.value for s in status)),
         "fallback_steps": int(fallback.sum()) if n else 0,
+        "stall_events": r.ctrl.escape.stall_events, "stall_steps": r.ctrl.escape.stall_steps,
         "max_cbf_residual": float(sl.column("max_cbf_residual")[sel].max()) if n else 0.0,
         "final_error_m": float(err[-1]) if n else None,
         "settle_time_s": (settle_time_s(t[sel], err, SETTLE_RADIUS_M) if (is_sp and n) else None),
