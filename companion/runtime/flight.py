@@ -57,6 +57,7 @@ from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator
+from companion.estimation.margin import AccuracyMargin, MarginConfig
 from companion.estimation.tracker import ObstacleTracker, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import Link, LinkConfig
@@ -172,6 +173,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
             if o.kind == "static" and o.center_m is not None else None
             for o in scenario.obstacles
         ]
+        # px4: every barrier widened by k sigma of the autopilot's reported position accuracy (ESTIMATOR_STATUS)
+        self.margin = AccuracyMargin(MarginConfig(sigma_factor=config.estimator.accuracy_margin_sigma))
         self.watchdogs = Watchdogs(config.watchdog, wall_clock, config.period_s)
         self._init_loop_state(scenario, config)
         self._init_metrics()
@@ -221,6 +224,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
                 gate_chi2_position=e.gate_chi2_position,
                 gate_chi2_attitude=e.gate_chi2_attitude,
                 max_predict_step_s=self.cfg.period_s,
+                max_position_lag_s=e.max_position_lag_s,  # px4: asynchronous position samples
             )
         )
         self.ekf.set_held(e.held_before_mission)
@@ -250,6 +254,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
             process_noise_fraction_per_sqrt_s=he.process_noise_fraction_per_sqrt_s,
             velocity_sigma_m_s=e.velocity_sigma_m_s, accel_noise_m_s2=he.accel_noise_m_s2, window_s=he.window_s,
             gate_chi2=he.gate_chi2,
+            motor_tau_s=he.motor_tau_s,  # px4: the thrust flown lags the command (SIH_T_TAU)
         )) if tm.estimate_hover else None
         o = config.out_of_plane
         oop = dataclasses.replace(o.gains, gravity_m_s2=model.gravity_m_s2) if o.enabled else None
@@ -356,6 +361,9 @@ class FlightRunner(Lifecycle, PeriodLoop):
         if command == _MAV_CMD_DO_SET_MODE and result == _MAV_RESULT_ACCEPTED and self._offboard_commanded \
                 and not self._ending:
             self._offboard_seen = True
+
+    def on_estimator_status(self, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float) -> None:
+        self.margin.report(pos_horiz_accuracy_m, pos_vert_accuracy_m)  # px4: the measurement-robust margin
 
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)

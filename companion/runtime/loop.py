@@ -21,6 +21,7 @@ Outside a poll (tests drive the handlers directly) each sample is handled at onc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -29,6 +30,7 @@ import numpy as np
 
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
+from companion.control.outofplane import tilt_compensation
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
@@ -236,6 +238,10 @@ class PeriodLoop:
             else:
                 e = self.trackers[int(o.mavlink_sysid)].estimate(t_vehicle_s)  # type: ignore[arg-type]
                 out.append(ObstacleState(o.id, e.center_m, e.velocity_m_s, e.accel_m_s2, float(o.radius_m)))
+        if self.margin.cfg.sigma_factor > 0.0:  # px4: widened by the autopilot's accuracy, at its rate
+            mg, mg_rate = self.margin.at(t_vehicle_s)
+            out = [dataclasses.replace(ob, radius_m=ob.radius_m + mg, radius_rate_m_s=ob.radius_rate_m_s + mg_rate)
+                   for ob in out]
         return out
 
     def _start_mission(self, T: int) -> None:
@@ -300,6 +306,12 @@ class PeriodLoop:
             self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
             return
         ref = self._reference_at(t_c, x)
+        # px4 (actuator envelope): the QP's and the fallback's F_max is what the link delivers at full command
+        # (thrust map with the hover estimate), less the tilt compensation this step will apply
+        oop = self.actuator.oop
+        tilt_env = (tilt_compensation(sample.thrust_lateral, oop.max_tilt_compensation)
+                    if oop is not None and self._last_pos is not None else 1.0)
+        self.ctrl.set_envelope(self.actuator.thrust.force_n(1.0) / tilt_env, self.model.max_moment_nm)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t_c, x, ref, obstacles)
@@ -338,8 +350,11 @@ class PeriodLoop:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
-            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
-                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
+            # px4: fed at the position sample's own time (its stream is stamped apart from ATTITUDE's); the
+            # estimator skips a sample it has seen, and a stale one (no position for 2 periods) restarts it
+            t_pos_s = pos.time_boot_ms / 1000.0 if pos is not None else -math.inf
+            if t_override_s is None and t_vehicle_s - t_pos_s <= 2.0 * self.cfg.period_s:
+                self.hover.add(t_pos_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_pos_s))
                 self.actuator.thrust.scale_n = self.hover.scale_n
             else:
                 self.hover.restart()  # before the mission (or a step without its position sample): no window
