@@ -155,6 +155,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         )
         self.profile: str | None = None
         self.autopilot_params: dict[str, float] = {}
+        self.thrust_params: dict[str, float] = {}  # the autopilot's thrust parameters as read (check_thrust_params)
         self.ekf: PlanarEKF | None = None
         if not defer_estimator:
             self._build_estimator()

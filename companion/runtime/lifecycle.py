@@ -18,7 +18,7 @@ from companion.control.controller import StartupError
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED
-from companion.mavlink.session import SessionError
+from companion.mavlink.session import SessionError, check_thrust_params
 from companion.mavlink.telemetry import VehicleHeartbeat
 from companion.runtime.loop import FlightAbort, StopRequested
 from companion.runtime.realtime import process_age_s
@@ -161,9 +161,14 @@ class Lifecycle:
                     ExitCode.REFUSED,
                     f"ArduPilot: GUID_OPTIONS = {opts}: bit 3 (value 8) is not set, so the vehicle would read our "
                     f"thrust as a climb rate; refusing to fly. Set it on the vehicle (e.g. MAVProxy: param set "
-                    f"GUID_OPTIONS {opts | 8}) and reboot it",
+                    f"GUID_OPTIONS {opts | 8}); it takes effect at once, no reboot needed",
                 )
             log.info("ArduPilot GUID_OPTIONS = %d: thrust is read as thrust", opts)
+        tm = self.cfg.thrust_map
+        self.thrust_params = check_thrust_params(
+            self.session, self.profile or "", curve_factor=tm.curve_factor, scale_n=self.thrust.scale_n,
+            mass_kg=self.model.mass_kg, gravity_m_s2=self.model.gravity_m_s2, estimate_hover=tm.estimate_hover,
+            hover_sigma_fraction=self.cfg.hover_estimator.initial_sigma_fraction)
         name = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}.get(self.profile or "")
         if name:
             attempts = self.session.command_attempts
@@ -175,6 +180,9 @@ class Lifecycle:
             if got is not None:
                 self.autopilot_params[name] = got[0]
                 log.info("%s offboard-loss failsafe: %s = %g s", self.profile, name, got[0])
+                if name == "GUID_TIMEOUT" and got[0] > 0.5:  # docs/sitl-ardupilot.md section 5
+                    log.warning("GUID_TIMEOUT = %g s: if this process stops, ArduPilot flies our last body rates that "
+                                "long (SITL: 3 s was a crash); set it to 0.3 s or less", got[0])
             else:
                 log.warning("%s did not answer PARAM_REQUEST_READ %s: its offboard-loss timing is unknown",
                             self.profile, name)
@@ -244,6 +252,8 @@ class Lifecycle:
         done = "streaming stopped"
         try:
             if hb is not None and self.link.can_send:
+                if not keep_streaming_until_hold and self.profile == "ardupilot" and self._offboard_commanded:
+                    self._level_now()  # ArduPilot keeps flying our last body rates until GUID_TIMEOUT otherwise
                 if hb.armed or hb.offboard:
                     self.session.set_hold()
                     done = "switched to hold, streaming stopped"
@@ -257,6 +267,17 @@ class Lifecycle:
             done = f"hold NOT confirmed ({exc}), streaming stopped"
         self.streaming = False
         return done
+
+    def _level_now(self) -> None:
+        """Level-attitude setpoints at the plane's heading with the hover thrust (ArduPilot aborts; three, since
+        a datagram may be lost)."""
+        try:
+            for _ in range(3):
+                self.link.send_level_setpoint(self.latest_ms or 0, self.cfg.plane.heading_rad,
+                                              self.thrust.normalised(self.model.hover_thrust_n)[0])
+            log.warning("abort: level attitude sent (ArduPilot would keep the last body rates for GUID_TIMEOUT)")
+        except (OSError, ValueError) as exc:
+            log.error("abort: level setpoint not sent: %s", exc)
 
     def _statustext(self, severity: int, text: str) -> None:
         log.log(logging.ERROR if severity <= MAV_SEVERITY_CRITICAL else logging.INFO, "STATUSTEXT: companion: %s", text)

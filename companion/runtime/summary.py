@@ -137,6 +137,7 @@ def _counters(r: "FlightRunner") -> dict:
             "hover_thrust_initial": r.initial_hover_thrust,
             "hover_thrust_final": r.actuator.hover_thrust_of(thrust.scale_n),
             "curve_factor": thrust.curve_factor,
+            "autopilot_params": dict(r.thrust_params),
             "estimated": hover is not None,
             "estimator_updates": hover.updates if hover else 0,
             "estimator_gated": hover.gated if hover else 0,
