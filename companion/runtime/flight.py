@@ -179,6 +179,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.watchdogs = Watchdogs(config.watchdog, wall_clock, config.period_s)
         self._init_loop_state(scenario, config)
         self._init_metrics()
+        self.link.hold_after_last_attitude = True  # until the mission starts (see PeriodLoop._pump)
 
     # ------------------------------------------------------------------------------------ construction
     def _make_link(self, config: CompanionConfig, connect: str | None) -> Link:
@@ -290,6 +291,13 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self._consecutive_infeasible = 0
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
+        self.held_restart_ms: int | None = None  # when the held estimate restarted (see HELD_RESTART_FALLBACK_MS)
+        self._in_step_reply = False  # a TIMESYNC reply with a round trip of 0 came (pre-mission)
+        self._restart_closed = False  # the stream before OFFBOARD is over: no held restart any more
+        # The estimators' clock: vehicle seconds from this time_boot_ms (the held restart's, else 0), so that
+        # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
+        self.estimator_origin_ms = 0
+        self._attitudes_this_poll = 0
 
     def _init_metrics(self) -> None:
         self.max_abs_lateral_m = 0.0
@@ -374,6 +382,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
         vehicle's clock when it arrived: the round trip in vehicle time."""
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
+            if tc1_ns == ts1_ns and self.mission_t0_ms is None:
+                self._in_step_reply = True  # the vehicle handled our request in its own period: see _fuse_attitude
 
     def _maybe_timesync(self, T: int) -> None:
         """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
@@ -396,7 +406,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
         if tr is not None:
-            t_s = sample.time_boot_ms / 1000.0
+            t_s = self._vt(sample.time_boot_ms)
             tr.update(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
             if self.mission_t0_ms is not None and t_s >= self._seen_next_s.get(sysid, 0.0):
                 self._seen_next_s[sysid] = t_s + 0.1

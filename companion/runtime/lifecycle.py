@@ -20,7 +20,7 @@ from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED
 from companion.mavlink.session import SessionError, check_thrust_params
 from companion.mavlink.telemetry import VehicleHeartbeat
-from companion.runtime.loop import FlightAbort, StopRequested
+from companion.runtime.loop import HELD_RESTART_FALLBACK_MS, FlightAbort, StopRequested
 from companion.runtime.realtime import process_age_s
 
 log = logging.getLogger(__name__)
@@ -42,12 +42,22 @@ class Lifecycle:
     def _startup(self) -> None:
         s = self.cfg.session
         lc = self.cfg.link
+        # What is allocated so far (configuration, controller, estimator, modules) is long-lived: keep it out of
+        # the collector's way for the flight. Done before the vehicle is heard: once we stream, a full collection
+        # (~50 ms of CPU, several times that on a loaded machine) would hold a lockstep vehicle past its
+        # lockstep timeout, and the run would no longer be a function of vehicle time alone.
+        gc.collect()
+        gc.freeze()
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         if self.ekf is None:
             # its imports were started beside the wait (warm_estimator_imports): let them finish while the link
             # is read (heartbeats, acks), then build it
             self.session.wait_until(self._estimator_imported, s.heartbeat_timeout_s + 600.0, 0.05)
             self._build_estimator()
+            # the estimator's (and its imports') objects are long-lived too: collected and frozen here, still
+            # before the first setpoint (nothing is answered without the estimator), so never while we stream
+            gc.collect()
+            gc.freeze()
         self._stage("heartbeat", f"vehicle {lc.target_system}/{lc.target_component} heard: {hb.mode_name()}, "
                     f"{'armed' if hb.armed else 'disarmed'}")
         self.profile = self.session.select_profile(self.cfg.autopilot.profile, hb)
@@ -62,14 +72,10 @@ class Lifecycle:
         self._wait_obstacles_and_stream()
         # the controller must be able to start from here (ĝ(0) ≥ 0, ĥ(0) > 0 per obstacle)
         try:
-            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, (self.latest_ms or 0) / 1000.0))
+            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, self._vt(self.latest_ms or 0)))
         except (StartupError, StaleTrackError) as exc:
             raise SessionError(ExitCode.FAILURE, f"cannot start from the estimated state: {exc}") from None
         self.ctrl.reset()
-        # Everything allocated so far is long-lived: keep it out of the collector's way for the flight
-        # (done here, between two periods, not inside a step).
-        gc.collect()
-        gc.freeze()
 
     def _request_and_check_rates(self) -> None:
         """Ask for both streams at the control rate; wait for them; measure their rates on the vehicle clock."""
@@ -134,13 +140,28 @@ class Lifecycle:
                 )
         need_ms = s.stream_before_offboard_s * 1000.0
 
+        def streamed_since_start() -> bool:
+            start = self._stream_start_ms()
+            return start is not None and self.latest_ms is not None and self.latest_ms - start >= need_ms
+
         def streamed() -> bool:
             return self.first_setpoint_ms is not None and self.latest_ms is not None \
                 and self.latest_ms - self.first_setpoint_ms >= need_ms
 
-        self.session.wait_until(streamed, s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0)
+        self.session.wait_until(streamed_since_start, s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0
+                                + HELD_RESTART_FALLBACK_MS / 1000.0)
+        self._restart_closed = True
         if not streamed():
             raise SessionError(ExitCode.TELEMETRY, "could not stream setpoints for the required time before OFFBOARD")
+
+    def _stream_start_ms(self) -> int | None:
+        """What the stream before OFFBOARD is counted from: the held restart, else the first setpoint (later by
+        HELD_RESTART_FALLBACK_MS while a held estimate still waits for its restart)."""
+        if self.held_restart_ms is not None or self.first_setpoint_ms is None:
+            return self.held_restart_ms
+        if self.ekf.held and self.rtt is not None:
+            return self.first_setpoint_ms + HELD_RESTART_FALLBACK_MS
+        return self.first_setpoint_ms
 
     def _check_autopilot_params(self) -> None:
         """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate

@@ -39,6 +39,15 @@ from companion.mavlink.telemetry import AttitudeSample, PositionSample
 log = logging.getLogger(__name__)
 
 CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one step (catch_up_to)
+# A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
+# request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
+# draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
+# wall-clock start-up before took (a lockstep run then repeats exactly). Without such a reply the start-up
+# streams this much longer before OFFBOARD and flies without the restart.
+HELD_RESTART_FALLBACK_MS = 2000
+# Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
+PRE_MISSION_PUMP_CAP_S = 0.25
+PRE_MISSION_PUMP_MAX_POLLS = 50
 
 
 class StopRequested(Exception):
@@ -58,10 +67,31 @@ class PeriodLoop:
 
     # ------------------------------------------------------------------------------------ pump
     def _pump(self, timeout_s: float) -> None:
-        """One poll of the link within its budget, the period's work for what it brought, the watchdogs."""
+        """One poll of the link within its budget, the period's work for what it brought, the watchdogs.
+
+        Before the mission a pump returns only after an ATTITUDE was read (or after PRE_MISSION_PUMP_CAP_S),
+        and the link holds back what came after the newest one (Link.hold_after_last_attitude): the start-up's
+        decisions (arm, OFFBOARD, ...) are taken right after a period was answered, knowing exactly what the
+        vehicle sent before it. In lockstep they then fall on the same vehicle periods in every run, whatever
+        the scheduling (issue 19)."""
+        self._attitudes_this_poll = 0
         self._in_poll = True
         try:
             self.link.poll(timeout_s)
+            if self.mission_t0_ms is None and not self._ending:
+                # rt's bounds kept, small's guarantee kept: more bounded polls (each within the link's read budget)
+                # until an ATTITUDE is in, at most PRE_MISSION_PUMP_MAX_POLLS / PRE_MISSION_PUMP_CAP_S (wall), the
+                # watchdogs still checked on their own timer between them
+                t_end = self.clock() + PRE_MISSION_PUMP_CAP_S
+                polls = 1
+                while self._attitudes_this_poll == 0 and polls < PRE_MISSION_PUMP_MAX_POLLS \
+                        and self.clock() < t_end and self.abort is None:
+                    why = self.watchdogs.check(self.session.vehicle.heartbeat_wall_s)
+                    if why is not None:
+                        self._set_abort(ExitCode.WATCHDOG, why)
+                        break
+                    self.link.poll(timeout_s)
+                    polls += 1
         finally:
             self._in_poll = False
         self._flush_answer()
@@ -91,6 +121,7 @@ class PeriodLoop:
             self._fuse_position(sample)
 
     def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
+        self._attitudes_this_poll += 1
         self.watchdogs.attitude.seen(sample.time_boot_ms, wall_s)
         self._note_time(sample.time_boot_ms)
         # with whether OFFBOARD had been seen when it arrived: mission time zero is the first ATTITUDE received
@@ -114,6 +145,10 @@ class PeriodLoop:
         elif msg_id == MSG_ID_LOCAL_POSITION_NED:
             self.watchdogs.position.seen(t_ms, wall_s)
         self.skipped_samples += 1
+
+    def _vt(self, t_ms: int) -> float:
+        """The estimators' time (s) of a vehicle time_boot_ms (from estimator_origin_ms)."""
+        return (t_ms - self.estimator_origin_ms) / 1000.0
 
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
@@ -157,14 +192,14 @@ class PeriodLoop:
             self._pending_pos = sample
             return
         t0 = time.perf_counter_ns()
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         self._catch_up(t_s)
         self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def _fuse_attitude(self, sample: AttitudeSample) -> int:
         """The attitude update; returns the estimator's time this period (position + attitude, ns)."""
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         ekf_ns = 0
         if not self.ekf.initialised:
             p = self._pending_pos
@@ -179,6 +214,19 @@ class PeriodLoop:
             # do not know, so the estimate follows the measurements (re-initialised each period)
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+        elif self.held_restart_ms is None and self.ekf.held and self._in_step_reply and not self._restart_closed \
+                and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
+            # the held restart (HELD_RESTART_FALLBACK_MS): the estimators' clock starts at this period
+            self.held_restart_ms = self.estimator_origin_ms = sample.time_boot_ms
+            t_s = 0.0
+            p = self._last_pos
+            self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+            for tr in self.trackers.values():
+                tr.restart()  # on the new clock from its next sample
+            if self.rtt is not None:
+                self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
+            log.info("held estimate restarted at time_boot_ms %d (first setpoint %s)", sample.time_boot_ms,
+                     self.first_setpoint_ms)
         else:
             t0 = time.perf_counter_ns()
             self._catch_up(t_s)
@@ -246,10 +294,11 @@ class PeriodLoop:
 
     def _start_mission(self, T: int) -> None:
         self.mission_t0_ms = T
+        self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, T / 1000.0)
+            obstacles = self._obstacle_states(0.0, self._vt(T))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
@@ -293,7 +342,7 @@ class PeriodLoop:
 
     def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = T / 1000.0
+        t_vehicle_s = self._vt(T)
         t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         if not self._estimate_sound(t):
             return
@@ -335,13 +384,13 @@ class PeriodLoop:
         self._log_step(t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
         self._step_watchdogs(t, res)
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare((T + self._period_ms) / 1000.0)
+        self.ekf.prepare(self._vt(T + self._period_ms))
 
     def _after_send(self, T: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
                     comp_s: float) -> None:
         """The input the vehicle applies from T + D on goes to the schedule and the estimator; the hover-thrust
         estimator's window; the out-of-plane maxima."""
-        t_vehicle_s = T / 1000.0
+        t_vehicle_s = self._vt(T)
         self.thrust_clips += int(act.clipped)
         F_in, M_in = self.actuator.applied_input(act, q)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
@@ -352,7 +401,7 @@ class PeriodLoop:
         if self.hover is not None:
             # px4: fed at the position sample's own time (its stream is stamped apart from ATTITUDE's); the
             # estimator skips a sample it has seen, and a stale one (no position for 2 periods) restarts it
-            t_pos_s = pos.time_boot_ms / 1000.0 if pos is not None else -math.inf
+            t_pos_s = self._vt(pos.time_boot_ms) if pos is not None else -math.inf
             if t_override_s is None and t_vehicle_s - t_pos_s <= 2.0 * self.cfg.period_s:
                 self.hover.add(t_pos_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_pos_s))
                 self.actuator.thrust.scale_n = self.hover.scale_n
