@@ -66,7 +66,9 @@ from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleH
 from companion.model.params import ModelParams
 from companion.runtime.actuation import Actuator
 from companion.runtime.lifecycle import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, Lifecycle  # noqa: F401
-from companion.runtime.loop import FlightAbort, PeriodLoop, StopRequested  # noqa: F401
+from companion.runtime.loop import (  # noqa: F401
+    HELD_RESTART_FALLBACK_MS, PRE_MISSION_PUMP_CAP_S, FlightAbort, PeriodLoop, StopRequested,
+)
 from companion.runtime.realtime import RealtimeRequest, apply_realtime
 from companion.runtime.setpoint import ThrustMapper
 from companion.runtime.steplog import StepLog, write_summary
@@ -385,18 +387,18 @@ class FlightRunner(Lifecycle, PeriodLoop):
             if tc1_ns == ts1_ns and self.mission_t0_ms is None:
                 self._in_step_reply = True  # the vehicle handled our request in its own period: see _fuse_attitude
 
-    def _maybe_timesync(self, T: int) -> None:
-        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
+    def _maybe_timesync(self, t_ms: int) -> None:
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock."""
         if self.rtt is None:
             return
         now = self.clock()
         if now < self._next_timesync_s:
             return
         self._next_timesync_s = now + self._timesync_period_s
-        ts1 = T * 1_000_000
+        ts1 = t_ms * 1_000_000
         if len(self._timesync_out) > 64:
             self._timesync_out.clear()  # answers that never came
-        self._timesync_out[ts1] = T
+        self._timesync_out[ts1] = t_ms
         self.link.timesync_request(ts1)
         self.timesync_sent += 1
 

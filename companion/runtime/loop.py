@@ -166,9 +166,9 @@ class PeriodLoop:
                 self.skipped_samples += len(positions) - 1
                 self._fuse_position(positions[-1])
             return
-        T = pending[0].time_boot_ms
-        before = [p for p in positions if p.time_boot_ms <= T]
-        after = [p for p in positions if p.time_boot_ms > T]
+        t_ms = pending[0].time_boot_ms
+        before = [p for p in positions if p.time_boot_ms <= t_ms]
+        after = [p for p in positions if p.time_boot_ms > t_ms]
         if before:
             self.skipped_samples += len(before) - 1
             self._fuse_position(before[-1])
@@ -239,42 +239,42 @@ class PeriodLoop:
     def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, offboard_seen: bool | None = None) -> None:
         """One setpoint for this ATTITUDE. ``offboard_seen``: whether OFFBOARD had been seen when it arrived
         (None: now)."""
-        T = sample.time_boot_ms
+        t_ms = sample.time_boot_ms
         seen = self._offboard_seen if offboard_seen is None else offboard_seen
-        if self._last_answered_ms is not None and T <= self._last_answered_ms:
+        if self._last_answered_ms is not None and t_ms <= self._last_answered_ms:
             return  # a duplicate, or an old ATTITUDE arriving late: its period has been answered
-        interval_ms = None if self._last_answered_ms is None else T - self._last_answered_ms
-        self._last_answered_ms = T
+        interval_ms = None if self._last_answered_ms is None else t_ms - self._last_answered_ms
+        self._last_answered_ms = t_ms
         # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
         # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
-        self._maybe_timesync(T)
+        self._maybe_timesync(t_ms)
         if self.mission_t0_ms is None and seen:
-            self._start_mission(T)
+            self._start_mission(t_ms)
             if self.abort is not None:
                 return
         if self.mission_t0_ms is None and self._offboard_commanded and self.ekf.initialised and not self._ending:
             # OFFBOARD requested, not yet seen: the vehicle may already be flying our setpoints (its HEARTBEAT and
             # ACK can be lost together), so fly the controller at mission time 0, never the neutral setpoint.
-            self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms, t_override_s=0.0)
+            self._control_step(t_ms, sample, arrival_ns, ekf_ns, interval_ms, t_override_s=0.0)
             return
         if self.mission_t0_ms is None or not self.ekf.initialised:
-            self._sent(T, *self._neutral_setpoint(T))
+            self._sent(t_ms, *self._neutral_setpoint(t_ms))
             return
-        self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms)
+        self._control_step(t_ms, sample, arrival_ns, ekf_ns, interval_ms)
 
-    def _neutral_setpoint(self, T: int) -> tuple[float, float, float, float]:
+    def _neutral_setpoint(self, t_ms: int) -> tuple[float, float, float, float]:
         """Hover thrust, zero rates: what is streamed before the mission."""
         return 0.0, 0.0, 0.0, self.actuator.neutral_thrust(self.model.hover_thrust_n)
 
-    def _sent(self, T: int, p: float, q: float, r: float, thrust: float) -> None:
-        self.link.send_setpoint(T, p, q, r, thrust)
+    def _sent(self, t_ms: int, p: float, q: float, r: float, thrust: float) -> None:
+        self.link.send_setpoint(t_ms, p, q, r, thrust)
         self.setpoints_sent += 1
         now = self.clock()
         if self._last_setpoint_wall_s is not None and self.mission_t0_ms is not None:
             self.max_setpoint_gap_ms = max(self.max_setpoint_gap_ms, 1000.0 * (now - self._last_setpoint_wall_s))
         self._last_setpoint_wall_s = now
         if self.first_setpoint_ms is None:
-            self.first_setpoint_ms = T
+            self.first_setpoint_ms = t_ms
 
     def _obstacle_states(self, t_mission_s: float, t_vehicle_s: float) -> list[ObstacleState]:
         """Static obstacles from the scenario; moving ones ONLY from their tracked MAVLink stream, with the
@@ -292,18 +292,18 @@ class PeriodLoop:
                    for ob in out]
         return out
 
-    def _start_mission(self, T: int) -> None:
-        self.mission_t0_ms = T
+    def _start_mission(self, t_ms: int) -> None:
+        self.mission_t0_ms = t_ms
         self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, self._vt(T))
+            obstacles = self._obstacle_states(0.0, self._vt(t_ms))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
             return
-        self._stage("mission start", f"time_boot_ms {T} is t = 0")
+        self._stage("mission start", f"time_boot_ms {t_ms} is t = 0")
 
     # ------------------------------------------------------------------------------------ one step
     def _estimate_sound(self, t: float) -> bool:
@@ -340,10 +340,10 @@ class PeriodLoop:
             return self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
         return self.reference.sample(t_c)
 
-    def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
+    def _control_step(self, t_ms: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = self._vt(T)
-        t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
+        t_vehicle_s = self._vt(t_ms)
+        t = (t_ms - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         if not self._estimate_sound(t):
             return
         x_est = self.ekf.x
@@ -376,21 +376,21 @@ class PeriodLoop:
         pos = self._last_pos
         act = self.actuator.command(F, M, q, sample, pos, self.actuator.interval_periods(interval_ms, self._period_ms))
         send_start_ns = now_ns()
-        self._sent(T, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
+        self._sent(t_ms, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
         sent_ns = now_ns()
         # --- after the send: bookkeeping, not in the latency path
-        self._after_send(T, t_override_s, sample, pos, act, q, comp_s)
+        self._after_send(t_ms, t_override_s, sample, pos, act, q, comp_s)
         lat = self._record_latency(arrival_ns, send_start_ns, sent_ns, ctrl_ns, ekf_ns)
-        self._log_step(t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
+        self._log_step(t, t_ms, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
         self._step_watchdogs(t, res)
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare(self._vt(T + self._period_ms))
+        self.ekf.prepare(self._vt(t_ms + self._period_ms))
 
-    def _after_send(self, T: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
+    def _after_send(self, t_ms: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
                     comp_s: float) -> None:
         """The input the vehicle applies from T + D on goes to the schedule and the estimator; the hover-thrust
         estimator's window; the out-of-plane maxima."""
-        t_vehicle_s = self._vt(T)
+        t_vehicle_s = self._vt(t_ms)
         self.thrust_clips += int(act.clipped)
         F_in, M_in = self.actuator.applied_input(act, q)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
@@ -421,10 +421,10 @@ class PeriodLoop:
         self.ekf_us.append(ekf_ns / 1000.0)
         return latency_us, queue_us, send_us, late
 
-    def _log_step(self, t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
+    def _log_step(self, t, t_ms, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
         latency_us, queue_us, send_us, late = lat
         var = self.ekf.covariance_diagonal()
-        row = [t, T, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+        row = [t, t_ms, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
                ref.velocity_m_s[1], res.thrust_n, res.moment_nm, act.thrust, act.pitch_rate_rad_s,
                act.roll_rate_rad_s, act.yaw_rate_rad_s, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
