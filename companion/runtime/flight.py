@@ -57,6 +57,7 @@ from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator
+from companion.estimation.margin import AccuracyMargin, MarginConfig
 from companion.estimation.tracker import ObstacleTracker, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import Link, LinkConfig
@@ -65,7 +66,9 @@ from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleH
 from companion.model.params import ModelParams
 from companion.runtime.actuation import Actuator
 from companion.runtime.lifecycle import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, Lifecycle  # noqa: F401
-from companion.runtime.loop import FlightAbort, PeriodLoop, StopRequested  # noqa: F401
+from companion.runtime.loop import (  # noqa: F401
+    HELD_RESTART_FALLBACK_MS, PRE_MISSION_PUMP_CAP_S, FlightAbort, PeriodLoop, StopRequested,
+)
 from companion.runtime.realtime import RealtimeRequest, apply_realtime
 from companion.runtime.setpoint import ThrustMapper
 from companion.runtime.steplog import StepLog, write_summary
@@ -154,6 +157,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         )
         self.profile: str | None = None
         self.autopilot_params: dict[str, float] = {}
+        self.thrust_params: dict[str, float] = {}  # the autopilot's thrust parameters as read (check_thrust_params)
         self.ekf: PlanarEKF | None = None
         if not defer_estimator:
             self._build_estimator()
@@ -172,9 +176,12 @@ class FlightRunner(Lifecycle, PeriodLoop):
             if o.kind == "static" and o.center_m is not None else None
             for o in scenario.obstacles
         ]
+        # px4: every barrier widened by k sigma of the autopilot's reported position accuracy (ESTIMATOR_STATUS)
+        self.margin = AccuracyMargin(MarginConfig(sigma_factor=config.estimator.accuracy_margin_sigma))
         self.watchdogs = Watchdogs(config.watchdog, wall_clock, config.period_s)
         self._init_loop_state(scenario, config)
         self._init_metrics()
+        self.link.hold_after_last_attitude = True  # until the mission starts (see PeriodLoop._pump)
 
     # ------------------------------------------------------------------------------------ construction
     def _make_link(self, config: CompanionConfig, connect: str | None) -> Link:
@@ -221,6 +228,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
                 gate_chi2_position=e.gate_chi2_position,
                 gate_chi2_attitude=e.gate_chi2_attitude,
                 max_predict_step_s=self.cfg.period_s,
+                max_position_lag_s=e.max_position_lag_s,  # px4: asynchronous position samples
             )
         )
         self.ekf.set_held(e.held_before_mission)
@@ -250,6 +258,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
             process_noise_fraction_per_sqrt_s=he.process_noise_fraction_per_sqrt_s,
             velocity_sigma_m_s=e.velocity_sigma_m_s, accel_noise_m_s2=he.accel_noise_m_s2, window_s=he.window_s,
             gate_chi2=he.gate_chi2,
+            motor_tau_s=he.motor_tau_s,  # px4: the thrust flown lags the command (SIH_T_TAU)
         )) if tm.estimate_hover else None
         o = config.out_of_plane
         oop = dataclasses.replace(o.gains, gravity_m_s2=model.gravity_m_s2) if o.enabled else None
@@ -284,6 +293,13 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self._consecutive_infeasible = 0
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
+        self.held_restart_ms: int | None = None  # when the held estimate restarted (see HELD_RESTART_FALLBACK_MS)
+        self._in_step_reply = False  # a TIMESYNC reply with a round trip of 0 came (pre-mission)
+        self._restart_closed = False  # the stream before OFFBOARD is over: no held restart any more
+        # The estimators' clock: vehicle seconds from this time_boot_ms (the held restart's, else 0), so that
+        # their arithmetic on times does not depend on how long the vehicle ran before the stream began.
+        self.estimator_origin_ms = 0
+        self._attitudes_this_poll = 0
 
     def _init_metrics(self) -> None:
         self.max_abs_lateral_m = 0.0
@@ -357,6 +373,9 @@ class FlightRunner(Lifecycle, PeriodLoop):
                 and not self._ending:
             self._offboard_seen = True
 
+    def on_estimator_status(self, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float) -> None:
+        self.margin.report(pos_horiz_accuracy_m, pos_vert_accuracy_m)  # px4: the measurement-robust margin
+
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)
 
@@ -365,19 +384,21 @@ class FlightRunner(Lifecycle, PeriodLoop):
         vehicle's clock when it arrived: the round trip in vehicle time."""
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
+            if tc1_ns == ts1_ns and self.mission_t0_ms is None:
+                self._in_step_reply = True  # the vehicle handled our request in its own period: see _fuse_attitude
 
-    def _maybe_timesync(self, T: int) -> None:
-        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = T in ns of the vehicle clock."""
+    def _maybe_timesync(self, t_ms: int) -> None:
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock."""
         if self.rtt is None:
             return
         now = self.clock()
         if now < self._next_timesync_s:
             return
         self._next_timesync_s = now + self._timesync_period_s
-        ts1 = T * 1_000_000
+        ts1 = t_ms * 1_000_000
         if len(self._timesync_out) > 64:
             self._timesync_out.clear()  # answers that never came
-        self._timesync_out[ts1] = T
+        self._timesync_out[ts1] = t_ms
         self.link.timesync_request(ts1)
         self.timesync_sent += 1
 
@@ -387,7 +408,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
     def on_obstacle(self, sysid: int, sample: PositionSample, wall_s: float) -> None:
         tr = self.trackers.get(sysid)
         if tr is not None:
-            t_s = sample.time_boot_ms / 1000.0
+            t_s = self._vt(sample.time_boot_ms)
             tr.update(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
             if self.mission_t0_ms is not None and t_s >= self._seen_next_s.get(sysid, 0.0):
                 self._seen_next_s[sysid] = t_s + 0.1

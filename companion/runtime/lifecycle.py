@@ -18,9 +18,9 @@ from companion.control.controller import StartupError
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED
-from companion.mavlink.session import SessionError
+from companion.mavlink.session import SessionError, check_thrust_params
 from companion.mavlink.telemetry import VehicleHeartbeat
-from companion.runtime.loop import FlightAbort, StopRequested
+from companion.runtime.loop import HELD_RESTART_FALLBACK_MS, FlightAbort, StopRequested
 from companion.runtime.realtime import process_age_s
 
 log = logging.getLogger(__name__)
@@ -42,12 +42,22 @@ class Lifecycle:
     def _startup(self) -> None:
         s = self.cfg.session
         lc = self.cfg.link
+        # What is allocated so far (configuration, controller, estimator, modules) is long-lived: keep it out of
+        # the collector's way for the flight. Done before the vehicle is heard: once we stream, a full collection
+        # (~50 ms of CPU, several times that on a loaded machine) would hold a lockstep vehicle past its
+        # lockstep timeout, and the run would no longer be a function of vehicle time alone.
+        gc.collect()
+        gc.freeze()
         hb = self.session.wait_heartbeat(s.heartbeat_timeout_s)
         if self.ekf is None:
             # its imports were started beside the wait (warm_estimator_imports): let them finish while the link
             # is read (heartbeats, acks), then build it
             self.session.wait_until(self._estimator_imported, s.heartbeat_timeout_s + 600.0, 0.05)
             self._build_estimator()
+            # the estimator's (and its imports') objects are long-lived too: collected and frozen here, still
+            # before the first setpoint (nothing is answered without the estimator), so never while we stream
+            gc.collect()
+            gc.freeze()
         self._stage("heartbeat", f"vehicle {lc.target_system}/{lc.target_component} heard: {hb.mode_name()}, "
                     f"{'armed' if hb.armed else 'disarmed'}")
         self.profile = self.session.select_profile(self.cfg.autopilot.profile, hb)
@@ -62,14 +72,10 @@ class Lifecycle:
         self._wait_obstacles_and_stream()
         # the controller must be able to start from here (ĝ(0) ≥ 0, ĥ(0) > 0 per obstacle)
         try:
-            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, (self.latest_ms or 0) / 1000.0))
+            self.ctrl.check_start(0.0, self.ekf.x, self._obstacle_states(0.0, self._vt(self.latest_ms or 0)))
         except (StartupError, StaleTrackError) as exc:
             raise SessionError(ExitCode.FAILURE, f"cannot start from the estimated state: {exc}") from None
         self.ctrl.reset()
-        # Everything allocated so far is long-lived: keep it out of the collector's way for the flight
-        # (done here, between two periods, not inside a step).
-        gc.collect()
-        gc.freeze()
 
     def _request_and_check_rates(self) -> None:
         """Ask for both streams at the control rate; wait for them; measure their rates on the vehicle clock."""
@@ -134,13 +140,28 @@ class Lifecycle:
                 )
         need_ms = s.stream_before_offboard_s * 1000.0
 
+        def streamed_since_start() -> bool:
+            start = self._stream_start_ms()
+            return start is not None and self.latest_ms is not None and self.latest_ms - start >= need_ms
+
         def streamed() -> bool:
             return self.first_setpoint_ms is not None and self.latest_ms is not None \
                 and self.latest_ms - self.first_setpoint_ms >= need_ms
 
-        self.session.wait_until(streamed, s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0)
+        self.session.wait_until(streamed_since_start, s.telemetry_timeout_s + s.stream_before_offboard_s * 10.0
+                                + HELD_RESTART_FALLBACK_MS / 1000.0)
+        self._restart_closed = True
         if not streamed():
             raise SessionError(ExitCode.TELEMETRY, "could not stream setpoints for the required time before OFFBOARD")
+
+    def _stream_start_ms(self) -> int | None:
+        """What the stream before OFFBOARD is counted from: the held restart, else the first setpoint (later by
+        HELD_RESTART_FALLBACK_MS while a held estimate still waits for its restart)."""
+        if self.held_restart_ms is not None or self.first_setpoint_ms is None:
+            return self.held_restart_ms
+        if self.ekf.held and self.rtt is not None:
+            return self.first_setpoint_ms + HELD_RESTART_FALLBACK_MS
+        return self.first_setpoint_ms
 
     def _check_autopilot_params(self) -> None:
         """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate
@@ -161,9 +182,14 @@ class Lifecycle:
                     ExitCode.REFUSED,
                     f"ArduPilot: GUID_OPTIONS = {opts}: bit 3 (value 8) is not set, so the vehicle would read our "
                     f"thrust as a climb rate; refusing to fly. Set it on the vehicle (e.g. MAVProxy: param set "
-                    f"GUID_OPTIONS {opts | 8}) and reboot it",
+                    f"GUID_OPTIONS {opts | 8}); it takes effect at once, no reboot needed",
                 )
             log.info("ArduPilot GUID_OPTIONS = %d: thrust is read as thrust", opts)
+        tm = self.cfg.thrust_map
+        self.thrust_params = check_thrust_params(
+            self.session, self.profile or "", curve_factor=tm.curve_factor, scale_n=self.thrust.scale_n,
+            mass_kg=self.model.mass_kg, gravity_m_s2=self.model.gravity_m_s2, estimate_hover=tm.estimate_hover,
+            hover_sigma_fraction=self.cfg.hover_estimator.initial_sigma_fraction)
         name = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}.get(self.profile or "")
         if name:
             attempts = self.session.command_attempts
@@ -175,6 +201,9 @@ class Lifecycle:
             if got is not None:
                 self.autopilot_params[name] = got[0]
                 log.info("%s offboard-loss failsafe: %s = %g s", self.profile, name, got[0])
+                if name == "GUID_TIMEOUT" and got[0] > 0.5:  # docs/sitl-ardupilot.md section 5
+                    log.warning("GUID_TIMEOUT = %g s: if this process stops, ArduPilot flies our last body rates that "
+                                "long (SITL: 3 s was a crash); set it to 0.3 s or less", got[0])
             else:
                 log.warning("%s did not answer PARAM_REQUEST_READ %s: its offboard-loss timing is unknown",
                             self.profile, name)
@@ -244,6 +273,8 @@ class Lifecycle:
         done = "streaming stopped"
         try:
             if hb is not None and self.link.can_send:
+                if not keep_streaming_until_hold and self.profile == "ardupilot" and self._offboard_commanded:
+                    self._level_now()  # ArduPilot keeps flying our last body rates until GUID_TIMEOUT otherwise
                 if hb.armed or hb.offboard:
                     self.session.set_hold()
                     done = "switched to hold, streaming stopped"
@@ -257,6 +288,17 @@ class Lifecycle:
             done = f"hold NOT confirmed ({exc}), streaming stopped"
         self.streaming = False
         return done
+
+    def _level_now(self) -> None:
+        """Level-attitude setpoints at the plane's heading with the hover thrust (ArduPilot aborts; three, since
+        a datagram may be lost)."""
+        try:
+            for _ in range(3):
+                self.link.send_level_setpoint(self.latest_ms or 0, self.cfg.plane.heading_rad,
+                                              self.thrust.normalised(self.model.hover_thrust_n)[0])
+            log.warning("abort: level attitude sent (ArduPilot would keep the last body rates for GUID_TIMEOUT)")
+        except (OSError, ValueError) as exc:
+            log.error("abort: level setpoint not sent: %s", exc)
 
     def _statustext(self, severity: int, text: str) -> None:
         log.log(logging.ERROR if severity <= MAV_SEVERITY_CRITICAL else logging.INFO, "STATUSTEXT: companion: %s", text)

@@ -21,6 +21,7 @@ Outside a poll (tests drive the handlers directly) each sample is handled at onc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -29,6 +30,7 @@ import numpy as np
 
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
+from companion.control.outofplane import tilt_compensation
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
@@ -37,6 +39,15 @@ from companion.mavlink.telemetry import AttitudeSample, PositionSample
 log = logging.getLogger(__name__)
 
 CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one step (catch_up_to)
+# A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
+# request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
+# draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
+# wall-clock start-up before took (a lockstep run then repeats exactly). Without such a reply the start-up
+# streams this much longer before OFFBOARD and flies without the restart.
+HELD_RESTART_FALLBACK_MS = 2000
+# Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
+PRE_MISSION_PUMP_CAP_S = 0.25
+PRE_MISSION_PUMP_MAX_POLLS = 50
 
 
 class StopRequested(Exception):
@@ -56,10 +67,31 @@ class PeriodLoop:
 
     # ------------------------------------------------------------------------------------ pump
     def _pump(self, timeout_s: float) -> None:
-        """One poll of the link within its budget, the period's work for what it brought, the watchdogs."""
+        """One poll of the link within its budget, the period's work for what it brought, the watchdogs.
+
+        Before the mission a pump returns only after an ATTITUDE was read (or after PRE_MISSION_PUMP_CAP_S),
+        and the link holds back what came after the newest one (Link.hold_after_last_attitude): the start-up's
+        decisions (arm, OFFBOARD, ...) are taken right after a period was answered, knowing exactly what the
+        vehicle sent before it. In lockstep they then fall on the same vehicle periods in every run, whatever
+        the scheduling (issue 19)."""
+        self._attitudes_this_poll = 0
         self._in_poll = True
         try:
             self.link.poll(timeout_s)
+            if self.mission_t0_ms is None and not self._ending:
+                # rt's bounds kept, small's guarantee kept: more bounded polls (each within the link's read budget)
+                # until an ATTITUDE is in, at most PRE_MISSION_PUMP_MAX_POLLS / PRE_MISSION_PUMP_CAP_S (wall), the
+                # watchdogs still checked on their own timer between them
+                t_end = self.clock() + PRE_MISSION_PUMP_CAP_S
+                polls = 1
+                while self._attitudes_this_poll == 0 and polls < PRE_MISSION_PUMP_MAX_POLLS \
+                        and self.clock() < t_end and self.abort is None:
+                    why = self.watchdogs.check(self.session.vehicle.heartbeat_wall_s)
+                    if why is not None:
+                        self._set_abort(ExitCode.WATCHDOG, why)
+                        break
+                    self.link.poll(timeout_s)
+                    polls += 1
         finally:
             self._in_poll = False
         self._flush_answer()
@@ -89,6 +121,7 @@ class PeriodLoop:
             self._fuse_position(sample)
 
     def on_attitude(self, sample: AttitudeSample, wall_s: float, arrival_ns: int) -> None:
+        self._attitudes_this_poll += 1
         self.watchdogs.attitude.seen(sample.time_boot_ms, wall_s)
         self._note_time(sample.time_boot_ms)
         # with whether OFFBOARD had been seen when it arrived: mission time zero is the first ATTITUDE received
@@ -113,6 +146,10 @@ class PeriodLoop:
             self.watchdogs.position.seen(t_ms, wall_s)
         self.skipped_samples += 1
 
+    def _vt(self, t_ms: int) -> float:
+        """The estimators' time (s) of a vehicle time_boot_ms (from estimator_origin_ms)."""
+        return (t_ms - self.estimator_origin_ms) / 1000.0
+
     def _note_time(self, t_ms: int) -> None:
         if self.latest_ms is None or t_ms > self.latest_ms:
             self.latest_ms = t_ms
@@ -129,9 +166,9 @@ class PeriodLoop:
                 self.skipped_samples += len(positions) - 1
                 self._fuse_position(positions[-1])
             return
-        T = pending[0].time_boot_ms
-        before = [p for p in positions if p.time_boot_ms <= T]
-        after = [p for p in positions if p.time_boot_ms > T]
+        t_ms = pending[0].time_boot_ms
+        before = [p for p in positions if p.time_boot_ms <= t_ms]
+        after = [p for p in positions if p.time_boot_ms > t_ms]
         if before:
             self.skipped_samples += len(before) - 1
             self._fuse_position(before[-1])
@@ -155,14 +192,14 @@ class PeriodLoop:
             self._pending_pos = sample
             return
         t0 = time.perf_counter_ns()
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         self._catch_up(t_s)
         self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def _fuse_attitude(self, sample: AttitudeSample) -> int:
         """The attitude update; returns the estimator's time this period (position + attitude, ns)."""
-        t_s = sample.time_boot_ms / 1000.0
+        t_s = self._vt(sample.time_boot_ms)
         ekf_ns = 0
         if not self.ekf.initialised:
             p = self._pending_pos
@@ -177,6 +214,19 @@ class PeriodLoop:
             # do not know, so the estimate follows the measurements (re-initialised each period)
             p = self._last_pos
             self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+        elif self.held_restart_ms is None and self.ekf.held and self._in_step_reply and not self._restart_closed \
+                and self._last_pos is not None and self._last_pos.time_boot_ms == sample.time_boot_ms:
+            # the held restart (HELD_RESTART_FALLBACK_MS): the estimators' clock starts at this period
+            self.held_restart_ms = self.estimator_origin_ms = sample.time_boot_ms
+            t_s = 0.0
+            p = self._last_pos
+            self.ekf.initialise(t_s, [p.x_m, p.y_m, sample.theta_rad, p.vx_m_s, p.vy_m_s, sample.theta_rate_rad_s])
+            for tr in self.trackers.values():
+                tr.restart()  # on the new clock from its next sample
+            if self.rtt is not None:
+                self.rtt.clear()  # a round trip measured before the vehicle had our stream is not the loop's
+            log.info("held estimate restarted at time_boot_ms %d (first setpoint %s)", sample.time_boot_ms,
+                     self.first_setpoint_ms)
         else:
             t0 = time.perf_counter_ns()
             self._catch_up(t_s)
@@ -189,42 +239,42 @@ class PeriodLoop:
     def _answer(self, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, offboard_seen: bool | None = None) -> None:
         """One setpoint for this ATTITUDE. ``offboard_seen``: whether OFFBOARD had been seen when it arrived
         (None: now)."""
-        T = sample.time_boot_ms
+        t_ms = sample.time_boot_ms
         seen = self._offboard_seen if offboard_seen is None else offboard_seen
-        if self._last_answered_ms is not None and T <= self._last_answered_ms:
+        if self._last_answered_ms is not None and t_ms <= self._last_answered_ms:
             return  # a duplicate, or an old ATTITUDE arriving late: its period has been answered
-        interval_ms = None if self._last_answered_ms is None else T - self._last_answered_ms
-        self._last_answered_ms = T
+        interval_ms = None if self._last_answered_ms is None else t_ms - self._last_answered_ms
+        self._last_answered_ms = t_ms
         # The TIMESYNC goes out before this period's setpoint: a vehicle that applies a setpoint over the period
         # it answers (the bundled one, also in lockstep) then reports tc1 = T when there is no delay.
-        self._maybe_timesync(T)
+        self._maybe_timesync(t_ms)
         if self.mission_t0_ms is None and seen:
-            self._start_mission(T)
+            self._start_mission(t_ms)
             if self.abort is not None:
                 return
         if self.mission_t0_ms is None and self._offboard_commanded and self.ekf.initialised and not self._ending:
             # OFFBOARD requested, not yet seen: the vehicle may already be flying our setpoints (its HEARTBEAT and
             # ACK can be lost together), so fly the controller at mission time 0, never the neutral setpoint.
-            self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms, t_override_s=0.0)
+            self._control_step(t_ms, sample, arrival_ns, ekf_ns, interval_ms, t_override_s=0.0)
             return
         if self.mission_t0_ms is None or not self.ekf.initialised:
-            self._sent(T, *self._neutral_setpoint(T))
+            self._sent(t_ms, *self._neutral_setpoint(t_ms))
             return
-        self._control_step(T, sample, arrival_ns, ekf_ns, interval_ms)
+        self._control_step(t_ms, sample, arrival_ns, ekf_ns, interval_ms)
 
-    def _neutral_setpoint(self, T: int) -> tuple[float, float, float, float]:
+    def _neutral_setpoint(self, t_ms: int) -> tuple[float, float, float, float]:
         """Hover thrust, zero rates: what is streamed before the mission."""
         return 0.0, 0.0, 0.0, self.actuator.neutral_thrust(self.model.hover_thrust_n)
 
-    def _sent(self, T: int, p: float, q: float, r: float, thrust: float) -> None:
-        self.link.send_setpoint(T, p, q, r, thrust)
+    def _sent(self, t_ms: int, p: float, q: float, r: float, thrust: float) -> None:
+        self.link.send_setpoint(t_ms, p, q, r, thrust)
         self.setpoints_sent += 1
         now = self.clock()
         if self._last_setpoint_wall_s is not None and self.mission_t0_ms is not None:
             self.max_setpoint_gap_ms = max(self.max_setpoint_gap_ms, 1000.0 * (now - self._last_setpoint_wall_s))
         self._last_setpoint_wall_s = now
         if self.first_setpoint_ms is None:
-            self.first_setpoint_ms = T
+            self.first_setpoint_ms = t_ms
 
     def _obstacle_states(self, t_mission_s: float, t_vehicle_s: float) -> list[ObstacleState]:
         """Static obstacles from the scenario; moving ones ONLY from their tracked MAVLink stream, with the
@@ -236,19 +286,24 @@ class PeriodLoop:
             else:
                 e = self.trackers[int(o.mavlink_sysid)].estimate(t_vehicle_s)  # type: ignore[arg-type]
                 out.append(ObstacleState(o.id, e.center_m, e.velocity_m_s, e.accel_m_s2, float(o.radius_m)))
+        if self.margin.cfg.sigma_factor > 0.0:  # px4: widened by the autopilot's accuracy, at its rate
+            mg, mg_rate = self.margin.at(t_vehicle_s)
+            out = [dataclasses.replace(ob, radius_m=ob.radius_m + mg, radius_rate_m_s=ob.radius_rate_m_s + mg_rate)
+                   for ob in out]
         return out
 
-    def _start_mission(self, T: int) -> None:
-        self.mission_t0_ms = T
+    def _start_mission(self, t_ms: int) -> None:
+        self.mission_t0_ms = t_ms
+        self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
         self.ctrl.reset()
         try:
-            obstacles = self._obstacle_states(0.0, T / 1000.0)
+            obstacles = self._obstacle_states(0.0, self._vt(t_ms))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
         except (StartupError, StaleTrackError) as exc:
             self._set_abort(ExitCode.WATCHDOG, f"cannot start the mission: {exc}")
             return
-        self._stage("mission start", f"time_boot_ms {T} is t = 0")
+        self._stage("mission start", f"time_boot_ms {t_ms} is t = 0")
 
     # ------------------------------------------------------------------------------------ one step
     def _estimate_sound(self, t: float) -> bool:
@@ -285,10 +340,10 @@ class PeriodLoop:
             return self._hover_ref.sample(t_c)  # the hover end action: the CBF stays on, the reference stops
         return self.reference.sample(t_c)
 
-    def _control_step(self, T: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
+    def _control_step(self, t_ms: int, sample: AttitudeSample, arrival_ns: int, ekf_ns: int, interval_ms: int | None,
                       t_override_s: float | None = None) -> None:
-        t_vehicle_s = T / 1000.0
-        t = (T - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
+        t_vehicle_s = self._vt(t_ms)
+        t = (t_ms - self.mission_t0_ms) / 1000.0 if t_override_s is None else t_override_s  # type: ignore[operator]
         if not self._estimate_sound(t):
             return
         x_est = self.ekf.x
@@ -300,6 +355,12 @@ class PeriodLoop:
             self._set_abort(ExitCode.WATCHDOG, f"obstacle track stale: {exc}")
             return
         ref = self._reference_at(t_c, x)
+        # px4 (actuator envelope): the QP's and the fallback's F_max is what the link delivers at full command
+        # (thrust map with the hover estimate), less the tilt compensation this step will apply
+        oop = self.actuator.oop
+        tilt_env = (tilt_compensation(sample.thrust_lateral, oop.max_tilt_compensation)
+                    if oop is not None and self._last_pos is not None else 1.0)
+        self.ctrl.set_envelope(self.actuator.thrust.force_n(1.0) / tilt_env, self.model.max_moment_nm)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t_c, x, ref, obstacles)
@@ -315,21 +376,21 @@ class PeriodLoop:
         pos = self._last_pos
         act = self.actuator.command(F, M, q, sample, pos, self.actuator.interval_periods(interval_ms, self._period_ms))
         send_start_ns = now_ns()
-        self._sent(T, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
+        self._sent(t_ms, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
         sent_ns = now_ns()
         # --- after the send: bookkeeping, not in the latency path
-        self._after_send(T, t_override_s, sample, pos, act, q, comp_s)
+        self._after_send(t_ms, t_override_s, sample, pos, act, q, comp_s)
         lat = self._record_latency(arrival_ns, send_start_ns, sent_ns, ctrl_ns, ekf_ns)
-        self._log_step(t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
+        self._log_step(t, t_ms, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat)
         self._step_watchdogs(t, res)
         # idle time until the next period: predict to it now, out of the next period's latency path
-        self.ekf.prepare((T + self._period_ms) / 1000.0)
+        self.ekf.prepare(self._vt(t_ms + self._period_ms))
 
-    def _after_send(self, T: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
+    def _after_send(self, t_ms: int, t_override_s, sample: AttitudeSample, pos: PositionSample | None, act, q: float,
                     comp_s: float) -> None:
         """The input the vehicle applies from T + D on goes to the schedule and the estimator; the hover-thrust
         estimator's window; the out-of-plane maxima."""
-        t_vehicle_s = T / 1000.0
+        t_vehicle_s = self._vt(t_ms)
         self.thrust_clips += int(act.clipped)
         F_in, M_in = self.actuator.applied_input(act, q)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
@@ -338,8 +399,11 @@ class PeriodLoop:
             self.max_abs_lateral_m = max(self.max_abs_lateral_m, abs(pos.lateral_m))
         self.max_abs_roll_rad = max(self.max_abs_roll_rad, abs(sample.roll_rad))
         if self.hover is not None:
-            if t_override_s is None and pos is not None and pos.time_boot_ms == T:
-                self.hover.add(t_vehicle_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_vehicle_s))
+            # px4: fed at the position sample's own time (its stream is stamped apart from ATTITUDE's); the
+            # estimator skips a sample it has seen, and a stale one (no position for 2 periods) restarts it
+            t_pos_s = self._vt(pos.time_boot_ms) if pos is not None else -math.inf
+            if t_override_s is None and t_vehicle_s - t_pos_s <= 2.0 * self.cfg.period_s:
+                self.hover.add(t_pos_s, pos.vy_m_s, sample.thrust_up, self.inputs.command_at(t_pos_s))
                 self.actuator.thrust.scale_n = self.hover.scale_n
             else:
                 self.hover.restart()  # before the mission (or a step without its position sample): no window
@@ -357,10 +421,10 @@ class PeriodLoop:
         self.ekf_us.append(ekf_ns / 1000.0)
         return latency_us, queue_us, send_us, late
 
-    def _log_step(self, t, T, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
+    def _log_step(self, t, t_ms, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
         latency_us, queue_us, send_us, late = lat
         var = self.ekf.covariance_diagonal()
-        row = [t, T, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+        row = [t, t_ms, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
                ref.velocity_m_s[1], res.thrust_n, res.moment_nm, act.thrust, act.pitch_rate_rad_s,
                act.roll_rate_rad_s, act.yaw_rate_rad_s, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
@@ -370,7 +434,7 @@ class PeriodLoop:
         row += [self.ctrl_us[-1], self.ekf_us[-1], queue_us, send_us, latency_us, int(late)]
         scale = self.actuator.thrust.scale_n
         row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, scale,
-                self.actuator.hover_thrust_of(scale), comp_s]
+                self.actuator.hover_thrust_of(scale), comp_s, res.stall]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
 
     def _step_watchdogs(self, t: float, res) -> None:

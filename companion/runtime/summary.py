@@ -54,6 +54,7 @@ def _mission(r: "FlightRunner") -> dict:
         "infeasible_steps": int(sum(s == StepStatus.INFEASIBLE.value for s in status)),
         "unverified_steps": int(sum(s == StepStatus.UNVERIFIED.value for s in status)),
         "fallback_steps": int(fallback.sum()) if n else 0,
+        "stall_events": r.ctrl.escape.stall_events, "stall_steps": r.ctrl.escape.stall_steps,
         "max_cbf_residual": float(sl.column("max_cbf_residual")[sel].max()) if n else 0.0,
         "final_error_m": float(err[-1]) if n else None,
         "settle_time_s": (settle_time_s(t[sel], err, SETTLE_RADIUS_M) if (is_sp and n) else None),
@@ -136,6 +137,7 @@ def _counters(r: "FlightRunner") -> dict:
             "hover_thrust_initial": r.initial_hover_thrust,
             "hover_thrust_final": r.actuator.hover_thrust_of(thrust.scale_n),
             "curve_factor": thrust.curve_factor,
+            "autopilot_params": dict(r.thrust_params),
             "estimated": hover is not None,
             "estimator_updates": hover.updates if hover else 0,
             "estimator_gated": hover.gated if hover else 0,
@@ -143,6 +145,8 @@ def _counters(r: "FlightRunner") -> dict:
         },
         "link": {**lc.as_dict(), "receive_buffer_bytes": getattr(r.link, "receive_buffer_bytes", None)},
         "estimator": {"gated_outliers": ekf_c.gated_position + ekf_c.gated_attitude, **ekf_c.as_dict()},
+        "accuracy_margin": {"sigma_factor": r.margin.cfg.sigma_factor, "reports": r.margin.reports,  # px4
+                            "max_margin_m": r.margin.max_margin_seen_m, "rejected": r.margin.rejected},
         "obstacle_tracks": {
             str(k): {"samples": tr.samples, "gated": tr.gated, "reacquired": tr.reacquired,
                      "out_of_order": tr.out_of_order, "duplicates": tr.duplicates}
