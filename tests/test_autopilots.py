@@ -89,9 +89,10 @@ def test_ardupilot_profile_over_tcp_in_a_rotated_plane(tmp_path):
     vcfg = _yaml(ROOT / "config" / "vehicle_ardupilot.yaml", tmp_path / "v.yaml",
                  {"plane.heading_rad": 0.5, "plane.offset_m": 1.0})
     # ArduPilot's mixer linearises the thrust (MOT_THST_EXPO = the vehicle's curve): a linear map, hover m g / F_max
+    # (exactly: a rounded-down hover thrust would deliver less than model.max_thrust_n = 40 N, refused at start)
     ccfg = _yaml(ROOT / "config" / "companion_3d.yaml", tmp_path / "c.yaml",
                  {"plane.heading_rad": 0.5, "plane.offset_m": 1.0, "thrust_map.curve_factor": 0.0,
-                  "thrust_map.hover_thrust": round(9.81 / 40.0, 4)})
+                  "thrust_map.hover_thrust": 9.81 / 40.0})
     sc = load_scenario(SCEN_A)
     res = run_demo(DemoOptions(SCEN_A, tmp_path / "run", vehicle_config=vcfg, companion_config=ccfg, timeout_s=200,
                                transport="tcp"), sc)

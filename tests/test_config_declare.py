@@ -213,12 +213,12 @@ def test_an_override_file_holds_only_the_keys_that_differ(tmp_path):
 def test_the_shipped_override_files_equal_the_complete_files_they_replace():
     base = load_companion_config(CONFIG / "companion.yaml")
     px4 = load_companion_config(CONFIG / "companion_px4.yaml")
-    assert px4.thrust_map == comp_cfg.ThrustMap("hover", 40.0, 0.5, 0.0, True)
+    assert px4.thrust_map == comp_cfg.ThrustMap("hover", 40.0, 0.49, 0.0, True)  # SIH: m g / 20 N
     assert (px4.tau_s, px4.autopilot.profile, px4.estimator.held_before_mission) == (0.05, "px4", False)
     assert px4.session == base.session and px4.watchdog == base.watchdog
     ap = load_companion_config(CONFIG / "companion_ardupilot.yaml")
-    assert (ap.link.connect, ap.thrust_map.hover_thrust, ap.autopilot.profile) == ("tcp:127.0.0.1:5760", 0.35,
-                                                                                    "ardupilot")
+    assert (ap.link.connect, ap.thrust_map.hover_thrust, ap.autopilot.profile) == ("tcp:127.0.0.1:5760", 0.39,
+                                                                                    "ardupilot")  # copter.parm
 
 
 def test_a_copied_override_file_finds_its_base_in_the_shipped_folder(tmp_path):

@@ -90,7 +90,7 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     assert "refuse_arm" in capsys.readouterr().err  # lists the allowed faults
     assert main(base + ["--inject", "silence_after_s=soon"]) == 2
     assert main(base + ["--speedup", "-3"]) == 2
-    assert main(["--connect", "udpout:127.0.0.1:9"]) == 2
+    assert main(base + ["--no-such-option"]) == 2  # (no argument is required: the defaults meet companion fly's)
 
 
 def test_parse_injections():

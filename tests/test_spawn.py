@@ -64,14 +64,24 @@ def test_a_forked_child_can_be_signalled_and_killed(tmp_path):
 @pytest.mark.integration
 @pytest.mark.timeout(600)
 def test_a_forked_lockstep_flight_has_the_exec_d_flight_s_ground_truth(tmp_path):
+    """Every truth row of the mission, bit for bit. Left out, as in issue 19's repeatability test
+    (tests/test_defects_19.py): time_boot_ms, which counts the wall-clock start-up before the first setpoint
+    (a fresh interpreter takes longer than a fork), and the rows after the mission, which end when the demo
+    stops the vehicle at a wall-clock time."""
     scen = ROOT / "config" / "scenarios" / "a.yaml"
     sc = load_scenario(scen)
-    truth = []
+    vcfg = tmp_path / "vehicle.yaml"  # a loaded machine must not let the vehicle go on without an answer
+    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    mission = []
     for name, spawn in (("exec", None), ("fork", fork_popen)):
-        res = run_demo(DemoOptions(scenario_path=scen, out_dir=tmp_path / name, seed=1, spawn=spawn), sc)
+        res = run_demo(DemoOptions(scenario_path=scen, out_dir=tmp_path / name, seed=1, spawn=spawn,
+                                   vehicle_config=vcfg, plots=False), sc)
         assert res.companion_exit == 0 and res.vehicle_exit == 0
-        truth.append(read_csv_columns(tmp_path / name / "vehicle" / "truth.csv"))
-    a, b = truth
-    assert list(a) == list(b) and len(a["t_s"]) > 1000
+        assert res.summary["vehicle"]["lockstep_timeouts"] == 0
+        t = read_csv_columns(tmp_path / name / "vehicle" / "truth.csv")
+        sel = (t["t_s"] >= 0.0) & (t["t_s"] <= sc.duration_s + 1e-9)
+        mission.append({k: v[sel] for k, v in t.items() if k != "time_boot_ms"})
+    a, b = mission
+    assert list(a) == list(b) and len(a["t_s"]) == int(round(sc.duration_s * 1000)) + 1
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
