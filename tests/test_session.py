@@ -18,8 +18,8 @@ import pytest
 import yaml
 
 from companion.exit_codes import ExitCode
-import conftest
-from conftest import wait_for_text
+import procgroups
+from procgroups import wait_for_text
 from sim_vehicle.testing import free_udp_port, vehicle_command
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +54,7 @@ class Run:
             cmd += ["--config", str(config)]
         self.clog = tmp_path / "companion.log"
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        groups = conftest.ACTIVE[-1]  # killed with its group at teardown, also on failure or timeout
+        groups = procgroups.ACTIVE[-1]  # killed with its group at teardown, also on failure or timeout
         with open(self.clog, "wb") as fh:
             self.companion = groups.start(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         self.vehicle = None

@@ -24,7 +24,8 @@ def pytest_collection_modifyitems(config, items):
         reason = "needs root and iproute2 (ip netns) for a loopback-only network namespace"
     here = Path(__file__).resolve().parent
     for item in items:
-        if Path(str(item.fspath)).resolve().parent == here:
+        path = Path(str(item.fspath)).resolve()
+        if path.parent == here and path.name != "test_ardupilot.py":  # the ArduPilot tests skip on their own variable
             item.add_marker(pytest.mark.sitl)
             if reason:
                 item.add_marker(pytest.mark.skip(reason=reason))
