@@ -120,6 +120,10 @@ class VehicleServer:
     def substeps(self) -> int:
         return self.clock.substeps
 
+    @property
+    def rejected_v1(self) -> int:
+        return self.commands.rejected_v1
+
     @tick.setter
     def tick(self, value: int) -> None:
         self.clock.tick = value

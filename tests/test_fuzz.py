@@ -182,7 +182,8 @@ FRAMES = 3000
 def _assert_safe_and_counted(rep):
     assert "error" not in rep, rep.get("error")
     assert rep["datagrams_sent"] >= FRAMES
-    assert rep["alive_after_fuzz"] and rep["exit_code"] == 0, rep
+    # the vehicle exits 0 on SIGTERM; the companion 143 (a clean hold after SIGTERM, not a completed mission)
+    assert rep["alive_after_fuzz"] and rep["exit_code"] == rep.get("expected_exit_code", 0), rep
     assert not rep["stalled"]
     t = rep["truth"]
     assert t["nonfinite_rows"] == 0 and t["out_of_limits_rows"] == 0, t
@@ -227,7 +228,7 @@ def test_spoofed_absurd_telemetry_from_the_vehicle_ids_ends_in_a_controlled_way(
     # exit 7) but must not crash, hang, or send a non-finite setpoint, and the vehicle flies nothing bad.
     rep = fuzz_cli.run("companion", 1500, 6, tmp_path, classes=("spoof_huge",), stop_timeout_s=10.0)
     assert "error" not in rep, rep.get("error")
-    assert rep["exit_code"] in (0, 7), rep
+    assert rep["exit_code"] in (7, 143), rep  # a watchdog abort, or stopped by the tool's SIGTERM after a clean hold
     assert rep["companion_wrote_summary"] and not rep["stalled"]
     assert rep["nonfinite_setpoints_seen"] == 0 and rep["steps"]["nonfinite_setpoint_rows"] == 0
     assert rep["truth"]["nonfinite_rows"] == 0 and rep["truth"]["out_of_limits_rows"] == 0
@@ -239,4 +240,4 @@ def test_spoofed_absurd_telemetry_from_the_vehicle_ids_ends_in_a_controlled_way(
 def test_time_jump_from_the_vehicle_ids_does_not_hang_the_companion(tmp_path):
     rep = fuzz_cli.run("companion", 300, 8, tmp_path, classes=("time_jump",), stop_timeout_s=5.0)
     assert "error" not in rep, rep.get("error")
-    assert not rep["stalled"] and rep["exit_code"] in (0, 7) and rep["companion_wrote_summary"], rep
+    assert not rep["stalled"] and rep["exit_code"] in (7, 143) and rep["companion_wrote_summary"], rep

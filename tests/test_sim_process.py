@@ -177,7 +177,7 @@ def test_a_signal_mid_mission_writes_the_summary_and_flushes_the_log(tmp_path, s
     assert float(rows[-1]["t_s"]) == pytest.approx(s["duration_s"], abs=1e-6)
     assert s["min_clearance_m"] == pytest.approx(min(float(r["clearance_m"]) for r in rows))
     assert s["min_clearance_by_obstacle_m"]["disk"] == s["min_clearance_m"]
-    assert s["collided"] is False and s["seed"] == 0 and s["realtime_factor"] > 0
+    assert s["collided"] is False and s["seed"] == 1 and s["realtime_factor"] > 0  # the default seed (= the demo's)
 
 
 def _listen(port, seconds, send=None):

@@ -525,6 +525,9 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
     deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     # one JSON line per finished run as it comes in: an interrupted campaign keeps every finished run
     new_file = old_header is None
+    if not new_file and results.read_bytes()[-1:] not in (b"", b"\n"):
+        with open(results, "a") as fh:
+            fh.write("\n")  # the torn line of a killed campaign ends here: the next row starts on its own line
     partial = open(results, "a")
     if new_file:
         partial.write(json.dumps(header) + "\n")

@@ -816,11 +816,17 @@ def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_time
     rep["steps"] = {"rows": n_rows, "nonfinite_setpoint_rows": bad_rows}
     f_max, m_max = _vehicle_limits()
     rep["truth"] = check_truth(vdir / "truth.csv", thrusts + s.thrusts_seen, f_max, m_max)
-    rep["counters"] = _counter_checks(s.expected, link, s.target_drops)
+    # An invalid telemetry datagram is either decoded and refused (rejected_invalid) or, when a newer one of the
+    # same kind followed in the same poll, skipped undecoded (stale_datagrams): counted either way, never fused.
+    observed = dict(link)
+    observed["rejected_invalid"] = link.get("rejected_invalid", 0) + link.get("stale_datagrams", 0)
+    rep["counters"] = _counter_checks(s.expected, observed, s.target_drops)
+    # the tool stops a companion that is still flying with SIGTERM: its clean stop (hold, logs) is exit 143
+    rep["expected_exit_code"] = 143 if rep["alive_after_fuzz"] else 0
     rep["checks"] = {
         "alive_after_fuzz": rep["alive_after_fuzz"],
         "kept_reading": not s.stalled,
-        "exit_0": rep["exit_code"] == 0,
+        "exit_clean": rep["exit_code"] == rep["expected_exit_code"],
         "vehicle_exit_0": rep["vehicle_exit_code"] == 0,
         "wrote_summary": rep["companion_wrote_summary"],
         "setpoints_seen": s.setpoints_seen > 0,
