@@ -5,16 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from companion.estimation.ekf import (
-    EkfConfig,
-    PlanarEKF,
-    UpdateResult,
-    planar_derivative,
-    planar_jacobian,
-)
+from companion.estimation.ekf import EkfConfig, PlanarEKF, UpdateResult
+from companion.model import ModelParams, jacobian, rk4_step_tuple
 from companion.model.angles import wrap_angle_rad
 
 M_KG, J_KG_M2, G = 1.0, 0.25, 9.81
+MODEL = ModelParams(mass_kg=M_KG, inertia_kg_m2=J_KG_M2, gravity_m_s2=G)
 # The bundled vehicle's default sensor noise (docs/interfaces.md), 1σ.
 SIG_POS, SIG_VEL, SIG_ANG, SIG_RATE = 0.01, 0.02, 0.005, 0.02
 DT_CTRL = 0.004
@@ -39,11 +35,7 @@ def _inputs(t: float, X: np.ndarray) -> tuple[float, float]:
 
 
 def _rk4(X, F, M, dt):
-    k1 = planar_derivative(X, F, M, M_KG, J_KG_M2, G)
-    k2 = planar_derivative(X + 0.5 * dt * k1, F, M, M_KG, J_KG_M2, G)
-    k3 = planar_derivative(X + 0.5 * dt * k2, F, M, M_KG, J_KG_M2, G)
-    k4 = planar_derivative(X + dt * k3, F, M, M_KG, J_KG_M2, G)
-    return X + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array(rk4_step_tuple(X.tolist(), F, M, dt, MODEL))
 
 
 def _truth(duration_s: float, X0=(0.0, 0.0, 0.1, 0.5, 0.0, 0.0)):
@@ -174,20 +166,17 @@ def test_kinematic_prediction_before_any_input():
     assert ekf.x[3:5] == pytest.approx([0.5, -0.25])
 
 
-def test_jacobian_matches_finite_differences():
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        X = rng.normal(0, 1, 6)
-        F = rng.uniform(0, 40)
-        M = rng.uniform(-20, 20)
-        A = planar_jacobian(X, F, M_KG)
-        h = 1e-6
-        Afd = np.zeros((6, 6))
-        for i in range(6):
-            e = np.zeros(6)
-            e[i] = h
-            Afd[:, i] = (planar_derivative(X + e, F, M, M_KG, J_KG_M2, G) - planar_derivative(X - e, F, M, M_KG, J_KG_M2, G)) / (2 * h)
-        assert np.allclose(A, Afd, atol=1e-7)
+def test_the_filter_takes_the_model():
+    # the model given whole, or figure by figure (the runtime's way): the same ModelParams either way
+    assert EkfConfig(model=MODEL).model == MODEL == _cfg().model
+    assert EkfConfig(model=MODEL).mass_kg == M_KG
+    assert PlanarEKF(EkfConfig(model=MODEL)).model is MODEL
+    with pytest.raises(ValueError, match="missing: gravity_m_s2"):
+        EkfConfig(mass_kg=1.0, inertia_kg_m2=0.25)
+    with pytest.raises(ValueError, match="mass_kg = 2.0 differs from model.mass_kg = 1.0"):
+        EkfConfig(mass_kg=2.0, model=MODEL)
+    with pytest.raises(ValueError, match="mass_kg"):
+        EkfConfig(mass_kg=-1.0, inertia_kg_m2=0.25, gravity_m_s2=G)
 
 
 def test_out_of_order_and_duplicate_samples_are_dropped_and_counted():
@@ -252,8 +241,9 @@ def test_transition_jacobian_matches_the_series_of_the_continuous_jacobian():
         X = rng.normal(0, 1, 6)
         F = rng.uniform(0, 40)
         dt = rng.uniform(0.001, 0.01)
-        Ad = planar_jacobian(X, F, M_KG) * dt
-        assert np.allclose(_transition_jacobian(X[2], F, M_KG, dt), np.eye(6) + Ad + 0.5 * Ad @ Ad, atol=1e-15)
+        model = ModelParams(mass_kg=rng.uniform(0.5, 3.0))  # a non-unit mass: 1/m is in the entries
+        Ad = jacobian(X, F, model) * dt
+        assert np.allclose(_transition_jacobian(X[2], F, model, dt), np.eye(6) + Ad + 0.5 * Ad @ Ad, rtol=0, atol=1e-15)
 
 
 def test_gates_equal_the_mahalanobis_distance_of_the_innovation():
@@ -310,12 +300,8 @@ def test_plant_model_mismatch_does_not_break_the_filter(monkeypatch):
     import test_ekf as me
 
     def rk4_mismatched(X, F, M, dt, m=1.1, J=0.27, g=G, thrust_scale=0.95):
-        F = F * thrust_scale
-        k1 = planar_derivative(X, F, M, m, J, g)
-        k2 = planar_derivative(X + 0.5 * dt * k1, F, M, m, J, g)
-        k3 = planar_derivative(X + 0.5 * dt * k2, F, M, m, J, g)
-        k4 = planar_derivative(X + dt * k3, F, M, m, J, g)
-        return X + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        plant = ModelParams(mass_kg=m, inertia_kg_m2=J, gravity_m_s2=g)
+        return np.array(rk4_step_tuple(X.tolist(), F * thrust_scale, M, dt, plant))
 
     _, xs_nom, _ = me._truth(1.0)
     monkeypatch.setattr(me, "_rk4", rk4_mismatched)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.model import ModelParams, f, f_tuple, rk4_step, rk4_step_tuple
+from companion.model import ModelParams, f, f_tuple, jacobian, rk4_step, rk4_step_tuple, tilt_partials
 
 P = ModelParams()
 
@@ -76,6 +76,43 @@ def test_rk4_is_fourth_order_on_a_rotating_thrust():
     e2 = abs(run(20)[0] - exact_x)
     assert e1 > 0
     assert 12.0 < e1 / e2 < 20.0
+
+def test_jacobian_matches_central_differences_of_f():
+    # a non-unit mass and inertia, so that a lost or misplaced 1/m or 1/J shows as well as a sign error
+    params = ModelParams(mass_kg=1.7, inertia_kg_m2=0.31, gravity_m_s2=9.81)
+    rng = np.random.default_rng(5)
+    h = 1e-6
+    for _ in range(30):
+        x = rng.normal(0, 1.5, 6)
+        thrust, moment = rng.uniform(1.0, 40.0), rng.uniform(-20.0, 20.0)
+        A = jacobian(x, thrust, params)
+        A_fd = np.zeros((6, 6))
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = h
+            A_fd[:, i] = (np.array(f_tuple(x + e, thrust, moment, params))
+                          - np.array(f_tuple(x - e, thrust, moment, params))) / (2 * h)
+        # central differences of sin/cos: error ~h²·F/m ≈ 1e-11, far below the entries (F/m ≈ 0.6 to 24)
+        assert np.max(np.abs(A - A_fd)) < 1e-7
+        assert np.max(np.abs(A[3:5, 2])) > 0.1  # the state-dependent entries are really exercised
+        assert tilt_partials(x[2], thrust, params) == (A[3, 2], A[4, 2])
+
+
+def test_jacobian_golden_values():
+    params = ModelParams(mass_kg=2.0)
+    # upright: tilting toward +x (θ up) accelerates toward +x at F/m per rad; ÿ does not change to first order
+    A = jacobian(np.zeros(6), 10.0, params)
+    assert A[3, 2] == pytest.approx(5.0) and A[4, 2] == pytest.approx(0.0, abs=1e-15)
+    # lying on +x (θ = π/2): more tilt points the thrust below the horizon, ÿ falls at F/m per rad
+    A = jacobian(np.array([0, 0, math.pi / 2, 0, 0, 0.0]), 10.0, params)
+    assert A[3, 2] == pytest.approx(0.0, abs=1e-15) and A[4, 2] == pytest.approx(-5.0)
+    # the kinematic rows and nothing else
+    expected = np.zeros((6, 6))
+    expected[0, 3] = expected[1, 4] = expected[2, 5] = 1.0
+    expected[3, 2], expected[4, 2] = A[3, 2], A[4, 2]
+    assert np.array_equal(A, expected)
+    with pytest.raises(ValueError, match="6 state components"):
+        jacobian(np.zeros(5), 1.0, params)
 
 
 @pytest.mark.parametrize("field", ["mass_kg", "inertia_kg_m2", "max_thrust_n", "max_moment_nm", "gravity_m_s2"])

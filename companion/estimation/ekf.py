@@ -1,6 +1,9 @@
 """Planar EKF on the 6-state model X = [x, y, θ, ẋ, ẏ, θ̇] (filterpy's ExtendedKalmanFilter).
 
-Model (math.md): m ẍ = F sinθ, m ÿ = F cosθ − m g, J θ̈ = −M.
+Model (math.md): m ẍ = F sinθ, m ÿ = F cosθ − m g, J θ̈ = −M, as ``companion.model`` writes it: the
+prediction is the model's RK4 step (:func:`~companion.model.dynamics.rk4_step_tuple`), the transition matrix
+is built from the model's Jacobian (:func:`~companion.model.dynamics.tilt_partials`), and the physical figures
+are the model's :class:`~companion.model.ModelParams` (``EkfConfig.model``).
 
 - Predicted with the inputs actually applied: :meth:`PlanarEKF.apply_input` records the (F, M) that holds
   from a vehicle time on (zero-order hold); a prediction integrates piecewise across those segments.
@@ -40,24 +43,33 @@ from enum import Enum
 import numpy as np
 
 from companion.model.angles import wrap_angle_rad
+from companion.model.dynamics import STATE_NAMES, f_tuple, rk4_step_tuple, tilt_partials
+from companion.model.params import ModelParams
 
 # filterpy is imported when a filter is built, not at module import: filterpy needs scipy, and scipy's
 # import chain (numpy.testing -> importlib.metadata -> email) loads the stdlib ``socket`` module, which
 # tests/test_architecture.py forbids in sys.modules after importing the pure packages. Nothing here opens
 # a socket; see the helper's report for the test change this asks for.
 
-IX, IY, ITH, IVX, IVY, IW = range(6)
-STATE_NAMES = ("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s")
+IX, IY, ITH, IVX, IVY, IW = range(6)  # the order of companion.model's STATE_NAMES
+assert STATE_NAMES == ("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s")
+_MODEL_FIELDS = ("mass_kg", "inertia_kg_m2", "gravity_m_s2")
 
 
 @dataclass(frozen=True)
 class EkfConfig:
     """Noise model and gates. Measurement sigmas are 1σ of the sensor; process noise is white
-    acceleration (continuous spectral density, given as its square root per √s)."""
+    acceleration (continuous spectral density, given as its square root per √s).
 
-    mass_kg: float
-    inertia_kg_m2: float
-    gravity_m_s2: float
+    The physical model is ``model`` (a :class:`ModelParams`). ``mass_kg``, ``inertia_kg_m2`` and
+    ``gravity_m_s2`` are the older way to give it, figure by figure (still what the runtime passes); given
+    without ``model`` they build it (its thrust and moment limits are ModelParams' defaults: the filter
+    predicts with the input actually applied and never reads them). After construction both are set and
+    agree."""
+
+    mass_kg: float | None = None
+    inertia_kg_m2: float | None = None
+    gravity_m_s2: float | None = None
     position_sigma_m: float = 0.01
     velocity_sigma_m_s: float = 0.02
     angle_sigma_rad: float = 0.005
@@ -76,6 +88,21 @@ class EkfConfig:
     # independently: PX4's LOCAL_POSITION_NED lags its ATTITUDE by a few ms) is shifted to the filter's time
     # with the model and fused (see PlanarEKF.update_position); 0: dropped as out of order.
     max_position_lag_s: float = 0.0
+    model: ModelParams | None = None
+
+    def __post_init__(self) -> None:
+        given = {name: getattr(self, name) for name in _MODEL_FIELDS}
+        if self.model is None:
+            missing = [name for name, v in given.items() if v is None]
+            if missing:
+                raise ValueError(f"EkfConfig: no model: give model=ModelParams(...) or all of {', '.join(_MODEL_FIELDS)} "
+                                 f"(missing: {', '.join(missing)})")
+            object.__setattr__(self, "model", ModelParams(**given))  # validates them (finite, > 0)
+        else:
+            for name, v in given.items():
+                if v is not None and v != getattr(self.model, name):
+                    raise ValueError(f"EkfConfig.{name} = {v!r} differs from model.{name} = {getattr(self.model, name)!r}")
+                object.__setattr__(self, name, getattr(self.model, name))
 
 
 class UpdateResult(Enum):
@@ -88,24 +115,16 @@ class UpdateResult(Enum):
 
 
 def planar_derivative(X: np.ndarray, F_n: float, M_nm: float, m: float, J: float, g: float) -> np.ndarray:
-    s, c = math.sin(X[ITH]), math.cos(X[ITH])
-    return np.array([X[IVX], X[IVY], X[IW], F_n * s / m, F_n * c / m - g, -M_nm / J])
+    """Ẋ of the model (:func:`companion.model.dynamics.f_tuple`) as an array, the figures given one by one.
+    Not used by the filter: kept for tests/test_ekf_fast.py's truth, which is to stay as it is."""
+    return np.array(f_tuple(X.tolist(), F_n, M_nm, ModelParams(mass_kg=m, inertia_kg_m2=J, gravity_m_s2=g)))
 
 
-def planar_jacobian(X: np.ndarray, F_n: float, m: float) -> np.ndarray:
-    """∂f/∂X of :func:`planar_derivative` (M does not depend on the state)."""
-    A = np.zeros((6, 6))
-    A[IX, IVX] = A[IY, IVY] = A[ITH, IW] = 1.0
-    s, c = math.sin(X[ITH]), math.cos(X[ITH])
-    A[IVX, ITH] = F_n * c / m
-    A[IVY, ITH] = -F_n * s / m
-    return A
-
-
-def _transition_jacobian(theta_rad: float, F_n: float, m: float, dt: float) -> np.ndarray:
-    """Φ = I + A dt + (A dt)²/2 for A = :func:`planar_jacobian` (A² has only the (x, θ) and (y, θ) terms)."""
-    a32 = F_n * math.cos(theta_rad) / m
-    a42 = -F_n * math.sin(theta_rad) / m
+def _transition_jacobian(theta_rad: float, F_n: float, model: ModelParams, dt: float) -> np.ndarray:
+    """Φ = I + A dt + (A dt)²/2 for the model's A = ∂f/∂X (:func:`companion.model.dynamics.jacobian`): its
+    only state-dependent entries are a32 = ∂ẍ/∂θ and a42 = ∂ÿ/∂θ, so A² has only the (x, θ) and (y, θ)
+    terms, a32 and a42 times ∂ẋ/∂ẋ = 1, and (A dt)² = A² dt², written out here on floats."""
+    a32, a42 = tilt_partials(theta_rad, F_n, model)
     Phi = np.eye(6)
     Phi[IX, IVX] = Phi[IY, IVY] = Phi[ITH, IW] = dt
     Phi[IVX, ITH] = a32 * dt
@@ -194,24 +213,21 @@ def _planar_filter_class():
         def __init__(self, cfg: EkfConfig) -> None:
             super().__init__(dim_x=6, dim_z=4, dim_u=2)
             self.cfg = cfg
+            self.model: ModelParams = cfg.model  # type: ignore[assignment]  # set by EkfConfig.__post_init__
             self.dt_s = 0.0
             self.forced = False
             self.held = False
 
         def predict_x(self, u=0):
-            cfg, dt, X = self.cfg, self.dt_s, self.x
+            dt, X = self.dt_s, self.x
             if self.held:
                 return
             if not self.forced:
                 self.x = X + dt * np.array([X[IVX], X[IVY], X[IW], 0.0, 0.0, 0.0])
             else:
-                F_n, M_nm = float(u[0]), float(u[1])
-                m, J, g = cfg.mass_kg, cfg.inertia_kg_m2, cfg.gravity_m_s2
-                k1 = planar_derivative(X, F_n, M_nm, m, J, g)
-                k2 = planar_derivative(X + 0.5 * dt * k1, F_n, M_nm, m, J, g)
-                k3 = planar_derivative(X + 0.5 * dt * k2, F_n, M_nm, m, J, g)
-                k4 = planar_derivative(X + dt * k3, F_n, M_nm, m, J, g)
-                self.x = X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                # the model's RK4 step, on floats (the same operations, in the same order, as numpy's
+                # elementwise RK4 on the state array; fewer temporaries)
+                self.x = np.array(rk4_step_tuple(X.tolist(), float(u[0]), float(u[1]), dt, self.model))
             self.x[ITH] = wrap_angle_rad(float(self.x[ITH]))
 
     _FILTER_CLASS = _PlanarFilter
@@ -251,6 +267,7 @@ class PlanarEKF:
 
     def __init__(self, cfg: EkfConfig, fast_updates: bool | None = None) -> None:
         self.cfg = cfg
+        self.model: ModelParams = cfg.model  # type: ignore[assignment]  # set by EkfConfig.__post_init__
         self.fast_updates = DEFAULT_FAST_UPDATES if fast_updates is None else bool(fast_updates)
         # updates that took the precomputed path / filterpy's update (diagnostics; not EkfCounters)
         self.update_paths = {"precomputed": 0, "filterpy": 0}
@@ -422,7 +439,7 @@ class PlanarEKF:
                 kf.F = self._eye6
                 kf.Q = self._zeros6
             else:
-                kf.F = _transition_jacobian(float(kf.x[ITH]), Fm, cfg.mass_kg, dt)
+                kf.F = _transition_jacobian(float(kf.x[ITH]), Fm, self.model, dt)
                 kf.Q = self._process_noise(dt)
             kf.dt_s = dt
             kf.predict(u=uu)
@@ -547,8 +564,8 @@ class PlanarEKF:
         if not kf.held:
             _nxt, u = self._input_at(self.t_s)
             if u is not None:
-                d = planar_derivative(kf.x, u[0], u[1], cfg.mass_kg, cfg.inertia_kg_m2, cfg.gravity_m_s2)
-                ax, ay = float(d[IVX]), float(d[IVY])
+                d = f_tuple(kf.x.tolist(), u[0], u[1], self.model)
+                ax, ay = d[IVX], d[IVY]
             z = np.array([x_m + vx_m_s * dt + 0.5 * ax * dt * dt, y_m + vy_m_s * dt + 0.5 * ay * dt * dt,
                           vx_m_s + ax * dt, vy_m_s + ay * dt])
             T = np.eye(4)

@@ -7,7 +7,11 @@ State ``X = [x_m, y_m, theta_rad, vx_m_s, vy_m_s, theta_rate_rad_s]`` (the paper
 
 The dynamics do not clip the input: limits belong to the controller (and to the actuator model of a
 vehicle). Two flavours: ``f``/``rk4_step`` on numpy arrays (shape (6,)), and ``f_tuple``/``rk4_step_tuple``
-on plain float tuples for the simulator's inner loop (same formulas, no array allocation).
+on plain float tuples for the simulator's and the EKF's inner loops (same formulas, no array allocation).
+
+The Jacobian A = ∂f/∂X (:func:`jacobian`) is the kinematic identity (ẋ, ẏ, θ̇ from the velocities) plus two
+state-dependent entries, ∂ẍ/∂θ = (F/m) cosθ and ∂ÿ/∂θ = −(F/m) sinθ (:func:`tilt_partials`); the moment
+does not depend on the state, so A depends only on θ and F.
 """
 
 from __future__ import annotations
@@ -45,6 +49,22 @@ def f(x: np.ndarray, u: np.ndarray, params: ModelParams) -> np.ndarray:
     if x.shape != (6,) or u.shape != (2,):
         raise ValueError(f"f(x, u): expected shapes (6,) and (2,), got {x.shape} and {u.shape}")
     return np.array(f_tuple(x, float(u[0]), float(u[1]), params))
+
+
+def tilt_partials(theta_rad: float, thrust_n: float, params: ModelParams) -> tuple[float, float]:
+    """(∂ẍ/∂θ, ∂ÿ/∂θ) = ((F/m) cosθ, −(F/m) sinθ): the only entries of ∂f/∂X that depend on the state."""
+    a = thrust_n / params.mass_kg
+    return a * math.cos(theta_rad), -a * math.sin(theta_rad)
+
+
+def jacobian(x: Sequence[float], thrust_n: float, params: ModelParams) -> np.ndarray:
+    """A = ∂f/∂X at state ``x`` under thrust ``thrust_n``: shape (6, 6); rows are Ẋ's components, columns X's."""
+    if len(x) != 6:
+        raise ValueError(f"jacobian(x, F): expected 6 state components, got {len(x)}")
+    A = np.zeros((6, 6))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 2], A[4, 2] = tilt_partials(float(x[2]), thrust_n, params)
+    return A
 
 
 def rk4_step_tuple(x: Sequence[float], thrust_n: float, moment_nm: float, dt_s: float, params: ModelParams) -> State6:
