@@ -220,107 +220,25 @@ class SequentialController:
             raise ValueError(f"t_s = {t_s!r}: must be finite")
         if len(obstacles) != len(self.barriers):
             self._check_obstacles(obstacles)
-        model = self.model
         px, py, th, vx, vy, theta_rate = x
         st = math.sin(th)
         ct = math.cos(th)
-
-        analytic = self._analytic_rate
-        if analytic:
-            a_thr = self._prev_thrust_n / model.mass_kg
-            acc = (a_thr * st, a_thr * ct - model.gravity_m_s2)
+        # 1. position level: the thrust command F_c and the attitude command θ_c
+        pos = self._position_level(t_s, px, py, vx, vy, st, ct, ref, obstacles)
+        # 2. barriers: ĥ, ĝ and the CBF rows (all checked finite before the θ̇_c filter moves)
+        if self._bank is None:
+            h_vals, g_vals, rows, qp_rows = self._rows_scalar(px, py, st, ct, vx, vy, theta_rate, obstacles)
         else:
-            acc = None
-        if self.cbf_enabled:
-            ref = self.escape.reference(t_s, px, py, ref, obstacles)
-        pos: PositionResult = solve_position_qp(px, py, vx, vy, st, ct, ref, self.config.position, model, acc)
+            h_vals, g_vals, rows, qp_rows = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
+        # 3. orientation level: θ̇_c, the orientation CLF V_θ and its row
         theta_c = pos.theta_c_rad
-        if not math.isfinite(pos.thrust_cmd_n + theta_c + pos.clf_value):
-            raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
-        bank = self._bank
-        if bank is None:
-            terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
-            for t, o in zip(terms, obstacles):
-                if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
-                    raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
-        else:
-            arr = bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)
-            # one product: any NaN or ±inf among the terms makes it NaN or ±inf (none can mask another)
-            if not math.isfinite(float((arr.h + arr.c) @ (arr.a_f + arr.a_m))):
-                bad = ~np.isfinite(arr.h + arr.a_f + arr.a_m + arr.c)
-                if not bad.any():
-                    bad = np.abs(arr.h) + np.abs(arr.c) + np.abs(arr.a_f) + np.abs(arr.a_m) > 1e150  # overflow
-                o = obstacles[int(np.flatnonzero(bad)[0])]
-                raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
-
-        if analytic:
-            theta_rate_c = pos.theta_c_rate_rad_s
-        else:
-            # wrapped finite difference of successive θ_c, first-order low-pass (θ̈_c = 0)
-            prev_t = self._prev_t
-            if prev_t is not None and t_s > prev_t:
-                dt = t_s - prev_t
-                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
-                self._theta_rate_c += dt / (self.config.orientation.theta_rate_filter_tau_s + dt) * (raw - self._theta_rate_c)
-            theta_rate_c = self._theta_rate_c
-        self._prev_t = t_s
-        self._prev_theta_c = theta_c
-
-        og = self.config.orientation
-        J = model.inertia_kg_m2
-        e = wrap_angle_rad(th - theta_c)
-        ed = theta_rate - theta_rate_c
-        v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
-        clf_m = -(ed + og.eps2 * e / J)
-        clf_rhs = -(og.k2 * e * ed + og.eps2 * ed * ed + og.eta2 * v_theta)
-
-        lim = self._lim
-        if bank is None:
-            h_vals = tuple(t.h for t in terms)
-            g_vals = tuple(t.g_hat for t in terms)
-            if self.cbf_enabled:
-                rows = tuple(CbfRow(t.a_f, t.a_m, self.cbf_rhs(t.h, t.c)) for t in terms)
-            else:
-                rows = ()
-            qp_rows = rows
-        else:
-            h_vals = tuple(arr.h.tolist())
-            g_vals = tuple(arr.g_hat.tolist())
-            if self.cbf_enabled:
-                rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
-                qp_rows = screen_rows(rows, lim) if self.screen_rows else rows
-            else:
-                rows = qp_rows = ()
+        theta_rate_c = self._theta_rate_command(t_s, pos)
+        v_theta, clf_m, clf_rhs = self._orientation_clf(th, theta_rate, theta_c, theta_rate_c)
+        # 4. the QP, verified on the input returned, or the safety-first fallback
         problem = OrientationProblem(pos.thrust_cmd_n, clf_m, clf_rhs, qp_rows)
-
-        if rows and not qp_rows:
-            # every row holds everywhere in the box: the QP is exactly the row-free one, in closed form
-            sol = solve_without_cbf(problem, lim)
-        else:
-            sol = self.backend.solve(problem)
-        F = sol.thrust_n
-        M = sol.moment_nm
-        verified = sol.status is QPStatus.SOLVED and math.isfinite(F) and math.isfinite(M)
-        if verified:
-            # clip the solver's round-off at the bounds, then verify on the input actually returned
-            F = min(max(F, 0.0), lim.max_thrust_n)
-            M = min(max(M, -lim.max_moment_nm), lim.max_moment_nm)
-            worst = _worst_margin(rows, F, M)
-            verified = worst >= -self._tol
-        status = StepStatus.SOLVED
-        fallback = False
-        if not verified:
-            fallback = True
-            if rows:
-                F, M, worst_norm = max_min_margin(rows, lim, pos.thrust_cmd_n)
-                status = StepStatus.INFEASIBLE if worst_norm < 0.0 else StepStatus.UNVERIFIED
-            else:
-                fb = solve_without_cbf(problem, lim)
-                F, M = fb.thrust_n, fb.moment_nm
-                status = StepStatus.UNVERIFIED
-            worst = _worst_margin(rows, F, M)
-        # δ of the input actually returned (after the clip or the fallback), not the solver's: the smallest
-        # δ with which the CLF row holds for this M
+        F, M, status, worst, sol = self._solve_verified(problem, rows)
+        # 5. the evidence: δ of the input actually returned (after the clip or the fallback), not the solver's
+        # (the smallest δ with which the CLF row holds for this M), the residual, the escape's and our counts
         slack = clf_m * M - clf_rhs
         if slack < 0.0:
             slack = 0.0
@@ -328,7 +246,7 @@ class SequentialController:
         self._prev_thrust_n = F
         esc = self.escape
         esc.observe(worst <= BIND_TOL)
-
+        fallback = status is not StepStatus.SOLVED
         c = self.counts
         c["steps"] += 1
         c[status.value] += 1
@@ -340,6 +258,113 @@ class SequentialController:
             F, M, status, fallback, h_vals, g_vals, residual, worst, slack, theta_c, theta_rate_c,
             pos.thrust_cmd_n, pos.tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status, int(esc.stalled),
         )
+
+    def _position_level(self, t_s: float, px: float, py: float, vx: float, vy: float, st: float, ct: float,
+                        ref: RefSample, obstacles: Sequence[ObstacleState]) -> PositionResult:
+        """The position level's closed-form QP on the reference (the escape's, while it handles a stall); with
+        the analytic θ̇_c source, the acceleration the thrust last returned gives. Raises on a non-finite result."""
+        model = self.model
+        if self._analytic_rate:
+            a_thr = self._prev_thrust_n / model.mass_kg
+            acc: tuple[float, float] | None = (a_thr * st, a_thr * ct - model.gravity_m_s2)
+        else:
+            acc = None
+        if self.cbf_enabled:
+            ref = self.escape.reference(t_s, px, py, ref, obstacles)
+        pos = solve_position_qp(px, py, vx, vy, st, ct, ref, self.config.position, model, acc)
+        if not math.isfinite(pos.thrust_cmd_n + pos.theta_c_rad + pos.clf_value):
+            raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
+        return pos
+
+    def _rows_scalar(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
+                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, tuple, tuple]:
+        """(ĥ per obstacle, ĝ per obstacle, CBF rows, rows given to the QP), one barrier at a time."""
+        terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
+        for t, o in zip(terms, obstacles):
+            if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
+                raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
+        h_vals = tuple(t.h for t in terms)
+        g_vals = tuple(t.g_hat for t in terms)
+        rows = tuple(CbfRow(t.a_f, t.a_m, self.cbf_rhs(t.h, t.c)) for t in terms) if self.cbf_enabled else ()
+        return h_vals, g_vals, rows, rows
+
+    def _rows_vector(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
+                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple]:
+        """:meth:`_rows_scalar` with numpy across obstacles (``BarrierBank``); the rows that hold everywhere in
+        the input box are left out of the QP's (``screen_rows``)."""
+        arr = self._bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)  # type: ignore[union-attr]
+        # one product: any NaN or ±inf among the terms makes it NaN or ±inf (none can mask another)
+        if not math.isfinite(float((arr.h + arr.c) @ (arr.a_f + arr.a_m))):
+            bad = ~np.isfinite(arr.h + arr.a_f + arr.a_m + arr.c)
+            if not bad.any():
+                bad = np.abs(arr.h) + np.abs(arr.c) + np.abs(arr.a_f) + np.abs(arr.a_m) > 1e150  # overflow
+            o = obstacles[int(np.flatnonzero(bad)[0])]
+            raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
+        h_vals = tuple(arr.h.tolist())
+        g_vals = tuple(arr.g_hat.tolist())
+        if not self.cbf_enabled:
+            return h_vals, g_vals, (), ()
+        rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
+        return h_vals, g_vals, rows, (screen_rows(rows, self._lim) if self.screen_rows else rows)
+
+    def _theta_rate_command(self, t_s: float, pos: PositionResult) -> float:
+        """θ̇_c: the position level's analytic rate, or the wrapped finite difference of successive θ_c through
+        a first-order low-pass (θ̈_c = 0). Remembers this step's time and θ_c."""
+        theta_c = pos.theta_c_rad
+        if self._analytic_rate:
+            theta_rate_c = pos.theta_c_rate_rad_s
+        else:
+            prev_t = self._prev_t
+            if prev_t is not None and t_s > prev_t:
+                dt = t_s - prev_t
+                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
+                self._theta_rate_c += dt / (self.config.orientation.theta_rate_filter_tau_s + dt) * (raw - self._theta_rate_c)
+            theta_rate_c = self._theta_rate_c
+        self._prev_t = t_s
+        self._prev_theta_c = theta_c
+        return theta_rate_c
+
+    def _orientation_clf(self, th: float, theta_rate: float, theta_c: float,
+                         theta_rate_c: float) -> tuple[float, float, float]:
+        """(V_θ, the coefficient of M in the CLF row, the row's right-hand side) for e = θ − θ_c, ė = θ̇ − θ̇_c:
+        V_θ = ½ J ė² + ½ k₂ e² + ε₂ e ė, row −(ė + ε₂ e / J) M − δ ≤ −(k₂ e ė + ε₂ ė² + η₂ V_θ)."""
+        og = self.config.orientation
+        J = self.model.inertia_kg_m2
+        e = wrap_angle_rad(th - theta_c)
+        ed = theta_rate - theta_rate_c
+        v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
+        clf_m = -(ed + og.eps2 * e / J)
+        clf_rhs = -(og.k2 * e * ed + og.eps2 * ed * ed + og.eta2 * v_theta)
+        return v_theta, clf_m, clf_rhs
+
+    def _solve_verified(self, problem: OrientationProblem, rows) -> tuple[float, float, StepStatus, float, object]:
+        """(F, M, status, worst CBF margin at (F, M), the solver's solution). The solver's answer, clipped at
+        the bounds, if it solved and every row holds on it to the residual tolerance; otherwise the fallback:
+        the max-min-margin input (INFEASIBLE when its worst margin is < 0, else UNVERIFIED), or without rows
+        the row-free QP in closed form (UNVERIFIED)."""
+        lim = self._lim
+        if rows and not problem.rows:
+            # every row holds everywhere in the box: the QP is exactly the row-free one, in closed form
+            sol = solve_without_cbf(problem, lim)
+        else:
+            sol = self.backend.solve(problem)
+        F = sol.thrust_n
+        M = sol.moment_nm
+        if sol.status is QPStatus.SOLVED and math.isfinite(F) and math.isfinite(M):
+            # clip the solver's round-off at the bounds, then verify on the input actually returned
+            F = min(max(F, 0.0), lim.max_thrust_n)
+            M = min(max(M, -lim.max_moment_nm), lim.max_moment_nm)
+            worst = _worst_margin(rows, F, M)
+            if worst >= -self._tol:
+                return F, M, StepStatus.SOLVED, worst, sol
+        if rows:
+            F, M, worst_norm = max_min_margin(rows, lim, problem.thrust_cmd_n)
+            status = StepStatus.INFEASIBLE if worst_norm < 0.0 else StepStatus.UNVERIFIED
+        else:
+            fb = solve_without_cbf(problem, lim)
+            F, M = fb.thrust_n, fb.moment_nm
+            status = StepStatus.UNVERIFIED
+        return F, M, status, _worst_margin(rows, F, M), sol
 
 
 # From this many obstacles on, the controller evaluates barriers, rows and residuals with numpy (measured:
