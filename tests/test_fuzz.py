@@ -168,11 +168,11 @@ def test_truth_check_catches_non_finite_out_of_limit_and_foreign_thrust(tmp_path
 
 
 def test_counter_check_allows_only_measured_drops():
-    c = fuzz_cli._counter_checks({"rejected_setpoints": 100}, {"rejected_setpoints": 95}, drops=5)
+    c = fuzz_cli.counter_checks({"rejected_setpoints": 100}, {"rejected_setpoints": 95}, drops=5)
     assert c["rejected_setpoints"]["ok"]
-    c = fuzz_cli._counter_checks({"rejected_setpoints": 100}, {"rejected_setpoints": 94}, drops=5)
+    c = fuzz_cli.counter_checks({"rejected_setpoints": 100}, {"rejected_setpoints": 94}, drops=5)
     assert not c["rejected_setpoints"]["ok"]
-    assert not fuzz_cli._counter_checks({"x": 1}, {}, drops=0)["x"]["ok"]
+    assert not fuzz_cli.counter_checks({"x": 1}, {}, drops=0)["x"]["ok"]
 
 
 # ------------------------------------------------------------------------------------------ over the sockets
