@@ -75,24 +75,36 @@ def plot_run(
     title: str = "",
     snapshot_period_s: float | None = None,
 ) -> list[Path]:
+    """The run's four figures (path, inputs, errors, clearance) as PNG files in ``out_dir``; returns their paths."""
     plt = _plt()
-    from matplotlib.patches import Circle
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t = trace.t_s
-    X = trace.state
     ref = _reference_xy(scenario, t)
     radii = {o.id: o.radius_m for o in scenario.obstacles}
-    kinds = {o.id: o.kind for o in scenario.obstacles}
-    files: list[Path] = []
-    cmap = plt.get_cmap("viridis")
     t_end = float(t[-1]) if len(t) else 1.0
     if snapshot_period_s is None:  # about 25 attitude snapshots per run, at least 0.25 s apart
         snapshot_period_s = max(0.25, (t_end - float(t[0])) / 25.0) if len(t) else 1.0
-    snap_idx = _snapshot_indices(t, snapshot_period_s)
+    return [
+        _plot_path(plt, scenario, trace, ref, out, title, snapshot_period_s),
+        _plot_inputs(plt, trace, out, title, max_thrust_n, max_moment_nm),
+        _plot_errors(plt, trace, ref, out, title),
+        _plot_clearance(plt, trace, radii, out, title),
+    ]
 
-    # --- path ---------------------------------------------------------------------------------------
+
+def _plot_path(plt, scenario: "Scenario", trace: RunTrace, ref: np.ndarray, out: Path, title: str,
+               snapshot_period_s: float) -> Path:
+    """The path in the plane: reference, obstacles (moving ones in time colours), attitude snapshots."""
+    from matplotlib.patches import Circle
+
+    t = trace.t_s
+    X = trace.state
+    radii = {o.id: o.radius_m for o in scenario.obstacles}
+    kinds = {o.id: o.kind for o in scenario.obstacles}
+    cmap = plt.get_cmap("viridis")
+    t_end = float(t[-1]) if len(t) else 1.0
+    snap_idx = _snapshot_indices(t, snapshot_period_s)
     is_setpoint = getattr(scenario.reference, "type", "") == "setpoint"
     betas = {o.id: float(o.barrier.beta) for o in scenario.obstacles}
     fig, ax = plt.subplots(figsize=(7.5, 7))
@@ -135,9 +147,12 @@ def plot_run(
         sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0.0, t_end))
         fig.colorbar(sm, ax=ax, label="time [s] (moving obstacle and vehicle snapshots)", shrink=0.8)
     ax.set_title(_two_line_title(title, "path (black bars: body, orange: thrust axis)"), fontsize=10)
-    files.append(_save(fig, out / "path.png", plt))
+    return _save(fig, out / "path.png", plt)
 
-    # --- inputs -------------------------------------------------------------------------------------
+
+def _plot_inputs(plt, trace: RunTrace, out: Path, title: str, max_thrust_n: float, max_moment_nm: float) -> Path:
+    """Thrust and moment against their limits."""
+    t = trace.t_s
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     a1.plot(t, trace.thrust_n, color="C0")
     a1.axhline(max_thrust_n, color="C3", ls="--", lw=1, label="F_max")
@@ -153,9 +168,13 @@ def plot_run(
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     a1.set_title(_two_line_title(title, "inputs"), fontsize=10)
-    files.append(_save(fig, out / "inputs.png", plt))
+    return _save(fig, out / "inputs.png", plt)
 
-    # --- errors -------------------------------------------------------------------------------------
+
+def _plot_errors(plt, trace: RunTrace, ref: np.ndarray, out: Path, title: str) -> Path:
+    """Position error against the reference, and the attitude error θ − θ_c when it was recorded."""
+    t = trace.t_s
+    X = trace.state
     n_ax = 2 if trace.theta_c_rad is not None else 1
     fig, axs = plt.subplots(n_ax, 1, figsize=(8, 2.8 * n_ax + 0.5), sharex=True, squeeze=False)
     a = axs[0, 0]
@@ -174,9 +193,13 @@ def plot_run(
         b.legend(loc="upper right", fontsize=8)
         b.grid(True, alpha=0.3)
     axs[-1, 0].set_xlabel("t [s]")
-    files.append(_save(fig, out / "errors.png", plt))
+    return _save(fig, out / "errors.png", plt)
 
-    # --- clearance (and ĥ) --------------------------------------------------------------------------
+
+def _plot_clearance(plt, trace: RunTrace, radii: dict, out: Path, title: str) -> Path:
+    """Distance to each physical disk, and the barriers ĥ when they were recorded."""
+    t = trace.t_s
+    X = trace.state
     n_ax = 2 if trace.h else 1
     fig, axs = plt.subplots(n_ax, 1, figsize=(8, 2.8 * n_ax + 0.5), sharex=True, squeeze=False)
     a = axs[0, 0]
@@ -201,8 +224,7 @@ def plot_run(
         b.legend(loc="upper right", fontsize=8)
         b.grid(True, alpha=0.3)
     axs[-1, 0].set_xlabel("t [s]")
-    files.append(_save(fig, out / "clearance.png", plt))
-    return files
+    return _save(fig, out / "clearance.png", plt)
 
 
 def _snapshot_indices(t: np.ndarray, period_s: float) -> list[int]:
