@@ -85,6 +85,55 @@ class SimulationResult:
     step_columns: list[str] = field(repr=False)
 
 
+def _substeps(physics_rate_hz: float, rate_hz: float) -> int:
+    """Physics sub-steps per control period; the physics rate must be >= 1 kHz and a whole multiple of it."""
+    ratio = physics_rate_hz / rate_hz
+    substeps = int(round(ratio))
+    if physics_rate_hz < 1000.0 or substeps < 1 or abs(ratio - substeps) > 1e-9:
+        raise ValueError(f"physics_rate_hz = {physics_rate_hz}: must be >= 1000 and an integer multiple of the "
+                         f"control rate {rate_hz} Hz")
+    return substeps
+
+
+def _step_columns(ids: list[str]) -> list[str]:
+    return (["t_s", "x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s", "x_ref_m", "y_ref_m",
+             "thrust_n", "moment_nm", "thrust_cmd_n", "theta_c_rad", "theta_rate_c_rad_s", "status", "fallback",
+             "tilt_clipped", "clf_slack", "max_cbf_residual", "min_cbf_margin", "stall"]
+            + [f"h_{i}" for i in ids] + [f"g_hat_{i}" for i in ids] + ["step_time_us"])
+
+
+class _Grid:
+    """The physics-rate record of a run: time, state, inputs, θ_c, and per obstacle its centre, the clearance
+    and the barrier values (ĥ, ĝ) at every physics step."""
+
+    def __init__(self, n_grid: int, obstacles_cfg, barriers) -> None:
+        ids = [o.id for o in obstacles_cfg]
+        self.obstacles_cfg, self.barriers = obstacles_cfg, barriers
+        self.t = np.empty(n_grid)
+        self.states = np.empty((n_grid, 6))
+        self.thrust = np.empty(n_grid)
+        self.moment = np.empty(n_grid)
+        self.theta_c = np.empty(n_grid)
+        self.centers = {i: np.empty((n_grid, 2)) for i in ids}
+        self.clear = {i: np.empty(n_grid) for i in ids}
+        self.h = {i: np.empty(n_grid) for i in ids}
+        self.g = {i: np.empty(n_grid) for i in ids}
+
+    def record(self, gi: int, t: float, xs: tuple, F: float, M: float, th_c: float) -> None:
+        self.t[gi] = t
+        self.states[gi] = xs
+        self.thrust[gi] = F
+        self.moment[gi] = M
+        self.theta_c[gi] = th_c
+        for o, bar in zip(self.obstacles_cfg, self.barriers):
+            ob = obstacle_state_from_scenario(o, t)
+            self.centers[o.id][gi] = ob.center_m
+            self.clear[o.id][gi] = clearance_m(xs[0], xs[1], ob)
+            bt = bar.terms(xs, ob)
+            self.h[o.id][gi] = bt.h
+            self.g[o.id][gi] = bt.g_hat
+
+
 def run_scenario(
     scenario: Scenario,
     config: ControllerConfig,
@@ -95,11 +144,7 @@ def run_scenario(
 ) -> SimulationResult:
     """Fly ``scenario`` in-process; returns the summary (the controller-core issue's keys plus extras)."""
     rate_hz = config.rate_hz
-    ratio = physics_rate_hz / rate_hz
-    substeps = int(round(ratio))
-    if physics_rate_hz < 1000.0 or substeps < 1 or abs(ratio - substeps) > 1e-9:
-        raise ValueError(f"physics_rate_hz = {physics_rate_hz}: must be >= 1000 and an integer multiple of the "
-                         f"control rate {rate_hz} Hz")
+    substeps = _substeps(physics_rate_hz, rate_hz)
     model = config.model
     obstacles_cfg = scenario.obstacles
     ids = [o.id for o in obstacles_cfg]
@@ -107,7 +152,6 @@ def run_scenario(
                                 ground_y_m=scenario.ground_y_m)
     ref = reference_from_scenario(scenario.reference)
     dt = 1.0 / rate_hz
-    h_dt = dt / substeps
     n_steps = int(math.floor(scenario.duration_s * rate_hz + 1e-9))
     x = scenario.initial_state.as_tuple()
     from sim_vehicle.config import VehicleConfig
@@ -116,38 +160,28 @@ def run_scenario(
                            y_m=x[1])
     ctrl.check_start(0.0, x, [obstacle_state_from_scenario(o, 0.0) for o in obstacles_cfg])
 
-    n_grid = n_steps * substeps + 1
-    t_grid = np.empty(n_grid)
-    states = np.empty((n_grid, 6))
-    thrust = np.empty(n_grid)
-    moment = np.empty(n_grid)
-    theta_c = np.empty(n_grid)
-    centers = {i: np.empty((n_grid, 2)) for i in ids}
-    clear = {i: np.empty(n_grid) for i in ids}
-    h_grid = {i: np.empty(n_grid) for i in ids}
-    g_grid = {i: np.empty(n_grid) for i in ids}
+    grid = _Grid(n_steps * substeps + 1, obstacles_cfg, ctrl.barriers)
+    columns = _step_columns(ids)
+    rows, step_times_us, max_dm = _fly(ctrl, ref, ground, grid, columns, x, obstacles_cfg, model,
+                                       n_steps=n_steps, substeps=substeps, dt=dt)
+    summary = _summary(scenario, config, ctrl, ref, ground, grid, rows, step_times_us,
+                       cbf_enabled=cbf_enabled, n_steps=n_steps, physics_rate_hz=physics_rate_hz, max_dm=max_dm)
+    trace = RunTrace(
+        t_s=grid.t, state=grid.states, thrust_n=grid.thrust, moment_nm=grid.moment, obstacle_centers_m=grid.centers,
+        h=grid.h, theta_c_rad=grid.theta_c,
+    )
+    return SimulationResult(summary, trace, rows, columns)
+
+
+def _fly(ctrl: SequentialController, ref, ground: GroundContact, grid: _Grid, columns: list[str], x: tuple,
+         obstacles_cfg, model, *, n_steps: int, substeps: int, dt: float) -> tuple[list[dict[str, Any]], list[float], float]:
+    """The control loop: ``n_steps`` controller steps from state ``x``, each input held over ``substeps`` RK4
+    steps of the plant (with ground contact), every physics step recorded in ``grid``. Returns (the per-step
+    rows, the step times in µs, the largest change of M between steps)."""
+    h_dt = dt / substeps
+    n_grid = len(grid.t)
     step_times_us: list[float] = []
     rows: list[dict[str, Any]] = []
-    columns = (["t_s", "x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s", "x_ref_m", "y_ref_m",
-                "thrust_n", "moment_nm", "thrust_cmd_n", "theta_c_rad", "theta_rate_c_rad_s", "status", "fallback",
-                "tilt_clipped", "clf_slack", "max_cbf_residual", "min_cbf_margin", "stall"]
-               + [f"h_{i}" for i in ids] + [f"g_hat_{i}" for i in ids] + ["step_time_us"])
-    barriers = ctrl.barriers
-
-    def record(gi: int, t: float, xs: tuple, F: float, M: float, th_c: float) -> None:
-        t_grid[gi] = t
-        states[gi] = xs
-        thrust[gi] = F
-        moment[gi] = M
-        theta_c[gi] = th_c
-        for o, bar in zip(obstacles_cfg, barriers):
-            ob = obstacle_state_from_scenario(o, t)
-            centers[o.id][gi] = ob.center_m
-            clear[o.id][gi] = clearance_m(xs[0], xs[1], ob)
-            bt = bar.terms(xs, ob)
-            h_grid[o.id][gi] = bt.h
-            g_grid[o.id][gi] = bt.g_hat
-
     max_dm = 0.0
     prev_m: float | None = None
     res: StepResult | None = None
@@ -169,23 +203,34 @@ def run_scenario(
             res.theta_rate_c_rad_s, res.status.value, int(res.fallback), int(res.tilt_clipped), res.clf_slack,
             res.max_cbf_residual, res.min_cbf_margin, res.stall, *res.h, *res.g_hat, step_us,
         ])))
-        record(gi, t, x, F, M, res.theta_c_rad)
+        grid.record(gi, t, x, F, M, res.theta_c_rad)
         for j in range(substeps):
             x = ground.apply(rk4_step_tuple(x, F, M, h_dt, model))
             gi += 1
             if j < substeps - 1 or k == n_steps - 1:
-                record(gi, t + (j + 1) * h_dt, x, F, M, res.theta_c_rad)
+                grid.record(gi, t + (j + 1) * h_dt, x, F, M, res.theta_c_rad)
         if not all(math.isfinite(v) for v in x):
             raise FloatingPointError(f"state became non-finite at t = {t:.3f} s: {x}")
     gi_end = gi + 1
     assert gi_end == n_grid
 
+    return rows, step_times_us, max_dm
+
+
+def _summary(scenario: Scenario, config: ControllerConfig, ctrl: SequentialController, ref, ground: GroundContact,
+             grid: _Grid, rows: list[dict[str, Any]], step_times_us: list[float], *, cbf_enabled: bool, n_steps: int,
+             physics_rate_hz: float, max_dm: float) -> dict[str, Any]:
+    """The run's summary (the controller-core issue's keys, then extras) from the model-rate record."""
+    model = config.model
+    ids = list(grid.clear)
+    n_grid = len(grid.t)
+    t_grid, states, thrust, moment, clear = grid.t, grid.states, grid.thrust, grid.moment, grid.clear
     ref_xy = np.array([ref.sample(t).position_m for t in t_grid])
     err = np.hypot(states[:, 0] - ref_xy[:, 0], states[:, 1] - ref_xy[:, 1])
     clear_min = np.min(np.vstack([clear[i] for i in ids]), axis=0) if ids else np.full(n_grid, np.inf)
     c = ctrl.counts
     st_sorted = sorted(step_times_us)
-    summary: dict[str, Any] = {
+    return {
         "scenario": scenario.name,
         "cbf": bool(cbf_enabled),
         "steps": n_steps,
@@ -208,12 +253,12 @@ def run_scenario(
         "stall_events": ctrl.escape.stall_events,  # stalls of the position level detected (control.escape)
         "stall_steps": ctrl.escape.stall_steps,  # steps spent in them (escaping, with escape.enabled)
         "backend": ctrl.backend_name,
-        "control_rate_hz": rate_hz,
+        "control_rate_hz": config.rate_hz,
         "physics_rate_hz": float(physics_rate_hz),
         "duration_s": float(t_grid[-1]),
         "min_clearance_by_obstacle_m": {i: float(np.min(clear[i])) for i in ids},
-        "min_h_by_obstacle": {i: float(np.min(h_grid[i])) for i in ids},
-        "min_g_hat_by_obstacle": {i: float(np.min(g_grid[i])) for i in ids},
+        "min_h_by_obstacle": {i: float(np.min(grid.h[i])) for i in ids},
+        "min_g_hat_by_obstacle": {i: float(np.min(grid.g[i])) for i in ids},
         "clearance_source": "model",
         "scenario_file": scenario.source,
         "controller_config": config.source,
@@ -227,11 +272,6 @@ def run_scenario(
         "ground_impacts": ground.impacts,
         "max_ground_impact_speed_m_s": ground.max_impact_speed_m_s,
     }
-    trace = RunTrace(
-        t_s=t_grid, state=states, thrust_n=thrust, moment_nm=moment, obstacle_centers_m=centers,
-        h=h_grid, theta_c_rad=theta_c,
-    )
-    return SimulationResult(summary, trace, rows, columns)
 
 
 def write_outputs(result: SimulationResult, scenario: Scenario, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
