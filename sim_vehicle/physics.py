@@ -86,6 +86,8 @@ class Plant:
         fmax = self.p.thrust_max_n
         return fmax if thrust_n > fmax else (0.0 if thrust_n < 0.0 else thrust_n)
 
+    # Long (about 75 lines) on purpose: the vehicle's per-period RK4, its four stages unrolled on floats (the
+    # hot path of every lockstep flight); one stage is the same formula four times.
     def step(self, dt_s: float, thrust_n: float, q_sp_rad_s: float, fx_n: float = 0.0, fy_n: float = 0.0,
              motors_on: bool = True) -> None:
         """One RK4 step of dt_s. Thrust is clipped to [0, F_max]; motors off means F = 0 and M = 0."""

@@ -235,6 +235,7 @@ class Plant3D:
         dfz = wz + 0.5 * cz + ccz / 12.0
         return (an, ae, ad, dfx, dfy, dfz, dwx, dwy, dwz)
 
+    # Long (about 85 lines) on purpose: step_reference unrolled on floats for the hot path (tests compare the two).
     def step(self, dt_s: float, thrust_n: float, sp: tuple[float, float, float],
              f_ext: tuple[float, float, float] = (0.0, 0.0, 0.0), motors_on: bool = True) -> None:
         """One RK4 step of dt_s (the hot path: :meth:`step_reference` unrolled on plain floats, the same

@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from companion.config.errors import ConfigError, Section, load_yaml_mapping
 from companion.control.spec import (  # the core's spec types, built here
@@ -203,16 +203,7 @@ def check_barrier_rules(file: str, key: str, barrier: BarrierConfig, radius_m: f
         )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Parse and validate a scenario file. Raises ConfigError naming file, key, value and range."""
-    path = Path(path)
-    top = Section(path, "", load_yaml_mapping(path), TOP_KEYS)
-    f = str(path)
-    name = top.string("name")
-    description = top.string("description", "")
-    duration_s = top.number("duration_s", lo=0.0, lo_open=True, hi=3600.0)
-
-    ini = top.section("initial_state", keys=INITIAL_KEYS)
+def _initial_state(ini: Section) -> InitialState:
     initial = InitialState(
         x_m=ini.number("x_m"),
         y_m=ini.number("y_m"),
@@ -222,8 +213,10 @@ def load_scenario(path: str | Path) -> Scenario:
         theta_rate_rad_s=ini.number("theta_rate_rad_s", 0.0),
     )
     ini.finish()
+    return initial
 
-    ref = top.section("reference", keys=set().union(*REFERENCE_KEYS.values()))
+
+def _reference(ref: Section) -> SetpointReference | HarmonicReference:
     rtype = ref.string("type", choices=("setpoint", "harmonic"))
     ref.expected = set(REFERENCE_KEYS[rtype])  # the other type's keys are unknown here
     if rtype == "setpoint":
@@ -233,53 +226,48 @@ def load_scenario(path: str | Path) -> Scenario:
     else:
         reference = HarmonicReference(motion=_motion(ref))
     ref.finish()
+    return reference
 
-    default_barrier = _barrier(top.section("barrier", keys=("beta", "sigma")), None)
 
-    obstacles: list[ObstacleConfig] = []
-    ids: set[str] = set()
-    sysids: set[int] = set()
-    for i, raw in enumerate(top.items("obstacles", [])):
-        key = f"obstacles[{i}]"
-        o = Section(path, key, raw, set().union(*OBSTACLE_KEYS.values()))
-        if o.data.get("kind") in OBSTACLE_KEYS:
-            o.expected = set(OBSTACLE_KEYS[o.data["kind"]])  # the other kind's keys are unknown here
-        oid = o.string("id")
-        if oid in ids:
-            raise ConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
-        ids.add(oid)
-        kind = o.string("kind", choices=("static", "moving"))
-        radius = o.number("radius_m", lo=0.0, lo_open=True)
-        rate = o.number("radius_rate_m_s", 0.0)
-        accel = o.number("radius_accel_m_s2", 0.0)
-        barrier = _barrier(o, default_barrier)
-        check_barrier_rules(f, key, barrier, radius, radius_rate_m_s=rate, radius_accel_m_s2=accel,
-                            horizon_s=duration_s, obstacle_id=oid)
-        profile = dict(radius_rate_m_s=rate, radius_accel_m_s2=accel)
-        if kind == "static":
-            center = o.vector("center_m", 2)
-            obstacles.append(ObstacleConfig(oid, "static", radius, barrier, center_m=(center[0], center[1]),
-                                            **profile))
-        else:
-            sysid = int(o.number("mavlink_sysid", lo=2, hi=255, integer=True))
-            if sysid in sysids:
-                raise ConfigError(f, f"{key}.mavlink_sysid", sysid, "duplicate sysid")
-            sysids.add(sysid)
-            motion = _motion(o.section("motion", keys=("x", "y")))
-            obstacles.append(ObstacleConfig(oid, "moving", radius, barrier, mavlink_sysid=sysid, motion=motion,
-                                            **profile))
-        o.finish()
+def _obstacle(path: Path, i: int, raw: Any, default_barrier: BarrierConfig, duration_s: float, ids: set[str],
+              sysids: set[int]) -> ObstacleConfig:
+    """``obstacles[i]``; its id (and a moving one's sysid) must not be in ``ids`` (``sysids``), which it joins."""
+    f = str(path)
+    key = f"obstacles[{i}]"
+    o = Section(path, key, raw, set().union(*OBSTACLE_KEYS.values()))
+    if o.data.get("kind") in OBSTACLE_KEYS:
+        o.expected = set(OBSTACLE_KEYS[o.data["kind"]])  # the other kind's keys are unknown here
+    oid = o.string("id")
+    if oid in ids:
+        raise ConfigError(f, f"{key}.id", oid, "duplicate obstacle id")
+    ids.add(oid)
+    kind = o.string("kind", choices=("static", "moving"))
+    radius = o.number("radius_m", lo=0.0, lo_open=True)
+    rate = o.number("radius_rate_m_s", 0.0)
+    accel = o.number("radius_accel_m_s2", 0.0)
+    barrier = _barrier(o, default_barrier)
+    check_barrier_rules(f, key, barrier, radius, radius_rate_m_s=rate, radius_accel_m_s2=accel,
+                        horizon_s=duration_s, obstacle_id=oid)
+    profile = dict(radius_rate_m_s=rate, radius_accel_m_s2=accel)
+    if kind == "static":
+        center = o.vector("center_m", 2)
+        obstacle = ObstacleConfig(oid, "static", radius, barrier, center_m=(center[0], center[1]), **profile)
+    else:
+        sysid = int(o.number("mavlink_sysid", lo=2, hi=255, integer=True))
+        if sysid in sysids:
+            raise ConfigError(f, f"{key}.mavlink_sysid", sysid, "duplicate sysid")
+        sysids.add(sysid)
+        motion = _motion(o.section("motion", keys=("x", "y")))
+        obstacle = ObstacleConfig(oid, "moving", radius, barrier, mavlink_sysid=sysid, motion=motion, **profile)
+    o.finish()
+    return obstacle
 
-    world = top.section("world", {}, keys=("ground_y_m",))
-    ground = world.raw("ground_y_m", None)
-    ground_y_m = None if ground is None else world.number("ground_y_m")
-    world.finish()
-    top.finish()
 
+def _check_start(f: str, initial: InitialState, obstacles: list[ObstacleConfig], ground_y_m: float | None) -> None:
+    """The start must be above the ground and outside every physical disk (the barrier's own ĝ(0) ≥ 0,
+    ĥ(0) > 0 checks belong to the controller, which knows γ_h and σ)."""
     if ground_y_m is not None and initial.y_m < ground_y_m:
         raise ConfigError(f, "initial_state.y_m", initial.y_m, "start is below the ground", f"[{ground_y_m}, inf)")
-    # The start must lie outside every physical disk (the barrier's own ĝ(0) ≥ 0, ĥ(0) > 0 checks
-    # belong to the controller, which knows γ_h and σ).
     for i, ob in enumerate(obstacles):
         c = obstacle_center_at(ob, 0.0)
         d = math.hypot(initial.x_m - c[0], initial.y_m - c[1])
@@ -291,6 +279,33 @@ def load_scenario(path: str | Path) -> Scenario:
                 f"(distance {d:.3f} m <= radius_m {ob.radius_m} m)",
                 f"a centre farther than radius_m = {ob.radius_m} m from the start",
             )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse and validate a scenario file. Raises ConfigError naming file, key, value and range."""
+    path = Path(path)
+    top = Section(path, "", load_yaml_mapping(path), TOP_KEYS)
+    f = str(path)
+    name = top.string("name")
+    description = top.string("description", "")
+    duration_s = top.number("duration_s", lo=0.0, lo_open=True, hi=3600.0)
+
+    initial = _initial_state(top.section("initial_state", keys=INITIAL_KEYS))
+    reference = _reference(top.section("reference", keys=set().union(*REFERENCE_KEYS.values())))
+    default_barrier = _barrier(top.section("barrier", keys=("beta", "sigma")), None)
+    obstacles: list[ObstacleConfig] = []
+    ids: set[str] = set()
+    sysids: set[int] = set()
+    for i, raw in enumerate(top.items("obstacles", [])):
+        obstacles.append(_obstacle(path, i, raw, default_barrier, duration_s, ids, sysids))
+
+    world = top.section("world", {}, keys=("ground_y_m",))
+    ground = world.raw("ground_y_m", None)
+    ground_y_m = None if ground is None else world.number("ground_y_m")
+    world.finish()
+    top.finish()
+
+    _check_start(f, initial, obstacles, ground_y_m)
     return Scenario(
         name=name,
         description=description,

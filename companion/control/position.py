@@ -38,6 +38,9 @@ class PositionResult(NamedTuple):
     theta_c_rate_rad_s: float = math.nan  # analytic θ̇_c (NaN unless accel_m_s2 was given)
 
 
+# Long (about 90 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
+# it reads top to bottom as math.md writes it (V, the CLF row, f*, θ_c, the tilt clip, θ̇_c), and helpers
+# would cost a call and a tuple each on the controller's hot path.
 def solve_position_qp(
     px: float, py: float, vx: float, vy: float, sin_th: float, cos_th: float,
     ref: RefSample, gains: PositionGains, model: ModelParams, accel_m_s2: tuple[float, float] | None = None,
