@@ -21,9 +21,13 @@ import logging
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.exit_codes import ExitCode
 from companion.resources import config_path
+
+if TYPE_CHECKING:
+    from companion.runtime.realtime import RealtimeRequest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMPANION_CONFIG = config_path("companion.yaml")
@@ -78,7 +82,6 @@ def main(argv: list[str] | None = None) -> int:
     from companion.config.errors import ConfigError
     from companion.config.scenario import load_scenario
     from companion.control.controller import SequentialController
-    from companion.runtime.flight import FlightRunner
 
     try:
         cfg = load_companion_config(args.config, sets=args.sets)
@@ -88,34 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
-    if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
-        print(
-            f"companion fly: configuration error: {args.config}: control.rate_hz = {cfg.rate_hz}: differs from "
-            f"{args.controller_config}: control.rate_hz = {ccfg.rate_hz} (allowed: {ccfg.rate_hz:g}, the two must agree)",
-            file=sys.stderr,
-        )
-        return int(ExitCode.CONFIG)
-    varying = [(i, o) for i, o in enumerate(scenario.obstacles) if o.radius_varies]
-    if varying:  # in flight each obstacle's radius is the scenario's constant radius_m
-        i, o = varying[0]
-        print(f"companion fly: configuration error: {args.scenario}: obstacles[{i}] (id {o.id!r}): "
-              f"radius_rate_m_s = {o.radius_rate_m_s:g}, radius_accel_m_s2 = {o.radius_accel_m_s2:g}: a changing "
-              f"radius is flown only by companion simulate (allowed here: 0 and 0)", file=sys.stderr)
-        return int(ExitCode.CONFIG)
-    # one actuator envelope: the controller must not plan with more thrust than the link can ask for
-    deliverable_n = cfg.thrust_map.scale_n(ccfg.model.mass_kg, ccfg.model.gravity_m_s2)
-    if ccfg.model.max_thrust_n > deliverable_n * (1.0 + 1e-12):
-        src = args.airframe or args.controller_config
-        tm = cfg.thrust_map
-        how = (f"thrust_map.max_thrust_n = {tm.max_thrust_n:g}" if tm.kind == "max_thrust" else
-               f"m g / c(hover_thrust = {tm.hover_thrust:g}) = {ccfg.model.mass_kg * ccfg.model.gravity_m_s2:g} N / "
-               f"{ccfg.model.mass_kg * ccfg.model.gravity_m_s2 / deliverable_n:.4g}")
-        print(
-            f"companion fly: configuration error: {src}: model.max_thrust_n = {ccfg.model.max_thrust_n:g} N: above the "
-            f"{deliverable_n:.4g} N that {args.config}'s thrust map can deliver at full command ({how}) "
-            f"(allowed: (0, {deliverable_n:.4g}]; lower model.max_thrust_n or correct the thrust map)",
-            file=sys.stderr,
-        )
+    problem = _configs_disagree(args, cfg, ccfg, scenario)
+    if problem:
+        print(f"companion fly: configuration error: {problem}", file=sys.stderr)
         return int(ExitCode.CONFIG)
     try:
         ctrl = SequentialController(ccfg.model, ccfg, [o.barrier for o in scenario.obstacles], not args.no_cbf,
@@ -127,6 +105,38 @@ def main(argv: list[str] | None = None) -> int:
     realtime = _realtime_request(args, cfg.realtime)
     if realtime is None:
         return int(ExitCode.USAGE)
+    return _fly(args, scenario, cfg, ccfg, ctrl, realtime)
+
+
+def _configs_disagree(args: argparse.Namespace, cfg, ccfg, scenario) -> str | None:
+    """What makes the three files unfit to fly together, or None: the two control rates differ, an obstacle's
+    radius changes (flown only by ``companion simulate``), or the controller plans with more thrust than the
+    companion's thrust map can ask for (one actuator envelope)."""
+    if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
+        return (f"{args.config}: control.rate_hz = {cfg.rate_hz}: differs from "
+                f"{args.controller_config}: control.rate_hz = {ccfg.rate_hz} (allowed: {ccfg.rate_hz:g}, the two must agree)")
+    varying = [(i, o) for i, o in enumerate(scenario.obstacles) if o.radius_varies]
+    if varying:  # in flight each obstacle's radius is the scenario's constant radius_m
+        i, o = varying[0]
+        return (f"{args.scenario}: obstacles[{i}] (id {o.id!r}): "
+                f"radius_rate_m_s = {o.radius_rate_m_s:g}, radius_accel_m_s2 = {o.radius_accel_m_s2:g}: a changing "
+                f"radius is flown only by companion simulate (allowed here: 0 and 0)")
+    deliverable_n = cfg.thrust_map.scale_n(ccfg.model.mass_kg, ccfg.model.gravity_m_s2)
+    if ccfg.model.max_thrust_n > deliverable_n * (1.0 + 1e-12):
+        src = args.airframe or args.controller_config
+        tm = cfg.thrust_map
+        how = (f"thrust_map.max_thrust_n = {tm.max_thrust_n:g}" if tm.kind == "max_thrust" else
+               f"m g / c(hover_thrust = {tm.hover_thrust:g}) = {ccfg.model.mass_kg * ccfg.model.gravity_m_s2:g} N / "
+               f"{ccfg.model.mass_kg * ccfg.model.gravity_m_s2 / deliverable_n:.4g}")
+        return (f"{src}: model.max_thrust_n = {ccfg.model.max_thrust_n:g} N: above the "
+                f"{deliverable_n:.4g} N that {args.config}'s thrust map can deliver at full command ({how}) "
+                f"(allowed: (0, {deliverable_n:.4g}]; lower model.max_thrust_n or correct the thrust map)")
+    return None
+
+
+def _fly(args: argparse.Namespace, scenario, cfg, ccfg, ctrl, realtime: RealtimeRequest) -> int:
+    """The flight, with SIGINT / SIGTERM turned into a requested stop (a clean hold, logs written); the exit code."""
+    from companion.runtime.flight import FlightRunner
 
     stop = {"requested": False, "signal": None}
 
