@@ -260,12 +260,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
     p = spec.params
     row: dict[str, Any] = {"index": spec.index, "seed": spec.campaign_seed, "margin": spec.margin, **p}
     try:
-        scen_path = out / "scenario.yaml"
-        veh_path = out / "vehicle.yaml"
-        ctl_path = out / "controller.yaml"
-        scen_path.write_text(yaml.safe_dump(scenario_dict(yaml.safe_load(BASE_SCENARIO.read_text()), p)))
-        veh_path.write_text(yaml.safe_dump(vehicle_dict(yaml.safe_load(BASE_VEHICLE.read_text()), p)))
-        ctl_path.write_text(yaml.safe_dump(controller_dict(yaml.safe_load(BASE_CONTROLLER.read_text()), spec.margin)))
+        scen_path, veh_path, ctl_path = _write_run_configs(out, p, spec.margin)
         scenario = load_scenario(scen_path)
         spawn = None
         if spec.spawn == "fork":
@@ -287,17 +282,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
                 if attempt == 1 or "port" not in str(exc):
                     raise
         assert res is not None
-        s = res.summary
-        v = s.get("vehicle", {})
-        row.update({
-            "ok": True, "error": "",
-            "min_clearance_m": s["min_clearance_m"], "collided": bool(s["collided"]),
-            "infeasible_steps": int(s.get("infeasible_steps", 0)), "fallback_steps": int(s.get("fallback_steps", 0)),
-            "unverified_steps": int(s.get("unverified_steps", 0)), "failsafes": int(v.get("failsafes", 0)),
-            "final_error_m": s.get("final_error_m"), "max_error_m": s.get("max_error_m"),
-            "exit_reason": s.get("exit_reason", ""), "wall_time_s": res.wall_time_s,
-            "companion_exit_code": res.companion_exit, "aborted": res.companion_exit != 0,
-        })
+        row.update(_result_row(res))
     except Exception as exc:  # a failed run is a result (counted and reported), not a campaign crash
         row.update({k: None for k in RESULT_KEYS})
         row.update({"ok": False, "error": f"{type(exc).__name__}: {exc}"[:2000], "collided": None})
@@ -310,6 +295,32 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
         for f in list(fl.glob("*/*.csv")):
             f.unlink(missing_ok=True)
     return row
+
+
+def _write_run_configs(out: Path, params: dict[str, Any], margin: float) -> tuple[Path, Path, Path]:
+    """The run's scenario, vehicle and controller files (the base files with this run's draw and margin)."""
+    scen_path = out / "scenario.yaml"
+    veh_path = out / "vehicle.yaml"
+    ctl_path = out / "controller.yaml"
+    scen_path.write_text(yaml.safe_dump(scenario_dict(yaml.safe_load(BASE_SCENARIO.read_text()), params)))
+    veh_path.write_text(yaml.safe_dump(vehicle_dict(yaml.safe_load(BASE_VEHICLE.read_text()), params)))
+    ctl_path.write_text(yaml.safe_dump(controller_dict(yaml.safe_load(BASE_CONTROLLER.read_text()), margin)))
+    return scen_path, veh_path, ctl_path
+
+
+def _result_row(res) -> dict[str, Any]:
+    """A flown run's results (from the demo's merged summary: the truth's clearance and collisions)."""
+    s = res.summary
+    v = s.get("vehicle", {})
+    return {
+        "ok": True, "error": "",
+        "min_clearance_m": s["min_clearance_m"], "collided": bool(s["collided"]),
+        "infeasible_steps": int(s.get("infeasible_steps", 0)), "fallback_steps": int(s.get("fallback_steps", 0)),
+        "unverified_steps": int(s.get("unverified_steps", 0)), "failsafes": int(v.get("failsafes", 0)),
+        "final_error_m": s.get("final_error_m"), "max_error_m": s.get("max_error_m"),
+        "exit_reason": s.get("exit_reason", ""), "wall_time_s": res.wall_time_s,
+        "companion_exit_code": res.companion_exit, "aborted": res.companion_exit != 0,
+    }
 
 
 # -- progress -------------------------------------------------------------------------------------------
@@ -326,6 +337,16 @@ class Progress:
         self.t0 = time.monotonic()
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.resumed = 0  # runs taken from the results file of an interrupted campaign
+
+    @classmethod
+    def resumed_from(cls, total: int, stream: TextIO | None, rows: list[dict]) -> "Progress":
+        """A bar that starts with the runs ``rows`` already finished (a resumed campaign) counted in."""
+        bar = cls(total, stream)
+        bar.done = len(rows)
+        bar.collisions = sum(int(bool(r.get("collided"))) for r in rows)
+        bar.errors = sum(int(not r.get("ok")) for r in rows)
+        bar.resumed = len(rows)
+        return bar
 
     def line(self) -> str:
         frac = self.done / self.total if self.total else 1.0
@@ -493,14 +514,7 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
     With ``time_budget_s``, no run starts after that many seconds: the table holds the runs that finished
     (with one worker, indices 0..k−1, so that campaigns on the same seed compare run by run)."""
     _raise_on_sigterm()
-    if runs < 1:
-        raise ValueError(f"runs = {runs}: must be >= 1")
-    if workers < 1:
-        raise ValueError(f"workers = {workers}: must be >= 1")
-    if not (math.isfinite(margin) and margin >= 0.0):
-        raise ValueError(f"margin = {margin}: must be finite and >= 0")
-    if spawn not in ("fork", "exec"):
-        raise ValueError(f"spawn = {spawn!r}: must be 'fork' or 'exec'")
+    _check_campaign_args(runs, workers, margin, spawn)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / RESULTS_FILE
@@ -516,22 +530,11 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
     specs = [RunSpec(i, seed, str(out_dir / "runs" / f"{i:04d}"), margin, draw_run(seed, i, env),
                      keep_files, timeout_s, spawn) for i in range(runs) if i not in done]
     rows: list[dict] = [r for i, r in done.items() if i < runs]
-    bar = Progress(runs, progress_stream)
-    bar.done = len(rows)
-    bar.collisions = sum(int(bool(r.get("collided"))) for r in rows)
-    bar.errors = sum(int(not r.get("ok")) for r in rows)
-    bar.resumed = len(rows)
+    bar = Progress.resumed_from(runs, progress_stream, rows)
     t0 = time.monotonic()
     deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     # one JSON line per finished run as it comes in: an interrupted campaign keeps every finished run
-    new_file = old_header is None
-    if not new_file and results.read_bytes()[-1:] not in (b"", b"\n"):
-        with open(results, "a") as fh:
-            fh.write("\n")  # the torn line of a killed campaign ends here: the next row starts on its own line
-    partial = open(results, "a")
-    if new_file:
-        partial.write(json.dumps(header) + "\n")
-        partial.flush()
+    partial = _open_results(results, old_header, header)
 
     def on_row(row: dict) -> None:
         rows.append(row)
@@ -553,19 +556,49 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
         partial.close()
         bar.close()
     wall = time.monotonic() - t0
-    flown = len(rows) - len(done)
     rows.sort(key=lambda r: r["index"])
+    extra = {"runs": len(rows), "runs_requested": runs, "runs_resumed": len(done),
+             "runs_flown_now": len(rows) - len(done), "time_budget_s": time_budget_s, "seed": seed,
+             "margin": margin, "envelope": asdict(env), "engine": engine}
+    return _write_summary(out_dir, rows, extra, wall, margin)
+
+
+def _write_summary(out_dir: Path, rows: list[dict], extra: dict, wall: float, margin: float) -> dict:
+    """DIR/runs.csv, DIR/campaign_summary.json (written before the plots, then again with their paths), the plots."""
+    flown = extra["runs_flown_now"]
     write_runs_csv(out_dir / "runs.csv", rows)
     summary = summarise(rows)
-    summary.update({"runs": len(rows), "runs_requested": runs, "runs_resumed": len(done),
-                    "runs_flown_now": flown, "time_budget_s": time_budget_s, "seed": seed,
-                    "margin": margin, "envelope": asdict(env), "engine": engine,
-                    "wall_time_s": wall, "wall_time_per_run_s": wall / max(1, flown),
+    summary.update({**extra, "wall_time_s": wall, "wall_time_per_run_s": wall / max(1, flown),
                     "runs_per_s": flown / wall if wall > 0 else None})
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
     summary["plots"] = [str(p) for p in write_plots(out_dir / "plots", rows, margin)]
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _check_campaign_args(runs: int, workers: int, margin: float, spawn: str) -> None:
+    if runs < 1:
+        raise ValueError(f"runs = {runs}: must be >= 1")
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: must be >= 1")
+    if not (math.isfinite(margin) and margin >= 0.0):
+        raise ValueError(f"margin = {margin}: must be finite and >= 0")
+    if spawn not in ("fork", "exec"):
+        raise ValueError(f"spawn = {spawn!r}: must be 'fork' or 'exec'")
+
+
+def _open_results(results: Path, old_header: dict | None, header: dict):
+    """The results file opened for appending, one JSON line per finished run: a new file starts with the
+    campaign's header line; a resumed one whose last line was torn (a killed campaign) gets that line ended."""
+    new_file = old_header is None
+    if not new_file and results.read_bytes()[-1:] not in (b"", b"\n"):
+        with open(results, "a") as fh:
+            fh.write("\n")  # the torn line of a killed campaign ends here: the next row starts on its own line
+    partial = open(results, "a")
+    if new_file:
+        partial.write(json.dumps(header) + "\n")
+        partial.flush()
+    return partial
 
 
 def write_runs_csv(path: Path, rows: list[dict]) -> None:
@@ -625,6 +658,7 @@ def summarise(rows: Iterable[dict]) -> dict:
 
 
 def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
+    """The campaign's three figures: the clearance histogram, clearance against each mismatch, the counts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -634,8 +668,13 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     ok = [r for r in rows if r.get("ok") and _finite(r.get("min_clearance_m"))]
     clear = _clearances(ok)
     coll = np.array([bool(r["collided"]) for r in ok], dtype=bool)
-    paths = []
+    return [_plot_clearance_hist(plt, plot_dir, ok, clear, coll, margin),
+            _plot_clearance_vs_mismatch(plt, plot_dir, ok, clear, coll, margin),
+            _plot_counts(plt, plot_dir, rows, margin)]
 
+
+def _plot_clearance_hist(plt, plot_dir: Path, ok: list[dict], clear: np.ndarray, coll: np.ndarray, margin: float) -> Path:
+    """Histogram of the ground-truth minimum clearance of the runs that flew."""
     fig, ax = plt.subplots(figsize=(6, 4))
     if clear.size:
         ax.hist(clear, bins=max(5, min(50, clear.size // 5)), color="tab:blue")
@@ -648,8 +687,11 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     p = plot_dir / "clearance_hist.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    paths.append(p)
+    return p
 
+
+def _plot_clearance_vs_mismatch(plt, plot_dir: Path, ok: list[dict], clear: np.ndarray, coll: np.ndarray, margin: float) -> Path:
+    """Minimum clearance against each drawn mismatch, collisions in red."""
     keys = [("mass_scale", "mass scale"), ("thrust_scale", "thrust scale"), ("inertia_scale", "inertia scale"),
             ("gust_std_n", "gust std [N]"), ("delay_s", "actuator delay [s]"), ("noise_scale", "noise scale")]
     fig, axes = plt.subplots(2, 3, figsize=(11, 6), sharey=True)
@@ -666,8 +708,11 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     p = plot_dir / "clearance_vs_mismatch.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    paths.append(p)
+    return p
 
+
+def _plot_counts(plt, plot_dir: Path, rows: list[dict], margin: float) -> Path:
+    """The counts of the summary: collisions, infeasible, fallback, failsafe, aborts, failures."""
     s = summarise(rows)
     names = ["collisions", "runs with\ninfeasible", "runs with\nfallback", "runs with\nfailsafe",
              "watchdog\naborts", "failed\nruns"]
@@ -685,8 +730,7 @@ def write_plots(plot_dir: Path, rows: list[dict], margin: float) -> list[Path]:
     p = plot_dir / "counts.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    paths.append(p)
-    return paths
+    return p
 
 
 # ---- command line
