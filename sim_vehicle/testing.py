@@ -64,6 +64,8 @@ class ClientResult:
     modes_seen: list = field(default_factory=list)  # (last ATTITUDE time_boot_ms, custom_mode) on each change
 
 
+# About 80 lines, half of them its 13 options and their docstring; the body is one receive-and-answer loop
+# (arm and mode requests, and heartbeats, are helpers of their own).
 def run_trivial_client(
     port: int,
     *,
@@ -101,7 +103,7 @@ def run_trivial_client(
     res = ClientResult()
     peer = None
     lpn = None
-    armed_sent = offboard_sent = False
+    requests = _ModeRequests(arm_at_ms, offboard_at_ms, offboard_mode)
     t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < max_wall_s:
@@ -125,14 +127,7 @@ def run_trivial_client(
                     if res.first_time_boot_ms is None:
                         res.first_time_boot_ms = ms
                     res.last_time_boot_ms = ms
-                    if arm_at_ms is not None and not armed_sent and ms >= arm_at_ms:
-                        armed_sent = True
-                        out.append(enc.command_long_encode(1, 1, 400, 0, 1, math.nan, math.nan, math.nan,
-                                                           math.nan, math.nan, math.nan).pack(enc))
-                    if offboard_at_ms is not None and not offboard_sent and ms >= offboard_at_ms:
-                        offboard_sent = True
-                        out.append(enc.command_long_encode(1, 1, 176, 0, 1, offboard_mode, 0, math.nan, math.nan,
-                                                           math.nan, math.nan).pack(enc))
+                    requests.due(ms, enc, out)
                     if extra_fn is not None:
                         out += [x.pack(enc) for x in extra_fn(m, enc)]
                     if stop_answering_after_ms is None or ms < stop_answering_after_ms:
@@ -141,15 +136,7 @@ def run_trivial_client(
                                                                   thrust).pack(enc))
                         res.setpoints_sent += 1
                 elif t == "HEARTBEAT":
-                    res.heartbeats += 1
-                    if m.custom_mode != res.last_mode:
-                        res.modes_seen.append((res.last_time_boot_ms, m.custom_mode))
-                    res.last_mode = m.custom_mode
-                    if m.base_mode & 128:
-                        res.armed_seen = True
-                    offboard = (m.custom_mode in (4, 20)) if m.autopilot == 3 else (m.custom_mode >> 16) & 0xFF == 6
-                    if offboard and res.offboard_seen_ms is None:
-                        res.offboard_seen_ms = res.last_time_boot_ms
+                    _note_heartbeat(res, m)
                 elif t == "COMMAND_ACK":
                     res.acks[m.command] = m.result
                 elif t == "STATUSTEXT":
@@ -162,6 +149,39 @@ def run_trivial_client(
         res.wall_s = time.monotonic() - t0
         sock.close()
     return res
+
+
+class _ModeRequests:
+    """The client's arm and mode requests: each sent once, with the answer to the first ATTITUDE whose
+    time_boot_ms reaches its time (None: never)."""
+
+    def __init__(self, arm_at_ms: int | None, offboard_at_ms: int | None, offboard_mode: int) -> None:
+        self.arm_at_ms, self.offboard_at_ms, self.offboard_mode = arm_at_ms, offboard_at_ms, offboard_mode
+        self.armed_sent = self.offboard_sent = False
+
+    def due(self, ms: int, enc, out: list[bytes]) -> None:
+        """Append to ``out`` the requests due at vehicle time ``ms``: arm (400), then DO_SET_MODE (176)."""
+        if self.arm_at_ms is not None and not self.armed_sent and ms >= self.arm_at_ms:
+            self.armed_sent = True
+            out.append(enc.command_long_encode(1, 1, 400, 0, 1, math.nan, math.nan, math.nan,
+                                               math.nan, math.nan, math.nan).pack(enc))
+        if self.offboard_at_ms is not None and not self.offboard_sent and ms >= self.offboard_at_ms:
+            self.offboard_sent = True
+            out.append(enc.command_long_encode(1, 1, 176, 0, 1, self.offboard_mode, 0, math.nan, math.nan,
+                                               math.nan, math.nan).pack(enc))
+
+
+def _note_heartbeat(res: ClientResult, m) -> None:
+    """A vehicle HEARTBEAT: its count, mode changes (at the last ATTITUDE's time), armed, OFFBOARD (GUIDED) seen."""
+    res.heartbeats += 1
+    if m.custom_mode != res.last_mode:
+        res.modes_seen.append((res.last_time_boot_ms, m.custom_mode))
+    res.last_mode = m.custom_mode
+    if m.base_mode & 128:
+        res.armed_seen = True
+    offboard = (m.custom_mode in (4, 20)) if m.autopilot == 3 else (m.custom_mode >> 16) & 0xFF == 6
+    if offboard and res.offboard_seen_ms is None:
+        res.offboard_seen_ms = res.last_time_boot_ms
 
 
 class _Quick:
