@@ -26,6 +26,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.estimation.hover import thrust_curve, thrust_curve_inverse
+
 # parameter names per profile: (curve factor, hover thrust)
 THRUST_PARAMS = {"ardupilot": ("MOT_THST_EXPO", "MOT_THST_HOVER"), "px4": ("THR_MDL_FAC", "MPC_THR_HOVER")}
 ANGLE_BOOST_PARAM = "ATC_ANGLE_BOOST"  # ArduPilot only
@@ -33,15 +35,9 @@ HOVER_TOLERANCE_FIXED = 0.02  # relative hover mismatch allowed without the in-f
 CURVE_ZERO = 1e-6  # factors at or below this are "linear"
 
 
-def curve(u: float, k: float) -> float:
-    return (1.0 - k) * u + k * u * u
-
-
-def curve_inverse(c: float, k: float) -> float:
-    """u with c(u) = c (the root in [0, 1] for c in [0, 1])."""
-    if c <= 0.0:
-        return 0.0
-    return 2.0 * c / ((1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * c))
+# c(u) and its inverse: the hover estimator's (one formula for the companion's thrust map)
+curve = thrust_curve
+curve_inverse = thrust_curve_inverse
 
 
 def implied_hover_thrust(scale_n: float, curve_factor: float, mass_kg: float, gravity_m_s2: float) -> float:
