@@ -578,10 +578,15 @@ def format_table(r: dict) -> str:
     return "\n".join(L)
 
 
+def _table_head(L: list[str], *cells: str) -> None:
+    """A Markdown table's header row and its separator."""
+    L.append("| " + " | ".join(cells) + " |")
+    L.append("|" + "---|" * len(cells))
+
+
 def _table_controller(L: list[str], r: dict) -> None:
     """The controller step and its growth with k."""
-    L.append("| controller step (near layout) | median µs | p99 µs | fallback steps |")
-    L.append("|---|---|---|---|")
+    _table_head(L, "controller step (near layout)", "median µs", "p99 µs", "fallback steps")
     for k, s in r["controller_step_us"].items():
         L.append(f"| k = {k} | {_f(s['median'])} | {_f(s['p99'])} | {s.get('fallback_steps')} / {s.get('steps')} |")
     L.append(f"| ratio median k=64 / k=1 | {_f(r.get('controller_k64_over_k1'), 2)} | | |")
@@ -597,8 +602,7 @@ def _table_controller(L: list[str], r: dict) -> None:
 
 def _table_qp(L: list[str], r: dict) -> None:
     """The orientation QP per backend."""
-    L.append("| orientation QP alone | median µs | p99 µs | max CBF residual | unsolved / problems |")
-    L.append("|---|---|---|---|---|")
+    _table_head(L, "orientation QP alone", "median µs", "p99 µs", "max CBF residual", "unsolved / problems")
     for name, s in r["qp_backends"].items():
         if "skipped" in s:
             L.append(f"| {name} | skipped: {s['skipped']} | | | |")
@@ -615,8 +619,7 @@ def _table_qp(L: list[str], r: dict) -> None:
 def _table_ekf(L: list[str], r: dict) -> None:
     """The EKF step, updates and prepare() per path."""
     e = r["ekf_step_us"]
-    L.append("| EKF | median µs | p99 µs |")
-    L.append("|---|---|---|")
+    _table_head(L, "EKF", "median µs", "p99 µs")
     L.append(f"| EKF step (predict + 2 updates, nothing prepared) | {_f(e['median'])} | {_f(e['p99'])} |")
     for name, label in (("filterpy", "filterpy update path"), ("precomputed", "precomputed gains")):
         u = (r.get("ekf_updates_us") or {}).get(name)
@@ -632,8 +635,7 @@ def _table_ekf(L: list[str], r: dict) -> None:
 
 def _table_latency(L: list[str], r: dict) -> None:
     """Loopback latency per mode, with the echo floor."""
-    L.append("| loopback, 250 Hz: arrival -> setpoint sent | median µs | p99 µs | late steps |")
-    L.append("|---|---|---|---|")
+    _table_head(L, "loopback, 250 Hz: arrival -> setpoint sent", "median µs", "p99 µs", "late steps")
     titles = {"realtime": "real time, blocking in select (default link)", "spin": "real time, busy-polling",
               "lockstep": "lockstep, busy-polling"}
     for mode, m in r["latency_modes"].items():
@@ -656,8 +658,7 @@ def _table_loop_legacy(L: list[str], r: dict) -> None:
     """Loopback latency of a results file without latency_modes (older JSON)."""
     e2e, echo = r.get("e2e_latency_us") or {}, r.get("echo_floor_us") or {}
     e2s, ecs = r.get("e2e_latency_spin_us") or {}, r.get("echo_floor_spin_us") or {}
-    L.append("| loopback, real time, 250 Hz: arrival -> setpoint sent | median µs | p99 µs |")
-    L.append("|---|---|---|")
+    _table_head(L, "loopback, real time, 250 Hz: arrival -> setpoint sent", "median µs", "p99 µs")
     L.append(f"| companion, blocking in select (default) | {_f(e2e.get('median'))} | {_f(e2e.get('p99'))} |")
     L.append(f"| bare pymavlink echo, blocking (floor) | {_f(echo.get('median'))} | {_f(echo.get('p99'))} |")
     L.append(f"| ratio companion / echo (median) | {_f(r.get('e2e_over_echo'), 2)} | |")
@@ -682,8 +683,7 @@ def _table_loop(L: list[str], r: dict) -> None:
 def _table_sim(L: list[str], r: dict) -> None:
     """The bundled vehicle's real-time factor."""
     s = r["sim_realtime_factor"]
-    L.append("| bundled vehicle, lockstep | real-time factor |")
-    L.append("|---|---|")
+    _table_head(L, "bundled vehicle, lockstep", "real-time factor")
     L.append(f"| alone (trivial client) | {_f(s.get('alone'))}x |")
     L.append(f"| with the companion flying (a) | {_f(s.get('with_companion'))}x |")
 
