@@ -500,6 +500,7 @@ def _check_resumable(path: Path, header: dict | None, want: dict) -> None:
                              f"this campaign has {key} = {w[key]!r}")
 
 
+# About 60 lines, 12 of them its docstring: the campaign in order (checks, resume, fly, summary), each part a call.
 def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0, workers: int = 2,
                  cluster: str | None = None, env: Envelope = DEFAULT_ENVELOPE, keep_files: bool = False,
                  progress_stream: TextIO | None = None, timeout_s: float = 180.0,
