@@ -121,9 +121,10 @@ def planar_derivative(X: np.ndarray, F_n: float, M_nm: float, m: float, J: float
 
 
 def _transition_jacobian(theta_rad: float, F_n: float, model: ModelParams, dt: float) -> np.ndarray:
-    """Φ = I + A dt + (A dt)²/2 for the model's A = ∂f/∂X (:func:`companion.model.dynamics.jacobian`): its
-    only state-dependent entries are a32 = ∂ẍ/∂θ and a42 = ∂ÿ/∂θ, so A² has only the (x, θ) and (y, θ)
-    terms, a32 and a42 times ∂ẋ/∂ẋ = 1, and (A dt)² = A² dt², written out here on floats."""
+    """Φ = I + A dt + (A dt)²/2 for the model's A = ∂f/∂X (:func:`companion.model.dynamics.jacobian`), written
+    out on floats: A's only state-dependent entries are a32 = ∂ẍ/∂θ and a42 = ∂ÿ/∂θ (``tilt_partials``), so A²
+    has four entries, (x, θ) = (ẋ, θ̇) = a32 and (y, θ) = (ẏ, θ̇) = a42 (tests/test_ekf.py checks Φ against
+    the series built from ``jacobian``)."""
     a32, a42 = tilt_partials(theta_rad, F_n, model)
     Phi = np.eye(6)
     Phi[IX, IVX] = Phi[IY, IVY] = Phi[ITH, IW] = dt
