@@ -46,6 +46,9 @@ cbf:
   row_form: reciprocal               # reciprocal | zeroing: the barrier row's right-hand side
   robust_margin: 0.0                 # [h/s] [0.0, 1000000.0]: added to every row's right-hand side: the QP asks for
                                      #   dh/dt >= -alpha(h) + margin on the estimate; 0 = the paper's row (optional)
+  position_barrier: true             # true | false: filter the position level's force with the plain barrier where
+                                     #   only thrust away from an obstacle can hold it (math.md); false = the paper's
+                                     #   position level (optional)
 
 # Deadlock detection and escape (companion/control/escape.py, docs/deadlock.md). Changes only the reference of the
 # position level (the CBF rows and their residual check are untouched). Optional: absent keys take these values.

@@ -110,10 +110,10 @@ def test_family_keeps_clearance_and_verified_rows_wherever_the_escape_acts(famil
 
 
 @pytest.mark.timeout(1500)
-@pytest.mark.xfail(strict=True, reason="base controller, not the escape: where the goal lies below the obstacle "
-                   "the position level dives at it at the tilt limit and the orientation QP goes infeasible (the "
-                   "fallback applies; one 3-disk pocket collides). See docs/deadlock.md, 'Known gap'.")
 def test_family_every_run_is_safe_and_verified(family_runs):
+    """Every layout (not only those where the escape acts): clearance > 0 on the model truth and every CBF row
+    verified to 1e-9 on every step. Until the position level's barrier (math.md) five layouts with the goal below
+    the obstacle went infeasible and one pocket collided (docs/deadlock.md, "The gap that was")."""
     fam, runs = family_runs
     bad = [(l.name, round(l.direction_deg), r["min_clearance_m"], r["infeasible_steps"]) for l, r in zip(fam, runs)
            if not (r["min_clearance_m"] > 0.0 and r["residual_per_step_max"] <= RESIDUAL_TOL)]

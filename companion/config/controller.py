@@ -73,6 +73,9 @@ declare(
     robust_margin=Param(0.0, ge=0.0, le=1.0e6, unit="h/s",
                         doc="added to every row's right-hand side: the QP asks for dh/dt >= -alpha(h) + margin on "
                             "the estimate; 0 = the paper's row (optional)"),
+    position_barrier=Param(True, doc="filter the position level's force with the plain barrier where only thrust "
+                                     "away from an obstacle can hold it (math.md); false = the paper's position "
+                                     "level (optional)"),
 )
 declare(
     OsqpSettings,

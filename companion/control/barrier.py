@@ -162,3 +162,44 @@ class AugmentedBarrier:
 def clearance_m(px: float, py: float, ob: ObstacleState) -> float:
     """Distance from the vehicle's position to the physical disk (negative inside it)."""
     return math.hypot(px - ob.center_m[0], py - ob.center_m[1]) - ob.radius_m
+
+
+# --- the position level's barrier (math.md, "The position level's barrier") --------------------------
+
+class PositionBarrierRow(NamedTuple):
+    """One obstacle's row on the position level's net force f: n·f ≥ rhs."""
+
+    n_x: float  # ∂ḣ_p/∂f_x = 2 r_x / m
+    n_y: float  # ∂ḣ_p/∂f_y = 2 r_y / m
+    rhs: float
+    h: float  # h_p = γ g + ġ
+    h_dot_free: float  # ḣ_p at f = 0 (the input-free part)
+
+
+def position_barrier_row(
+    px: float, py: float, vx: float, vy: float, ob: ObstacleState, beta: float, gamma: float, mass_kg: float,
+) -> PositionBarrierRow:
+    """The second-order (exponential) CBF of the plain barrier g = |r|² − β b² on the double integrator
+    m p̈ = f, with a double pole at −γ::
+
+        h_p = γ g + ġ,            ġ = 2 r·ṙ − 2 β b ḃ
+        ḣ_p = (2 r/m)·f + γ ġ + 2|ṙ|² − 2 r·c̈ − 2 β (ḃ² + b b̈)
+        row:  ḣ_p ≥ −γ h_p   ⇔   (2 r/m)·f ≥ −γ ġ − 2|ṙ|² + 2 r·c̈ + 2 β (ḃ² + b b̈) − γ h_p
+
+    (h_p is the augmented barrier's ĥ with σ ≡ 0, and f the net force: gravity is in f, not here.)
+    """
+    cx, cy = ob.center_m
+    cvx, cvy = ob.velocity_m_s
+    cax, cay = ob.accel_m_s2
+    b = ob.radius_m
+    bd = ob.radius_rate_m_s
+    bdd = ob.radius_accel_m_s2
+    rx = px - cx
+    ry = py - cy
+    rdx = vx - cvx
+    rdy = vy - cvy
+    g = rx * rx + ry * ry - beta * b * b
+    gd = 2.0 * (rx * rdx + ry * rdy) - 2.0 * beta * b * bd
+    h = gamma * g + gd
+    free = gamma * gd + 2.0 * (rdx * rdx + rdy * rdy) - 2.0 * (rx * cax + ry * cay) - 2.0 * beta * (bd * bd + b * bdd)
+    return PositionBarrierRow(2.0 * rx / mass_kg, 2.0 * ry / mass_kg, -free - gamma * h, h, free)

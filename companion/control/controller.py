@@ -26,10 +26,10 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from companion.control.barrier import AugmentedBarrier, BarrierTerms, ObstacleState
+from companion.control.barrier import AugmentedBarrier, BarrierTerms, ObstacleState, position_barrier_row
 from companion.control.barrier_vec import BarrierBank
 from companion.control.escape import BIND_TOL, Escape
-from companion.control.position import PositionResult, solve_position_qp
+from companion.control.position import PositionResult, filter_position_force, solve_position_qp
 from companion.control.qp import (
     CbfRow,
     OrientationProblem,
@@ -127,6 +127,8 @@ class SequentialController:
         self._gb_over_a = cb.gamma_b / cb.a
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
         self._margin = float(cb.robust_margin)
+        # the position level's barrier filter (cbf.position_barrier; math.md, "The position level's barrier")
+        self._position_barrier = self.cbf_enabled and bool(cb.position_barrier) and bool(self.barriers)
         # deadlock detection and escape: changes only the reference of the position level (docs/deadlock.md)
         self.escape = Escape(config.escape, [(b.beta, b.sigma_k1 if b.kind != "none" else 0.0) for b in self.barriers],
                              ground_y_m)
@@ -160,7 +162,8 @@ class SequentialController:
         self._prev_theta_c = 0.0
         self._theta_rate_c = 0.0
         self._prev_thrust_n = 0.0  # the thrust last returned (the analytic θ̇_c assumes it is being applied)
-        self.counts = {"steps": 0, "solved": 0, "infeasible": 0, "unverified": 0, "fallback": 0, "tilt_clipped": 0}
+        self.counts = {"steps": 0, "solved": 0, "infeasible": 0, "unverified": 0, "fallback": 0, "tilt_clipped": 0,
+                       "position_barrier": 0}
         self.escape.reset()  # its counters: escape.stall_events, escape.stall_steps
 
     # -- checks --------------------------------------------------------------------------------------
@@ -209,6 +212,33 @@ class SequentialController:
             return -c - self._gb_over_a * np.copysign(np.abs(h) ** self._pow, h) + self._margin
         return -c - self.config.cbf.gamma_b * h + self._margin
 
+    def _filter_position(self, pos: PositionResult, px: float, py: float, vx: float, vy: float, st: float, ct: float,
+                         obstacles: Sequence[ObstacleState], terms) -> PositionResult:
+        """The position level's barrier (math.md): for each obstacle j whose ĥ_j decays under zero input (C_j < 0)
+        while the thrust vector the position level asks for, T* = f* + m g e_y, has no component away from it
+        (r_j·T* ≤ 0), the row of the plain barrier's second-order CBF (pole −γ_h twice) on the net force; f* is
+        replaced by the nearest force that meets these rows. ``terms``: the BarrierTerms per obstacle, or the
+        array of C_j (vectorised path)."""
+        model = self.model
+        m = model.mass_kg
+        tx = pos.force_n[0]
+        ty = pos.force_n[1] + m * model.gravity_m_s2
+        gamma = self.config.cbf.gamma_h
+        rows = []
+        for j, ob in enumerate(obstacles):
+            c_j = terms[j].c if isinstance(terms, list) else float(terms[j])
+            if not c_j < 0.0:
+                continue
+            cx, cy = ob.center_m
+            if (px - cx) * tx + (py - cy) * ty > 0.0:
+                continue
+            r = position_barrier_row(px, py, vx, vy, ob, self.barriers[j].beta, gamma, m)
+            rows.append((r.n_x, r.n_y, r.rhs))
+        out = filter_position_force(pos, rows, st, ct, self.config.position, model)
+        if out is not pos:
+            self.counts["position_barrier"] += 1
+        return out
+
     def step(self, t_s: float, state: Sequence[float], ref: RefSample, obstacles: Sequence[ObstacleState]) -> StepResult:
         """One control step at time ``t_s`` (s, the reference's clock).
 
@@ -252,6 +282,9 @@ class SequentialController:
                     bad = np.abs(arr.h) + np.abs(arr.c) + np.abs(arr.a_f) + np.abs(arr.a_m) > 1e150  # overflow
                 o = obstacles[int(np.flatnonzero(bad)[0])]
                 raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
+        if self._position_barrier:
+            pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, terms if bank is None else arr.c)
+            theta_c = pos.theta_c_rad
 
         if analytic:
             theta_rate_c = pos.theta_c_rate_rad_s

@@ -36,6 +36,7 @@ class PositionResult(NamedTuple):
     constraint_active: bool  # c0 < 0: the CLF condition shaped f*
     error_m: tuple[float, float]  # e_x
     theta_c_rate_rad_s: float = math.nan  # analytic θ̇_c (NaN unless accel_m_s2 was given)
+    barrier_filtered: bool = False  # the position level's barrier rows changed f* (filter_position_force)
 
 
 def solve_position_qp(
@@ -142,3 +143,98 @@ def position_clf(x: Sequence[float], ref: RefSample, gains: PositionGains, model
     evx = x[3] - ref.velocity_m_s[0]
     evy = x[4] - ref.velocity_m_s[1]
     return 0.5 * m * (evx * evx + evy * evy) + 0.5 * gains.k1 * (ex * ex + ey * ey) + gains.eps1 * (ex * evx + ey * evy)
+
+
+# --- the position level's barrier filter (math.md, "The position level's barrier") ---------------------
+
+def project_onto_rows(
+    f0: tuple[float, float], rows: Sequence[tuple[float, float, float]], q_diag: tuple[float, float],
+    tol: float = 1e-9,
+) -> tuple[float, float] | None:
+    """The exact solution of ``min ½ (f − f0)ᵀ Q (f − f0)  s.t.  n_j·f ≥ b_j`` for rows (n_x, n_y, b), Q = diag(q_diag),
+    or None if no f meets every row (to ``tol`` relative to 1 + |b_j| + |n_j|·|f|).
+
+    In the plane an optimum has at most two active rows with independent normals, so it is one of: f0 itself,
+    the Q-projection of f0 onto one row's line, or the crossing of two rows' lines; the feasible candidate of
+    least cost is the optimum (the problem is strictly convex: it is unique).
+    """
+    qx, qy = q_diag
+    fx0, fy0 = f0
+
+    def feasible(fx: float, fy: float) -> bool:
+        for nx, ny, b in rows:
+            if nx * fx + ny * fy - b < -tol * (1.0 + abs(b) + math.hypot(nx, ny) * math.hypot(fx, fy)):
+                return False
+        return True
+
+    if feasible(fx0, fy0):
+        return f0
+    best: tuple[float, float, float] | None = None
+
+    def consider(fx: float, fy: float) -> None:
+        nonlocal best
+        if not (math.isfinite(fx) and math.isfinite(fy)) or not feasible(fx, fy):
+            return
+        dx = fx - fx0
+        dy = fy - fy0
+        cost = qx * dx * dx + qy * dy * dy
+        if best is None or cost < best[0]:
+            best = (cost, fx, fy)
+
+    for nx, ny, b in rows:
+        wx = nx / qx
+        wy = ny / qy
+        den = nx * wx + ny * wy
+        if den > 1e-300:
+            lam = (b - (nx * fx0 + ny * fy0)) / den
+            consider(fx0 + lam * wx, fy0 + lam * wy)
+    k = len(rows)
+    for i in range(k):
+        n1x, n1y, b1 = rows[i]
+        for j in range(i + 1, k):
+            n2x, n2y, b2 = rows[j]
+            det = n1x * n2y - n2x * n1y
+            if abs(det) <= 1e-12 * math.hypot(n1x, n1y) * math.hypot(n2x, n2y):
+                continue
+            consider((b1 * n2y - b2 * n1y) / det, (n1x * b2 - n2x * b1) / det)
+    return None if best is None else (best[1], best[2])
+
+
+def thrust_command(
+    fx: float, fy: float, sin_th: float, cos_th: float, gains: PositionGains, model: ModelParams,
+) -> tuple[tuple[float, float], float, float, bool]:
+    """(T after the tilt guard, F_c, θ_c, clipped) for the net force f: as :func:`solve_position_qp` does."""
+    tx = fx
+    ty = fy + model.mass_kg * model.gravity_m_s2
+    theta_c = math.atan2(tx, ty)
+    clipped = False
+    lim = gains.max_tilt_rad
+    if theta_c > lim or theta_c < -lim or ty <= 0.0:
+        clipped = True
+        mag = math.hypot(tx, ty)
+        theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
+        tx = mag * math.sin(theta_c)
+        ty = mag * math.cos(theta_c)
+    f_c = tx * sin_th + ty * cos_th
+    if f_c < 0.0:
+        f_c = 0.0
+    return (tx, ty), f_c, theta_c, clipped
+
+
+def filter_position_force(
+    pos: PositionResult, rows: Sequence[tuple[float, float, float]], sin_th: float, cos_th: float,
+    gains: PositionGains, model: ModelParams,
+) -> PositionResult:
+    """``pos`` with its net force f* replaced by the nearest f (in the Q metric of the position QP) that meets
+    every row n_j·f ≥ b_j, and θ_c, F_c, the tilt guard recomputed from it. Unchanged (the same object) when f*
+    meets every row, when there are no rows, or when no f meets them all (the orientation level's own rows
+    still hold the barrier then). θ̇_c (analytic source) is taken as 0 on a filtered step."""
+    if not rows:
+        return pos
+    f = project_onto_rows(pos.force_n, rows, gains.q_diag)
+    if f is None or f == pos.force_n:
+        return pos
+    t_vec, f_c, theta_c, clipped = thrust_command(f[0], f[1], sin_th, cos_th, gains, model)
+    return pos._replace(force_n=f, thrust_vec_n=t_vec, thrust_cmd_n=f_c, theta_c_rad=theta_c, tilt_clipped=clipped,
+                        theta_c_rate_rad_s=0.0 if not math.isnan(pos.theta_c_rate_rad_s) else math.nan,
+                        barrier_filtered=True)

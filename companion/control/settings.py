@@ -115,13 +115,19 @@ class CbfSettings:
     ``robust_margin`` (≥ 0, units of ĥ̇, i.e. those of ĥ per second) is added to every row's right-hand
     side: the QP then asks for ĥ̇ ≥ −α(ĥ) + robust_margin on the *estimated* state and nominal model, so that
     an estimation error or model mismatch that makes the true ĥ̇ fall short of the estimate by up to that much
-    still leaves the true condition ĥ̇ ≥ −α(ĥ) met. 0 (the default) is the paper's row."""
+    still leaves the true condition ĥ̇ ≥ −α(ĥ) met. 0 (the default) is the paper's row.
+
+    ``position_barrier`` (default true): the position level filters its net force with a second-order CBF of
+    the plain barrier (pole −γ_h, twice) for each obstacle whose ĥ decays under zero input (C < 0) while the
+    thrust axis the position level asks for has no authority over it (r·T ≤ 0); see math.md, "The position
+    level's barrier". false: the paper's position level."""
 
     gamma_h: float = 2.0
     a: float = 1.0
     gamma_b: float = 1.0
     row_form: Literal["reciprocal", "zeroing"] = "reciprocal"
     robust_margin: float = 0.0
+    position_barrier: bool = True
 
 
 @dataclass(frozen=True)

@@ -205,6 +205,7 @@ def run_scenario(
         "unverified_steps": c["unverified"],
         "solved_steps": c["solved"],
         "tilt_clipped_steps": c["tilt_clipped"],
+        "position_barrier_steps": c["position_barrier"],  # steps the position level's barrier changed f (math.md)
         "stall_events": ctrl.escape.stall_events,  # stalls of the position level detected (control.escape)
         "stall_steps": ctrl.escape.stall_steps,  # steps spent in them (escaping, with escape.enabled)
         "backend": ctrl.backend_name,
