@@ -219,3 +219,18 @@ def test_scenario_a_never_opens_the_gate():
     thrust asked for leans at the disk: the filter never acts and (a) flies as the paper's position level."""
     s = run_scenario(load_scenario(ROOT / "config" / "scenarios" / "a.yaml"), CFG).summary
     assert s["position_barrier_steps"] == 0 and s["infeasible_steps"] == 0
+
+
+def test_vectorised_path_filters_as_the_scalar_one():
+    """The gate reads C_j from the numpy bank on the vectorised path: the same step, to the last bit."""
+    disk = ObstacleState("d", (-3.0, -2.6), radius_m=0.8)
+    far = ObstacleState("e", (8.0, 8.0), radius_m=0.5)
+    bars = [BarrierConfig(1.5, SigmaConfig("sigma1", 0.4, 1.0, 0.0)), BarrierConfig(1.5, SigmaConfig("sigma1", 0.1, 1.0, 0.0))]
+    state = (0.0, 0.0, -0.9, -2.2, -2.0, 0.0)
+    ref = RefSample((-6.0, -5.0), (0.0, 0.0), (0.0, 0.0))
+    scalar = SequentialController(M, CFG, bars, vectorize_from_k=100)
+    vector = SequentialController(M, CFG, bars, vectorize_from_k=1)
+    a = scalar.step(0.0, state, ref, [disk, far])
+    b = vector.step(0.0, state, ref, [disk, far])
+    assert scalar.counts["position_barrier"] == vector.counts["position_barrier"] == 1
+    assert (a.theta_c_rad, a.thrust_cmd_n, a.thrust_n, a.moment_nm) == (b.theta_c_rad, b.thrust_cmd_n, b.thrust_n, b.moment_nm)

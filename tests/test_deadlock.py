@@ -123,7 +123,7 @@ def test_family_every_run_is_safe_and_verified(family_runs):
 @pytest.mark.timeout(300)
 def test_escape_that_never_engages_changes_nothing(config):
     """A run in which no stall is detected flies exactly as with the escape off (same inputs, bit for bit)."""
-    lay = next(l for l in family() if l.name == "s19")  # a run with infeasible steps of the base controller
+    lay = next(l for l in family() if l.name == "s19")  # infeasible steps without the position barrier
     on = run_scenario(lay.scenario, config_with_escape(config, True))
     off = run_scenario(lay.scenario, config_with_escape(config, False))
     assert on.summary["stall_events"] == 0
