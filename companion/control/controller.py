@@ -26,10 +26,10 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from companion.control.barrier import AugmentedBarrier, BarrierTerms, ObstacleState
+from companion.control.barrier import AugmentedBarrier, BarrierTerms, ObstacleState, position_barrier_row
 from companion.control.barrier_vec import BarrierBank
 from companion.control.escape import BIND_TOL, Escape
-from companion.control.position import PositionResult, solve_position_qp
+from companion.control.position import PositionResult, filter_position_force, solve_position_qp
 from companion.control.qp import (
     CbfRow,
     OrientationProblem,
@@ -127,6 +127,8 @@ class SequentialController:
         self._gb_over_a = cb.gamma_b / cb.a
         # added to every row's right-hand side (cbf.robust_margin, units of ĥ̇; 0: the paper's row)
         self._margin = float(cb.robust_margin)
+        # the position level's barrier filter (cbf.position_barrier; math.md, "The position level's barrier")
+        self._position_barrier = self.cbf_enabled and bool(cb.position_barrier) and bool(self.barriers)
         # deadlock detection and escape: changes only the reference of the position level (docs/deadlock.md)
         self.escape = Escape(config.escape, [(b.beta, b.sigma_k1 if b.kind != "none" else 0.0) for b in self.barriers],
                              ground_y_m)
@@ -160,7 +162,8 @@ class SequentialController:
         self._prev_theta_c = 0.0
         self._theta_rate_c = 0.0
         self._prev_thrust_n = 0.0  # the thrust last returned (the analytic θ̇_c assumes it is being applied)
-        self.counts = {"steps": 0, "solved": 0, "infeasible": 0, "unverified": 0, "fallback": 0, "tilt_clipped": 0}
+        self.counts = {"steps": 0, "solved": 0, "infeasible": 0, "unverified": 0, "fallback": 0, "tilt_clipped": 0,
+                       "position_barrier": 0}
         self.escape.reset()  # its counters: escape.stall_events, escape.stall_steps
 
     # -- checks --------------------------------------------------------------------------------------
@@ -209,6 +212,33 @@ class SequentialController:
             return -c - self._gb_over_a * np.copysign(np.abs(h) ** self._pow, h) + self._margin
         return -c - self.config.cbf.gamma_b * h + self._margin
 
+    def _filter_position(self, pos: PositionResult, px: float, py: float, vx: float, vy: float, st: float, ct: float,
+                         obstacles: Sequence[ObstacleState], terms) -> PositionResult:
+        """The position level's barrier (math.md): for each obstacle j whose ĥ_j decays under zero input (C_j < 0)
+        while the thrust vector the position level asks for, T* = f* + m g e_y, has no component away from it
+        (r_j·T* ≤ 0), the row of the plain barrier's second-order CBF (pole −γ_h twice) on the net force; f* is
+        replaced by the nearest force that meets these rows. ``terms``: C_j per obstacle (a list, or the
+        array of the vectorised path)."""
+        model = self.model
+        m = model.mass_kg
+        tx = pos.force_n[0]
+        ty = pos.force_n[1] + m * model.gravity_m_s2
+        gamma = self.config.cbf.gamma_h
+        rows = []
+        for j, ob in enumerate(obstacles):
+            c_j = float(terms[j])
+            if not c_j < 0.0:
+                continue
+            cx, cy = ob.center_m
+            if (px - cx) * tx + (py - cy) * ty > 0.0:
+                continue
+            r = position_barrier_row(px, py, vx, vy, ob, self.barriers[j].beta, gamma, m)
+            rows.append((r.n_x, r.n_y, r.rhs))
+        out = filter_position_force(pos, rows, st, ct, self.config.position, model)
+        if out is not pos:
+            self.counts["position_barrier"] += 1
+        return out
+
     def step(self, t_s: float, state: Sequence[float], ref: RefSample, obstacles: Sequence[ObstacleState]) -> StepResult:
         """One control step at time ``t_s`` (s, the reference's clock).
 
@@ -227,9 +257,12 @@ class SequentialController:
         pos = self._position_level(t_s, px, py, vx, vy, st, ct, ref, obstacles)
         # 2. barriers: ĥ, ĝ and the CBF rows (all checked finite before the θ̇_c filter moves)
         if self._bank is None:
-            h_vals, g_vals, rows, qp_rows = self._rows_scalar(px, py, st, ct, vx, vy, theta_rate, obstacles)
+            h_vals, g_vals, rows, qp_rows, c_vals = self._rows_scalar(px, py, st, ct, vx, vy, theta_rate, obstacles)
         else:
-            h_vals, g_vals, rows, qp_rows = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
+            h_vals, g_vals, rows, qp_rows, c_vals = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
+        # 2b. the position level's barrier (math.md): a dive onto an obstacle the orientation rows cannot stop
+        if self._position_barrier:
+            pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, c_vals)
         # 3. orientation level: θ̇_c, the orientation CLF V_θ and its row
         theta_c = pos.theta_c_rad
         theta_rate_c = self._theta_rate_command(t_s, pos)
@@ -277,8 +310,8 @@ class SequentialController:
         return pos
 
     def _rows_scalar(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
-                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, tuple, tuple]:
-        """(ĥ per obstacle, ĝ per obstacle, CBF rows, rows given to the QP), one barrier at a time."""
+                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, tuple, tuple, list]:
+        """(ĥ per obstacle, ĝ per obstacle, CBF rows, rows given to the QP, C per obstacle), one barrier at a time."""
         terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
         for t, o in zip(terms, obstacles):
             if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
@@ -286,10 +319,10 @@ class SequentialController:
         h_vals = tuple(t.h for t in terms)
         g_vals = tuple(t.g_hat for t in terms)
         rows = tuple(CbfRow(t.a_f, t.a_m, self.cbf_rhs(t.h, t.c)) for t in terms) if self.cbf_enabled else ()
-        return h_vals, g_vals, rows, rows
+        return h_vals, g_vals, rows, rows, [t.c for t in terms]
 
     def _rows_vector(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
-                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple]:
+                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple, np.ndarray]:
         """:meth:`_rows_scalar` with numpy across obstacles (``BarrierBank``); the rows that hold everywhere in
         the input box are left out of the QP's (``screen_rows``)."""
         arr = self._bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)  # type: ignore[union-attr]
@@ -303,9 +336,9 @@ class SequentialController:
         h_vals = tuple(arr.h.tolist())
         g_vals = tuple(arr.g_hat.tolist())
         if not self.cbf_enabled:
-            return h_vals, g_vals, (), ()
+            return h_vals, g_vals, (), (), arr.c
         rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
-        return h_vals, g_vals, rows, (screen_rows(rows, self._lim) if self.screen_rows else rows)
+        return h_vals, g_vals, rows, (screen_rows(rows, self._lim) if self.screen_rows else rows), arr.c
 
     def _theta_rate_command(self, t_s: float, pos: PositionResult) -> float:
         """θ̇_c: the position level's analytic rate, or the wrapped finite difference of successive θ_c through
