@@ -43,6 +43,14 @@ autopilot:                           # optional section
     hold_mode: LOITER                # LOITER | BRAKE: the hold of the end action and of every safe stop
     require_thrust_option: true      # true | false: read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is
                                      #   set
+    max_guid_timeout_s: 0.5          # [s] [0.1, 5.0]: GUID_TIMEOUT is read at start-up: GUIDED flies our last body
+                                     #   rates that long when setpoints stop; longer (or not answered) is set to
+                                     #   set_guid_timeout_s, or refused (exit 5)
+    set_guid_timeout_s: 0.3          # [s] [0.0, 5.0]: what a too long GUID_TIMEOUT is set to (PARAM_SET, confirmed by
+                                     #   PARAM_VALUE; ArduPilot stores it); 0: never set it, refuse instead
+    abort_brake_s: 3.0               # [s] [0.0, 30.0]: after an abort or a stop: BRAKE first, then the hold mode once
+                                     #   the vehicle is at rest (in-plane speed < 0.3 m/s) or after this long (0: the
+                                     #   hold mode at once)
 latency_compensation:                # optional section: act on the state the setpoint will meet (Smith predictor)
   enabled: true                      # true | false: act on the state the setpoint will meet (Smith predictor); the
                                      #   round trip D is measured with TIMESYNC in vehicle time (0 in lockstep)
@@ -80,7 +88,8 @@ estimator:                           # tuned for the bundled vehicle's default s
   max_position_lag_s: 0.0            # [s] [0.0, 0.1]: position samples up to this much older than the filter's time
                                      #   are shifted with the model and fused (0: dropped)
   accuracy_margin_sigma: 0.0         # [0.0, 5.0]: every barrier widened by this many sigma of the autopilot's own
-                                     #   position accuracy (PX4 ESTIMATOR_STATUS); 0 = off
+                                     #   position accuracy (PX4 ESTIMATOR_STATUS; ArduPilot: EKF_STATUS_REPORT's
+                                     #   innovation test ratios in metres, margin.py); 0 = off
 obstacle_tracker:
   position_sigma_m: 0.01             # [m] (0.0, 10.0]: obstacle position measurement noise, 1 sigma
   velocity_sigma_m_s: 0.02           # [m/s] (0.0, 10.0]: obstacle velocity measurement noise, 1 sigma

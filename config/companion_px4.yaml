@@ -35,4 +35,5 @@ estimator:                           # LOCAL_POSITION_NED / ATTITUDE are PX4's o
   max_position_lag_s: 0.03           # [s] [0.0, 0.1]: position samples up to this much older than the filter's time
                                      #   are shifted with the model and fused (0: dropped)
   accuracy_margin_sigma: 2.0         # [0.0, 5.0]: every barrier widened by this many sigma of the autopilot's own
-                                     #   position accuracy (PX4 ESTIMATOR_STATUS); 0 = off
+                                     #   position accuracy (PX4 ESTIMATOR_STATUS; ArduPilot: EKF_STATUS_REPORT's
+                                     #   innovation test ratios in metres, margin.py); 0 = off

@@ -103,7 +103,10 @@ def test_ardupilot_profile_over_tcp_in_a_rotated_plane(tmp_path):
     assert truth["max_abs_lateral_m"] < 0.05
     comp = json.loads((tmp_path / "run" / "companion" / "summary.json").read_text())
     assert comp["autopilot_profile"] == "ardupilot"
-    assert comp["autopilot_params"] == {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": pytest.approx(3.0)}
+    # the personality publishes ArduPilot's default GUID_TIMEOUT of 3 s: longer than autopilot.ardupilot.
+    # max_guid_timeout_s (0.5 s), so the companion set it to set_guid_timeout_s (0.3 s), confirmed by PARAM_VALUE
+    assert comp["autopilot_params"] == {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": pytest.approx(0.3),
+                                        "GUID_TIMEOUT_before": pytest.approx(3.0)}
     log = (tmp_path / "run" / "companion.log").read_text()
     assert "switch to GUIDED" in log and "vehicle: GUIDED, armed" in log
     # the same point in NED on both sides: north/east of the truth are the plane's x rotated by 0.5 rad + offset

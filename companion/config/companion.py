@@ -95,6 +95,18 @@ class AutopilotSettings:
     ardupilot_require_thrust_option: bool = param(
         True, key="ardupilot.require_thrust_option",
         doc="read GUID_OPTIONS at start-up; refuse to fly unless bit 3 (8) is set")
+    ardupilot_max_guid_timeout_s: float = param(
+        0.5, ge=0.1, le=5.0, unit="s", key="ardupilot.max_guid_timeout_s",
+        doc="GUID_TIMEOUT is read at start-up: GUIDED flies our last body rates that long when setpoints stop; "
+            "longer (or not answered) is set to set_guid_timeout_s, or refused (exit 5)")
+    ardupilot_set_guid_timeout_s: float = param(
+        0.3, ge=0.0, le=5.0, unit="s", key="ardupilot.set_guid_timeout_s",
+        doc="what a too long GUID_TIMEOUT is set to (PARAM_SET, confirmed by PARAM_VALUE; ArduPilot stores it); "
+            "0: never set it, refuse instead")
+    ardupilot_abort_brake_s: float = param(
+        3.0, ge=0.0, le=30.0, unit="s", key="ardupilot.abort_brake_s",
+        doc="after an abort or a stop: BRAKE first, then the hold mode once the vehicle is at rest (in-plane "
+            "speed < 0.3 m/s) or after this long (0: the hold mode at once)")
 
 
 @dataclass(frozen=True)
@@ -159,7 +171,8 @@ class EstimatorSettings:
                                           "with the model and fused (0: dropped)")
     accuracy_margin_sigma: float = param(0.0, ge=0.0, le=5.0,
                                          doc="every barrier widened by this many sigma of the autopilot's own position "
-                                             "accuracy (PX4 ESTIMATOR_STATUS); 0 = off")
+                                             "accuracy (PX4 ESTIMATOR_STATUS; ArduPilot: EKF_STATUS_REPORT's "
+                                             "innovation test ratios in metres, margin.py); 0 = off")
 
 
 @dataclass(frozen=True)
@@ -304,6 +317,13 @@ def load_companion_config(path: str | Path, *, sets: Iterable[str] = ()) -> Comp
         raise ConfigError(
             f, "watchdog.telemetry_stale_s", wd.telemetry_stale_s, "must exceed one control period",
             f"({1.0 / cfg.rate_hz:.6g}, 60]",
+        )
+    ap = cfg.autopilot
+    if ap.ardupilot_set_guid_timeout_s != 0.0 and not 0.1 <= ap.ardupilot_set_guid_timeout_s <= ap.ardupilot_max_guid_timeout_s:
+        raise ConfigError(
+            f, "autopilot.ardupilot.set_guid_timeout_s", ap.ardupilot_set_guid_timeout_s,
+            "must be 0 (never set) or within ArduPilot's 0.1 s and autopilot.ardupilot.max_guid_timeout_s",
+            f"0 or [0.1, {ap.ardupilot_max_guid_timeout_s:g}]",
         )
     cpu = cfg.realtime.cpu
     if cpu is not None and cpu >= (os.cpu_count() or 1):

@@ -8,7 +8,9 @@ its onboard link). Each barrier's radius is widened by
     margin = k · √(σ_h² + σ_v²)      (the plane's x is horizontal, y vertical; k: ``sigma_factor``)
 
 so that a true position within k σ of the estimate stays outside the physical disk whenever the estimate stays
-outside the widened one. The margin moves toward its target at most ``max_rate_m_s`` (a radius that jumps
+outside the widened one. ArduPilot sends no such accuracy: its EKF_STATUS_REPORT carries normalised innovation
+test ratios, mapped to metres by :class:`ArduPilotInnovationScale` (a lower bound of the innovation's size, used
+in place of σ). The margin moves toward its target at most ``max_rate_m_s`` (a radius that jumps
 would put an estimate that was safe inside a barrier at once); its rate is passed to the barrier as the
 radius rate, which the CBF accounts for. Before any report, and with k = 0, the margin is 0.
 """
@@ -66,3 +68,36 @@ class AccuracyMargin:
         self._t = t_s
         self.max_margin_seen_m = max(self.max_margin_seen_m, self._m)
         return self._m, self._rate
+
+
+# ---------------------------------------------------------------------------------------------------- ArduPilot
+@dataclass(frozen=True)
+class ArduPilotInnovationScale:
+    """What turns ArduPilot's EKF_STATUS_REPORT figures into metres (EKF3's parameters; its defaults here).
+
+    ``pos_horiz_variance`` and ``pos_vert_variance`` are not variances: ArduPilot sends the square roots of EKF3's
+    innovation consistency test ratios (AP_NavEKF3_Outputs.cpp, ``getVariances``: ``posVar = sqrt(posTestRatio)``),
+
+        r_h = |ν_NE| / (G_pos √(S_N + S_E)),   r_v = |ν_D| / (G_hgt √S_D),   G = max(gate % / 100, 1),
+
+    (AP_NavEKF3_PosVelFusion.cpp: ``posTestRatio``, ``hgtTestRatio``), ν the innovation (GPS / baro measurement
+    minus the EKF's prediction), S its variance: the state's P plus the measurement's R, R ≥ noise² per axis
+    (EK3_POSNE_M_NSE, EK3_ALT_M_NSE). So |ν| = r G √S ≥ r G √(axes) noise: the mapping below is that lower bound
+    of the innovation's size in metres, how far the EKF's position was from its last measurement. It is not the
+    1σ error of the estimate that PX4's ESTIMATOR_STATUS reports (a GPS that is off together with the EKF gives
+    r = 0); it is the one position figure ArduPilot sends, used in its place."""
+
+    pos_gate_percent: float = 500.0   # EK3_POS_I_GATE
+    pos_noise_m: float = 0.5          # EK3_POSNE_M_NSE
+    hgt_gate_percent: float = 500.0   # EK3_HGT_I_GATE
+    hgt_noise_m: float = 2.0          # EK3_ALT_M_NSE (copter's default)
+
+    def horizontal_m(self, pos_horiz_ratio: float) -> float:
+        return float(pos_horiz_ratio) * max(0.01 * self.pos_gate_percent, 1.0) * math.sqrt(2.0) * self.pos_noise_m
+
+    def vertical_m(self, pos_vert_ratio: float) -> float:
+        return float(pos_vert_ratio) * max(0.01 * self.hgt_gate_percent, 1.0) * self.hgt_noise_m
+
+
+ARDUPILOT_SCALE_PARAMS = {"EK3_POS_I_GATE": "pos_gate_percent", "EK3_POSNE_M_NSE": "pos_noise_m",
+                          "EK3_HGT_I_GATE": "hgt_gate_percent", "EK3_ALT_M_NSE": "hgt_noise_m"}

@@ -71,6 +71,28 @@ TARGET_MSG_IDS = frozenset({
     MAV.MAVLINK_MSG_ID_PARAM_VALUE, MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
 })
 OBSTACLE_MSG_IDS = frozenset({MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+# ArduPilot's EKF_STATUS_REPORT (ardupilotmega.xml, not in the common dialect we decode with): decoded here
+# from the frame (its CRC checked with the message's CRC_EXTRA) for the measurement-robust margin.
+MSG_ID_EKF_STATUS_REPORT = 193
+EKF_STATUS_REPORT_CRC_EXTRA = 71
+_EKF_STATUS_REPORT = struct.Struct("<fffffHf")  # velocity, pos_horiz, pos_vert, compass, terrain, flags, airspeed
+
+
+def decode_ekf_status_report(frame: bytes) -> tuple[float, float, int] | None:
+    """(pos_horiz_variance, pos_vert_variance, flags) of one MAVLink 2 EKF_STATUS_REPORT frame, or None when it
+    is not one or its CRC is wrong. MAVLink 2 drops the payload's trailing zeros: they are put back."""
+    if len(frame) < 12 or frame[0] != 0xFD:
+        return None
+    n = frame[1]
+    if len(frame) < 12 + n or (frame[7] | frame[8] << 8 | frame[9] << 16) != MSG_ID_EKF_STATUS_REPORT \
+            or n > _EKF_STATUS_REPORT.size:
+        return None
+    crc = mavutil.x25crc(bytes(frame[1:10 + n]))
+    crc.accumulate(bytes([EKF_STATUS_REPORT_CRC_EXTRA]))
+    if crc.crc != (frame[10 + n] | frame[11 + n] << 8):
+        return None
+    f = _EKF_STATUS_REPORT.unpack(bytes(frame[10:10 + n]).ljust(_EKF_STATUS_REPORT.size, b"\0"))
+    return f[1], f[2], f[5]
 _TELEMETRY_IDS = frozenset({MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
 _KNOWN_MSG_IDS = frozenset(MAV.mavlink_map)
 # Reading budget per poll (the loop answers between two polls): at most this many datagrams, and at most
@@ -269,6 +291,7 @@ class Link:
         self._on_param_value = getattr(handler, "on_param_value", None)
         self._on_timesync = getattr(handler, "on_timesync", None)
         self._on_estimator_status = getattr(handler, "on_estimator_status", None)
+        self._on_ekf_status = getattr(handler, "on_ekf_status_report", None)
         self._on_skipped = getattr(handler, "on_telemetry_skipped", None)
         ids = set(TARGET_MSG_IDS)
         if self._on_param_value is None:
@@ -277,6 +300,8 @@ class Link:
             ids.discard(MAV.MAVLINK_MSG_ID_TIMESYNC)
         if self._on_estimator_status is None:
             ids.discard(MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS)
+        if self._on_ekf_status is not None:
+            ids.add(MSG_ID_EKF_STATUS_REPORT)
         self._target_ids = frozenset(ids)
         self._screen = ScreenCounts()
 
@@ -570,6 +595,16 @@ class Link:
         if buf and buf[0] == 0xFE:  # MAVLink 1 (the stream path; UDP screens it out before decoding)
             c.rejected_v1 += 1
             return
+        if mtype == "UNKNOWN_193" and self._on_ekf_status is not None and not self._require_signed \
+                and len(buf) > 6 and (buf[5], buf[6]) == self._target:  # (pymavlink leaves an unknown's header 0)
+            got = decode_ekf_status_report(buf)
+            if got is None or not (_finite(got[0], got[1]) and got[0] >= 0.0 and got[1] >= 0.0):
+                c.rejected_invalid += 1
+                return
+            self.heard_target = True
+            c.accepted += 1
+            self._on_ekf_status(got[0], got[1], got[2])
+            return
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
             if mtype.startswith("UNKNOWN_") and mtype[8:].isdigit() and int(mtype[8:]) in FOREIGN_DIALECT_MSG_IDS:
                 c.ignored_type += 1
@@ -756,6 +791,14 @@ class Link:
         """PARAM_REQUEST_READ by name (param_index -1)."""
         self.mav.param_request_read_send(self.config.target_system, self.config.target_component,
                                          name.encode("ascii"), -1)
+        self.counters.sent += 1
+
+    def param_set(self, name: str, value: float, param_type: int) -> None:
+        """PARAM_SET by name; the vehicle answers with PARAM_VALUE (what it now holds)."""
+        if not _finite(value):
+            raise ValueError(f"refusing to send a non-finite PARAM_SET {name} = {value}")
+        self.mav.param_set_send(self.config.target_system, self.config.target_component, name.encode("ascii"),
+                                float(value), int(param_type))
         self.counters.sent += 1
 
     def set_message_interval(self, message_id: int, interval_us: float) -> None:

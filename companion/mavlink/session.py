@@ -183,6 +183,19 @@ class OffboardSession:
                 return v.params[name]
         return None
 
+    def write_param(self, name: str, value: float, param_type: int, tolerance: float = 1e-4) -> float | None:
+        """PARAM_SET until a PARAM_VALUE for ``name`` within ``tolerance`` of ``value`` arrives; returns the value
+        the vehicle then holds, None if it never confirmed it."""
+        v = self.vehicle
+        for attempt in range(1, self.command_attempts + 1):
+            v.params.pop(name, None)
+            self.link.param_set(name, value, param_type)
+            log.info("-> PARAM_SET %s = %g (attempt %d)", name, value, attempt)
+            if self.wait_until(lambda: name in v.params and abs(v.params[name][0] - value) <= tolerance,
+                               self.command_timeout_s):
+                return v.params[name][0]
+        return None
+
     # -- commands ----------------------------------------------------------------------------------------
     def command(
         self,
@@ -300,6 +313,27 @@ class OffboardSession:
         self._set_mode(
             "switch to hold (AUTO.LOITER)", PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER, lambda hb: hb.hold
         )
+
+    def brake_then_hold(self, at_rest: Callable[[], bool], brake_s: float) -> str:
+        """ArduPilot after an abort: BRAKE (ArduCopter's hardest position-holding stop), confirmed; then, once
+        ``at_rest()`` or after ``brake_s``, the hold mode (LOITER: a pilot can take over with the sticks), confirmed.
+        A refused or unconfirmed BRAKE falls back to the hold mode at once. Raises SessionError if the hold mode
+        is not confirmed. Returns what was done. (The hold mode alone when it is BRAKE, or when ``brake_s`` is 0.)"""
+        if self.profile != "ardupilot" or self.ardupilot_hold_mode == "BRAKE" or brake_s <= 0.0:
+            self.set_hold()
+            return f"switched to hold ({self.ardupilot_hold_mode if self.profile == 'ardupilot' else 'AUTO.LOITER'})"
+        n = ARDUCOPTER_MODE_NUMBERS["BRAKE"]
+        try:
+            self._set_mode("switch to BRAKE", n, 0, lambda hb: hb.custom_mode == n)
+        except SessionError as exc:
+            log.error("BRAKE not confirmed (%s): switching to %s at once", exc, self.ardupilot_hold_mode)
+            self.set_hold()
+            return f"switched to hold ({self.ardupilot_hold_mode}; BRAKE not confirmed)"
+        rest = self.wait_until(at_rest, brake_s)
+        log.info("BRAKE: %s", "at rest" if rest else f"not at rest after {brake_s:g} s")
+        self.set_hold()
+        return (f"switched to hold ({self.ardupilot_hold_mode}) after BRAKE "
+                f"({'at rest' if rest else f'not at rest after {brake_s:g} s'})")
 
     def set_land(self) -> None:
         if self.profile == "ardupilot":

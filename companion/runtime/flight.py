@@ -57,7 +57,7 @@ from companion.control.reference import SetpointRef, reference_from_scenario
 from companion.estimation.delay import InputSchedule, RoundTripEstimator
 from companion.estimation.ekf import EkfConfig, PlanarEKF
 from companion.estimation.hover import HoverEstimatorConfig, HoverThrustEstimator
-from companion.estimation.margin import AccuracyMargin, MarginConfig
+from companion.estimation.margin import ARDUPILOT_SCALE_PARAMS, AccuracyMargin, ArduPilotInnovationScale, MarginConfig
 from companion.estimation.tracker import ObstacleTracker, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import Link, LinkConfig
@@ -178,6 +178,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
         ]
         # px4: every barrier widened by k sigma of the autopilot's reported position accuracy (ESTIMATOR_STATUS)
         self.margin = AccuracyMargin(MarginConfig(sigma_factor=config.estimator.accuracy_margin_sigma))
+        self.ardupilot_scale = ArduPilotInnovationScale()  # EK3_* read at start-up when the margin is on
+        self.ekf_status_reports = 0
         self.watchdogs = Watchdogs(config.watchdog, wall_clock, config.period_s)
         self._init_loop_state(scenario, config)
         self._init_metrics()
@@ -375,6 +377,14 @@ class FlightRunner(Lifecycle, PeriodLoop):
 
     def on_estimator_status(self, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float) -> None:
         self.margin.report(pos_horiz_accuracy_m, pos_vert_accuracy_m)  # px4: the measurement-robust margin
+
+    def on_ekf_status_report(self, pos_horiz_ratio: float, pos_vert_ratio: float, flags: int) -> None:
+        """ArduPilot: its EKF3's normalised innovation test ratios, in metres through ardupilot_scale (margin.py)."""
+        if self.profile != "ardupilot":
+            return
+        self.ekf_status_reports += 1
+        sc = self.ardupilot_scale
+        self.margin.report(sc.horizontal_m(pos_horiz_ratio), sc.vertical_m(pos_vert_ratio))
 
     def on_statustext(self, severity: int, text: str) -> None:
         self.session.on_statustext(severity, text)

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 
 from companion.control.controller import StartupError
+from companion.estimation.margin import ArduPilotInnovationScale
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
-from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED
+from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_EKF_STATUS_REPORT, MSG_ID_LOCAL_POSITION_NED
 from companion.mavlink.session import SessionError, check_thrust_params
 from companion.mavlink.telemetry import VehicleHeartbeat
 from companion.runtime.loop import HELD_RESTART_FALLBACK_MS, FlightAbort, StopRequested
@@ -27,6 +29,8 @@ log = logging.getLogger(__name__)
 
 MAV_SEVERITY_CRITICAL = 2
 MAV_SEVERITY_INFO = 6
+MAV_PARAM_TYPE_REAL32 = 9
+AT_REST_M_S = 0.3  # in-plane speed below which a braking ArduPilot is handed to its hold mode
 BACKLOG_DRAIN_S = 1.0  # at most this long to read what waited in the socket before the rate check
 
 
@@ -165,8 +169,8 @@ class Lifecycle:
 
     def _check_autopilot_params(self) -> None:
         """The profile's start-up parameter checks. ArduPilot reads SET_ATTITUDE_TARGET's thrust as a climb rate
-        unless GUID_OPTIONS bit 3 (8) is set: refuse to fly without it. The offboard-loss failsafe timing (PX4
-        COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT) is read for the log and the summary (one attempt, optional)."""
+        unless GUID_OPTIONS bit 3 (8) is set: refuse to fly without it. ArduPilot's GUID_TIMEOUT must be short
+        (:meth:`_check_guid_timeout`); PX4's COM_OF_LOSS_T is read for the log and the summary (one attempt, optional)."""
         if self.profile == "ardupilot" and self.cfg.autopilot.ardupilot_require_thrust_option:
             got = self.session.read_param("GUID_OPTIONS")
             if got is None:
@@ -190,23 +194,72 @@ class Lifecycle:
             self.session, self.profile or "", curve_factor=tm.curve_factor, scale_n=self.thrust.scale_n,
             mass_kg=self.model.mass_kg, gravity_m_s2=self.model.gravity_m_s2, estimate_hover=tm.estimate_hover,
             hover_sigma_fraction=self.cfg.hover_estimator.initial_sigma_fraction)
-        name = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}.get(self.profile or "")
-        if name:
+        if self.profile == "ardupilot":
+            self._check_guid_timeout()
+            if self.cfg.estimator.accuracy_margin_sigma > 0.0:
+                self._read_ardupilot_scale()
+            return
+        if self.profile == "px4":
             attempts = self.session.command_attempts
             self.session.command_attempts = 1
             try:
-                got = self.session.read_param(name)
+                got = self.session.read_param("COM_OF_LOSS_T")
             finally:
                 self.session.command_attempts = attempts
             if got is not None:
-                self.autopilot_params[name] = got[0]
-                log.info("%s offboard-loss failsafe: %s = %g s", self.profile, name, got[0])
-                if name == "GUID_TIMEOUT" and got[0] > 0.5:  # docs/sitl-ardupilot.md section 5
-                    log.warning("GUID_TIMEOUT = %g s: if this process stops, ArduPilot flies our last body rates that "
-                                "long (SITL: 3 s was a crash); set it to 0.3 s or less", got[0])
+                self.autopilot_params["COM_OF_LOSS_T"] = got[0]
+                log.info("px4 offboard-loss failsafe: COM_OF_LOSS_T = %g s", got[0])
             else:
-                log.warning("%s did not answer PARAM_REQUEST_READ %s: its offboard-loss timing is unknown",
-                            self.profile, name)
+                log.warning("px4 did not answer PARAM_REQUEST_READ COM_OF_LOSS_T: its offboard-loss timing is unknown")
+
+    def _read_ardupilot_scale(self) -> None:
+        """The margin on ArduPilot: EKF3's gates and noises (margin.ArduPilotInnovationScale), ArduPilot's defaults
+        for any not answered; EKF_STATUS_REPORT asked for at 2 Hz (the ratios are turned into metres with them)."""
+        values = {}
+        for name, attr in ARDUPILOT_SCALE_PARAMS.items():
+            got = self.session.read_param(name)
+            if got is None or not (math.isfinite(got[0]) and got[0] > 0.0):
+                log.warning("ArduPilot: %s not answered (or not > 0): its default %g is used for the margin", name,
+                            getattr(self.ardupilot_scale, attr))
+                continue
+            values[attr] = float(got[0])
+            self.autopilot_params[name] = float(got[0])
+        self.ardupilot_scale = ArduPilotInnovationScale(**values)
+        res = self.session.set_message_interval(MSG_ID_EKF_STATUS_REPORT, 2.0)
+        if res != 0:
+            log.warning("SET_MESSAGE_INTERVAL EKF_STATUS_REPORT at 2 Hz: %s: the margin stays 0 until one arrives",
+                        "no ACK" if res is None else f"result {res}")
+        log.info("ArduPilot margin: %g sigma of EKF_STATUS_REPORT's ratios x %s", self.cfg.estimator.accuracy_margin_sigma,
+                 self.ardupilot_scale)
+
+    def _check_guid_timeout(self) -> None:
+        """ArduCopter's GUIDED keeps flying our last body rates and thrust until no attitude target came for
+        GUID_TIMEOUT, then levels and holds its altitude (ArduCopter/mode_guided.cpp, angle_control_run;
+        docs/sitl-ardupilot.md): with the default 3 s a frozen companion flew SITL into the ground. Longer than
+        ``ardupilot.max_guid_timeout_s`` (or not answered): set to ``ardupilot.set_guid_timeout_s`` and confirmed,
+        or refused (exit 5) when that is 0 or the vehicle does not confirm it."""
+        ap = self.cfg.autopilot
+        limit, target = ap.ardupilot_max_guid_timeout_s, ap.ardupilot_set_guid_timeout_s
+        got = self.session.read_param("GUID_TIMEOUT")
+        have = None if got is None else float(got[0])
+        if have is not None and have <= limit + 1e-6:
+            self.autopilot_params["GUID_TIMEOUT"] = have
+            log.info("ardupilot offboard-loss failsafe: GUID_TIMEOUT = %g s (limit %g s)", have, limit)
+            return
+        said = "not answered" if have is None else f"{have:g} s"
+        why = (f"ArduPilot: GUID_TIMEOUT = {said}, longer than autopilot.ardupilot.max_guid_timeout_s = {limit:g} s "
+               f"allows: GUIDED would fly our last body rates that long if this process stopped")
+        if target <= 0.0:
+            raise SessionError(ExitCode.REFUSED, f"{why}; refusing to fly. Set it on the vehicle (e.g. MAVProxy: param "
+                                                 f"set GUID_TIMEOUT {min(0.3, limit):g})")
+        conf = self.session.write_param("GUID_TIMEOUT", target, MAV_PARAM_TYPE_REAL32)
+        if conf is None:
+            raise SessionError(ExitCode.REFUSED, f"{why}; PARAM_SET GUID_TIMEOUT {target:g} was not confirmed; "
+                                                 f"refusing to fly. Set it on the vehicle (e.g. MAVProxy: param set "
+                                                 f"GUID_TIMEOUT {target:g})")
+        self.autopilot_params["GUID_TIMEOUT"] = float(conf)
+        self.autopilot_params["GUID_TIMEOUT_before"] = -1.0 if have is None else have
+        log.warning("%s; set to %g s (autopilot.ardupilot.set_guid_timeout_s; ArduPilot keeps it)", why, conf)
 
     def _take_over(self, hb: VehicleHeartbeat) -> None:
         """The vehicle is already armed: a companion restarted mid-flight (or another one left it armed).
@@ -276,8 +329,12 @@ class Lifecycle:
                 if not keep_streaming_until_hold and self.profile == "ardupilot" and self._offboard_commanded:
                     self._level_now()  # ArduPilot keeps flying our last body rates until GUID_TIMEOUT otherwise
                 if hb.armed or hb.offboard:
-                    self.session.set_hold()
-                    done = "switched to hold, streaming stopped"
+                    if self.profile == "ardupilot" and self._offboard_commanded:
+                        done = self.session.brake_then_hold(self._at_rest, self.cfg.autopilot.ardupilot_abort_brake_s)
+                        done += ", streaming stopped"
+                    else:
+                        self.session.set_hold()
+                        done = "switched to hold, streaming stopped"
                 if self._armed_by_us and self.mission_t0_ms is None:
                     self.session.disarm()  # never flew: leave it disarmed, as we found it
                     done += ", disarmed"
@@ -288,6 +345,11 @@ class Lifecycle:
             done = f"hold NOT confirmed ({exc}), streaming stopped"
         self.streaming = False
         return done
+
+    def _at_rest(self) -> bool:
+        """The latest LOCAL_POSITION_NED's in-plane speed is below AT_REST_M_S."""
+        p = self._last_pos
+        return p is not None and math.hypot(p.vx_m_s, p.vy_m_s) < AT_REST_M_S
 
     def _level_now(self) -> None:
         """Level-attitude setpoints at the plane's heading with the hover thrust (ArduPilot aborts; three, since

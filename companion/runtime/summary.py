@@ -146,7 +146,8 @@ def _counters(r: "FlightRunner") -> dict:
         "link": {**lc.as_dict(), "receive_buffer_bytes": getattr(r.link, "receive_buffer_bytes", None)},
         "estimator": {"gated_outliers": ekf_c.gated_position + ekf_c.gated_attitude, **ekf_c.as_dict()},
         "accuracy_margin": {"sigma_factor": r.margin.cfg.sigma_factor, "reports": r.margin.reports,  # px4
-                            "max_margin_m": r.margin.max_margin_seen_m, "rejected": r.margin.rejected},
+                            "max_margin_m": r.margin.max_margin_seen_m, "rejected": r.margin.rejected,
+                            "ekf_status_reports": r.ekf_status_reports},  # ardupilot: EKF_STATUS_REPORT
         "obstacle_tracks": {
             str(k): {"samples": tr.samples, "gated": tr.gated, "reacquired": tr.reacquired,
                      "out_of_order": tr.out_of_order, "duplicates": tr.duplicates}

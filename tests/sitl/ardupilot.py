@@ -43,6 +43,9 @@ HOME = "-35.363261,149.165230,584,353"  # ArduPilot's usual SITL home (CMAC)
 M_PER_E7_DEG = 0.011131884502145034  # metres per 1e-7 degree of latitude (ArduPilot's flat-earth scale)
 RC_CENTRED = (1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800)  # SITL's defaults, throttle (ch 3) centred
 MODE_GUIDED, MODE_LOITER = 4, 5
+# MAVProxy with only the modules a user needs to prepare the flight (param set, mode, arm): its default list
+# (wp, fence, rally, terrain, ftp, log, ...) handles every forwarded message in Python too (docs, section 4.2)
+MAVPROXY_MODULES = ("--default-modules", "param,mode,arm")
 
 
 def resolve_build(path: str | os.PathLike) -> tuple[Path, Path]:
@@ -87,9 +90,11 @@ class Recorder(threading.Thread):
     FIELDS = ["wall_s", "time_boot_ms", "north_m", "east_m", "up_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad",
               "pitch_rad", "yaw_rad", "ekf_x_m", "ekf_y_m", "ekf_z_m", "mode", "armed"]
 
-    def __init__(self, out: Path, log, rate_hz: float = 50.0) -> None:
+    def __init__(self, out: Path, log, rate_hz: float = 50.0, scenario: str | None = None) -> None:
         super().__init__(daemon=True)
         self.out, self.log, self.rate_hz = out, log, rate_hz
+        self.movers = _movers(scenario)  # the scenario's moving obstacles, streamed on this link (see _stream)
+        self.mission_t0_ms: int | None = None  # the streamer's mission time 0: the first GUIDED HEARTBEAT seen
         self.stop = threading.Event()
         self.origin: tuple[int, int, float] | None = None  # lat e7, lon e7, alt m
         self.latest: dict | None = None
@@ -122,6 +127,10 @@ class Recorder(threading.Thread):
         boot_ms = 0
         lpn = (math.nan, math.nan, math.nan)
         next_req = 0.0
+        ofh = (self.out.parent / "obstacles.csv").open("w", newline="") if self.movers else None
+        ow = csv.writer(ofh) if ofh else None
+        if ow:
+            ow.writerow(["wall_s", "t_mission_s", "id", "time_boot_ms", "north_m", "east_m", "down_m"])
         with self.out.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.FIELDS)
@@ -147,10 +156,15 @@ class Recorder(threading.Thread):
                 self.last_wall[t] = wall
                 if t == "ATTITUDE":
                     boot_ms = msg.time_boot_ms
+                    if self.movers:
+                        self._stream(m, boot_ms, ow)
                 elif t == "LOCAL_POSITION_NED":
                     lpn = (msg.x, msg.y, msg.z)
                 elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
                     self.mode = msg.custom_mode
+                    if self.mode == MODE_GUIDED and self.mission_t0_ms is None and self.movers and boot_ms:
+                        self.mission_t0_ms = boot_ms
+                        self.log(f"obstacles move from time_boot_ms {boot_ms} (GUIDED seen)")
                     self.armed = bool(msg.base_mode & 128)
                     self.ever_armed |= self.armed
                 elif t == "GPS_GLOBAL_ORIGIN" and self.origin is None:
@@ -174,7 +188,40 @@ class Recorder(threading.Thread):
                                 f"{msg.pitch:.5f}", f"{msg.yaw:.5f}", f"{lpn[0]:.4f}", f"{lpn[1]:.4f}",
                                 f"{lpn[2]:.4f}", self.mode, int(self.armed)])
                     self.rows += 1
+        if ofh:
+            ofh.close()
         m.close()
+
+    def _stream(self, m, boot_ms: int, ow) -> None:
+        """Each moving obstacle's LOCAL_POSITION_NED from its own system id (component 196), stamped with the
+        vehicle's time_boot_ms, frozen at its mission-time-0 position until GUIDED is seen, then moving in mission
+        time (as the PX4 harness's world does). ArduPilot forwards these broadcast messages to the companion's
+        channel (MAVLink routing: a message without a target goes to every channel a system was heard on).
+        Every position sent is a row of obstacles.csv (the truth analysis uses them)."""
+        moving = self.mission_t0_ms is not None
+        t = (boot_ms - self.mission_t0_ms) / 1000.0 if moving else 0.0
+        for o, enc in self.movers:
+            mx, my = o.motion_x, o.motion_y
+            north, up = mx.position(t), my.position(t)
+            vx, vy = (mx.velocity(t), my.velocity(t)) if moving else (0.0, 0.0)
+            msg = enc.local_position_ned_encode(boot_ms & 0xFFFFFFFF, north, 0.0, -up, vx, 0.0, -vy)
+            m.write(msg.pack(enc))
+            ow.writerow([f"{time.monotonic():.4f}", f"{t:.4f}", o.id, boot_ms, f"{north:.4f}", "0.0000",
+                         f"{-up:.4f}"])
+
+
+def _movers(scenario: str | None) -> list:
+    """(obstacle, MAVLink encoder as its sysid / compid 196) for the scenario's moving obstacles (plane at heading
+    0, offset 0: the companion_ardupilot.yaml plane)."""
+    if not scenario:
+        return []
+    sys.path.insert(0, str(REPO))
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mav2
+    from sim_vehicle.config import load_scenario_world
+
+    return [(o, mav2.MAVLink(None, srcSystem=int(o.mavlink_sysid), srcComponent=196))
+            for o in load_scenario_world(scenario).obstacles if o.kind == "moving"]
 
 
 class Control:
@@ -267,18 +314,19 @@ def centre_rc() -> None:
 
 def derived_configs(config: Path, controller: Path, rate_hz: float | None, run: Path) -> tuple[Path, Path]:
     """The companion and controller files with one control rate (``companion fly`` wants them equal): as given
-    when ``rate_hz`` is None and they agree, else copies in ``run`` with control.rate_hz replaced."""
+    when ``rate_hz`` is None, else override files in ``run`` layered over them (``base:``, an absolute path) with
+    control.rate_hz replaced."""
     import yaml
 
-    c, k = yaml.safe_load(config.read_text()), yaml.safe_load(controller.read_text())
-    rate = float(rate_hz if rate_hz is not None else c["control"]["rate_hz"])
-    if float(c["control"]["rate_hz"]) == rate and float(k["control"]["rate_hz"]) == rate:
+    if rate_hz is None:
         return config, controller
-    c["control"]["rate_hz"] = k["control"]["rate_hz"] = rate
-    out_c, out_k = run / f"companion_{rate:g}hz.yaml", run / f"controller_{rate:g}hz.yaml"
-    out_c.write_text(yaml.safe_dump(c, sort_keys=False))
-    out_k.write_text(yaml.safe_dump(k, sort_keys=False))
-    return out_c, out_k
+    out = []
+    for src, name in ((config, "companion"), (controller, "controller")):
+        dst = run / f"{name}_{rate_hz:g}hz.yaml"
+        dst.write_text(yaml.safe_dump({"base": str(Path(src).resolve()), "control": {"rate_hz": float(rate_hz)}},
+                                      sort_keys=False))
+        out.append(dst)
+    return out[0], out[1]
 
 
 def _start_height(scenario: Path) -> float:
@@ -352,9 +400,13 @@ def analyse(run: Path, scenario_path: Path) -> dict:
             after.append(rec)
     if not mission:
         return out
+    movers = _streamed_movers(run, scn)  # id -> (radius, sorted [(time_boot_ms, north, up)])
     clear = []
-    for t, x, y, lat, _ in mission:
-        c = [math.hypot(x - ox, y - oy) - r for ox, oy, r in obs]
+    for t, x, y, lat, r in mission:
+        c = [math.hypot(x - ox, y - oy) - rad for ox, oy, rad in obs]
+        for rad, track in movers.values():  # where the streamed obstacle was at this truth row's vehicle time
+            _, on, ou = _at(track, int(r["time_boot_ms"]))
+            c.append(math.hypot(x - on, y - ou) - rad)
         c.append(y - ground)
         clear.append(min(c))
     srt = sorted(clear)
@@ -387,6 +439,29 @@ def analyse(run: Path, scenario_path: Path) -> dict:
     return out
 
 
+def _streamed_movers(run: Path, scn) -> dict:
+    """The moving obstacles as streamed (obstacles.csv): id -> (radius m, [(time_boot_ms, north m, up m)])."""
+    path = run / "obstacles.csv"
+    radius = {o.id: float(o.radius_m) for o in scn.obstacles if o.kind == "moving"}
+    if not radius:
+        return {}
+    if not path.exists():
+        raise RuntimeError(f"the scenario has moving obstacles but {path} is missing")
+    tracks: dict = {k: [] for k in radius}
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            tracks[r["id"]].append((int(r["time_boot_ms"]), float(r["north_m"]), -float(r["down_m"])))
+    return {k: (radius[k], sorted(v)) for k, v in tracks.items()}
+
+
+def _at(track: list, t_ms: int) -> tuple:
+    """The streamed sample at or just before t_ms (the first one before the stream began)."""
+    import bisect
+
+    i = bisect.bisect_right(track, (t_ms, math.inf, math.inf)) - 1
+    return track[max(i, 0)]
+
+
 # ------------------------------------------------------------------------------------------------ inner run
 def run_inside(a: argparse.Namespace) -> int:
     run = Path(a.run).resolve()
@@ -402,7 +477,7 @@ def run_inside(a: argparse.Namespace) -> int:
                     "guid_options": a.guid_options, "interrupt": a.interrupt, "started_utc":
                     time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     procs: dict[str, subprocess.Popen | None] = {"sitl": None, "mavproxy": None, "companion": None}
-    rec = Recorder(run / "truth.csv", log)
+    rec = Recorder(run / "truth.csv", log, scenario=str(a.scenario))
     code = 1
     try:
         sdir = run / "sitl"
@@ -453,7 +528,8 @@ def run_inside(a: argparse.Namespace) -> int:
             mdir = run / "mavproxy"
             mdir.mkdir(exist_ok=True)
             mcmd = ["mavproxy.py", "--master", "tcp:127.0.0.1:5760", "--out", "udp:127.0.0.1:14551",
-                    "--daemon", "--non-interactive", "--streamrate", "-1", "--state-basedir", str(mdir)]
+                    "--daemon", "--non-interactive", "--streamrate", "-1", *MAVPROXY_MODULES,
+                    "--state-basedir", str(mdir)]
             log("mavproxy: " + " ".join(mcmd))
             procs["mavproxy"] = subprocess.Popen(mcmd, cwd=mdir, stdout=(mdir / "mavproxy.log").open("w"),
                                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
