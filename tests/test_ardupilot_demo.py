@@ -47,3 +47,38 @@ def test_a_curve_the_autopilot_already_linearises_is_refused_before_arming(tmp_p
     log = (tmp_path / "run" / "companion.log").read_text()
     assert "thrust_map.curve_factor = 0.3 but the autopilot linearises its thrust with MOT_THST_EXPO = 0.3" in log
     assert "(exit 3 CONFIG)" in log and "-> arming" not in log
+
+
+@pytest.mark.timeout(450)
+def test_guid_timeout_the_personality_publishes_is_set_short_and_confirmed(tmp_path):
+    """The personality publishes ArduPilot's default GUID_TIMEOUT (3 s): the companion sets it to
+    autopilot.ardupilot.set_guid_timeout_s (0.3 s) with PARAM_SET, confirmed by PARAM_VALUE, before arming."""
+    r = _demo(tmp_path / "run")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    comp = json.loads((tmp_path / "run" / "companion" / "summary.json").read_text())
+    assert comp["autopilot_params"]["GUID_TIMEOUT"] == pytest.approx(0.3)
+    assert comp["autopilot_params"]["GUID_TIMEOUT_before"] == pytest.approx(3.0)
+    log = (tmp_path / "run" / "companion.log").read_text()
+    assert "GUID_TIMEOUT = 3 s, longer than autopilot.ardupilot.max_guid_timeout_s = 0.5 s" in log
+    assert log.index("-> PARAM_SET GUID_TIMEOUT = 0.3") < log.index("-> arming")
+    vlog = (tmp_path / "run" / "vehicle.log").read_text()
+    assert "PARAM_SET GUID_TIMEOUT = 0.3" in vlog  # the vehicle took it
+
+
+@pytest.mark.timeout(450)
+def test_a_long_guid_timeout_is_refused_before_arming_when_the_companion_may_not_set_it(tmp_path):
+    r = _demo(tmp_path / "run", "--set", "autopilot.ardupilot.set_guid_timeout_s=0")
+    assert r.returncode != 0
+    log = (tmp_path / "run" / "companion.log").read_text()
+    assert "ArduPilot: GUID_TIMEOUT = 3 s, longer than autopilot.ardupilot.max_guid_timeout_s = 0.5 s" in log
+    assert "param set GUID_TIMEOUT 0.3" in log and "(exit 5 REFUSED)" in log
+    assert "-> arming" not in log and "-> PARAM_SET" not in log
+
+
+@pytest.mark.timeout(450)
+def test_a_short_guid_timeout_is_only_read(tmp_path):
+    r = _demo(tmp_path / "run", "--set-vehicle", "autopilot.ardupilot_guid_timeout_s=0.4")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    comp = json.loads((tmp_path / "run" / "companion" / "summary.json").read_text())
+    assert comp["autopilot_params"] == {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": pytest.approx(0.4)}
+    assert "-> PARAM_SET" not in (tmp_path / "run" / "companion.log").read_text()

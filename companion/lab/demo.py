@@ -668,6 +668,11 @@ def main(argv: list[str] | None = None) -> int:
         vehicle_config=args.vehicle_config,
         transport="tcp" if args.tcp else "udp",
         stop_signal=lambda: stop["signal"],
+        # the --set* assignments checked above reach the processes they change (companion fly --set /
+        # --set-controller, sim-vehicle --set)
+        extra_companion_args=[a for v in args.sets for a in ("--set", v)]
+        + [a for v in args.controller_sets for a in ("--set-controller", v)],
+        extra_vehicle_args=[a for v in args.vehicle_sets for a in ("--set", v)],
     )
     old = {}
     try:

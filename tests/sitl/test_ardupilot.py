@@ -58,7 +58,7 @@ def test_a_sitl_direct_tcp_is_safe_on_sitl_truth(tmp_path):
 
 @pytest.mark.timeout(960)
 def test_a_sitl_through_mavproxy(tmp_path):
-    res = _fly(tmp_path, "--mavproxy", "--rate-hz", "50")  # MAVProxy does not forward 2 x 250 Hz here (docs)
+    res = _fly(tmp_path, "--mavproxy", "--rate-hz", "50")  # 50 Hz through MAVProxy (docs, section 4)
     assert "harness_error" not in res, res
     assert res["companion_exit"] == 0, res.get("companion")
     assert res["min_clearance_m"] > 0.0 and res["max_abs_lateral_m"] < 0.3 and res["final_error_m"] < 0.10
@@ -76,13 +76,15 @@ def test_guid_options_unset_is_refused_before_arming(tmp_path):
 
 @pytest.mark.timeout(960)
 def test_stop_requested_mid_mission_hands_over_to_loiter(tmp_path):
-    """SIGTERM 4 s into the mission: the companion switches to LOITER (confirmed) and stops streaming, exit 0;
+    """SIGTERM 4 s into the mission: the companion switches to BRAKE, then (at rest) LOITER, both confirmed, and
+    stops streaming, exit 143;
     on truth the vehicle then holds near where it was (RC throttle centred by the harness)."""
     res = _fly(tmp_path, "--interrupt", "term", "--interrupt-at-s", "4", "--after-s", "10")
     assert "harness_error" not in res, res
-    assert res["companion_exit"] == 0
+    assert res["companion_exit"] == 143  # companion fly: 128 + SIGTERM after a clean hand-over
     log = (tmp_path / "run" / "companion.log").read_text()
-    assert "stop requested (SIGINT/SIGTERM): switched to hold" in log
+    assert "stop requested (SIGINT/SIGTERM): switched to hold (LOITER) after BRAKE" in log
+    assert log.index("vehicle: BRAKE, armed") < log.index("vehicle: LOITER, armed", log.index("-> switch to BRAKE"))
     assert res["mode_at_end"] == 5 and res["armed_at_end"]
     _held_after_interrupt(tmp_path / "run", res)
 
@@ -106,9 +108,13 @@ def test_a_frozen_companion_leaves_guided_levelled_after_guid_timeout(tmp_path):
     """SIGSTOP 4 s into the mission (no setpoint, no mode change from us): ArduPilot stays in GUIDED and, after
     GUID_TIMEOUT (here 0.3 s), levels and holds its altitude (mode_guided.cpp angle_control_run); truth says it did
     not fall."""
-    # with ArduPilot's default GUID_TIMEOUT of 3 s the last rates were flown into the ground (docs, section 5)
-    res = _fly(tmp_path, "--interrupt", "stop", "--interrupt-at-s", "4", "--after-s", "10", "--guid-timeout-s", "0.3")
+    # with ArduPilot's default GUID_TIMEOUT of 3 s the last rates were flown into the ground (docs, section 5): the
+    # harness leaves the default, the companion sets 0.3 s at start-up (autopilot.ardupilot.set_guid_timeout_s)
+    res = _fly(tmp_path, "--interrupt", "stop", "--interrupt-at-s", "4", "--after-s", "10")
     assert "harness_error" not in res, res
+    # (the companion is killed frozen: no summary; its log has the start-up)
+    assert "GUID_TIMEOUT = 3 s, longer than" in (tmp_path / "run" / "companion.log").read_text()
+    assert "set to 0.3 s" in (tmp_path / "run" / "companion.log").read_text()
     assert res["mode_while_frozen"] == 4 and res["armed_at_end"]
     t_int = res["interrupted_at_truth"]["time_boot_ms"]
     up_int = res["interrupted_at_truth"]["up_m"]
