@@ -312,21 +312,12 @@ def centre_rc() -> None:
         s.sendto(struct.pack("<8H", *RC_CENTRED), ("127.0.0.1", 5501))
 
 
-def derived_configs(config: Path, controller: Path, rate_hz: float | None, run: Path) -> tuple[Path, Path]:
-    """The companion and controller files with one control rate (``companion fly`` wants them equal): as given
-    when ``rate_hz`` is None, else override files in ``run`` layered over them (``base:``, an absolute path) with
-    control.rate_hz replaced."""
-    import yaml
-
+def rate_args(rate_hz: float | None) -> list[str]:
+    """``companion fly`` arguments for one control rate in both files (they must agree): the README's
+    ``--set control.rate_hz=R --set-controller control.rate_hz=R``; none for the files' own rate."""
     if rate_hz is None:
-        return config, controller
-    out = []
-    for src, name in ((config, "companion"), (controller, "controller")):
-        dst = run / f"{name}_{rate_hz:g}hz.yaml"
-        dst.write_text(yaml.safe_dump({"base": str(Path(src).resolve()), "control": {"rate_hz": float(rate_hz)}},
-                                      sort_keys=False))
-        out.append(dst)
-    return out[0], out[1]
+        return []
+    return ["--set", f"control.rate_hz={rate_hz:g}", "--set-controller", f"control.rate_hz={rate_hz:g}"]
 
 
 def _start_height(scenario: Path) -> float:
@@ -425,6 +416,8 @@ def analyse(run: Path, scenario_path: Path) -> dict:
                                                m[2] - ref_of.sample(m[0]).position_m[1]) for m in mission),
         "final_t_s": last[0],
         "final_truth": {"north_m": last[1], "up_m": last[2], "east_m": last[3]},
+        "max_abs_pitch_rad": max(abs(float(m[4]["pitch_rad"])) for m in mission),
+        "max_abs_roll_rad": max(abs(float(m[4]["roll_rad"])) for m in mission),
         "ekf_vs_truth_max_m": max(ekf_dev) if ekf_dev else None,
         "ekf_vs_truth_final_m": ekf_dev[-1] if ekf_dev else None,
     })
@@ -434,6 +427,7 @@ def analyse(run: Path, scenario_path: Path) -> dict:
             "modes": sorted({a[4]["mode"] for a in after}),
             "max_drift_m": max(math.hypot(a[1] - last[1], a[2] - last[2]) for a in after),
             "min_up_m": min(a[2] for a in after),
+            "max_abs_pitch_rad": max(abs(float(a[4]["pitch_rad"])) for a in after),
             "last": {"north_m": after[-1][1], "up_m": after[-1][2], "armed": after[-1][4]["armed"]},
         }
     return out
@@ -536,8 +530,8 @@ def run_inside(a: argparse.Namespace) -> int:
                                                  start_new_session=True)
             connect = "udpin:127.0.0.1:14551"
             time.sleep(5.0)  # MAVProxy's connection to 5760 first
-        cfg, ctl_cfg = derived_configs(Path(a.config), Path(a.controller_config), a.rate_hz, run)
-        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(cfg), "--controller-config", str(ctl_cfg),
+        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(a.config),
+                "--controller-config", str(a.controller_config), *rate_args(a.rate_hz),
                 "--airframe", str(a.airframe), "--scenario", str(a.scenario), "--out", str(run / "companion"),
                 "--connect", connect]
         log("companion: " + " ".join(ccmd))
@@ -550,7 +544,19 @@ def run_inside(a: argparse.Namespace) -> int:
             # mission time: the companion's GUIDED, seen on the recorder's HEARTBEAT (1 Hz: up to 1 s late)
             if _wait(lambda: rec.mode == MODE_GUIDED or cp.poll() is not None, 60.0):
                 time.sleep(a.interrupt_at_s)
-                if cp.poll() is None:
+                if cp.poll() is None and a.interrupt == "stall-mavproxy":
+                    # MAVProxy frozen for --stall-s: nothing forwarded either way (the stall seen under load)
+                    mp = procs["mavproxy"]
+                    if mp is None:
+                        raise RuntimeError("--interrupt stall-mavproxy needs --mavproxy")
+                    os.killpg(mp.pid, signal.SIGSTOP)
+                    result["interrupted_at_truth"] = dict(rec.latest or {})
+                    log(f"MAVProxy stopped for {a.stall_s:g} s")
+                    time.sleep(a.stall_s)
+                    os.killpg(mp.pid, signal.SIGCONT)
+                    result["stall_end_truth"] = dict(rec.latest or {})
+                    log("MAVProxy continued")
+                elif cp.poll() is None:
                     sig = signal.SIGTERM if a.interrupt == "term" else signal.SIGSTOP
                     os.killpg(cp.pid, sig)
                     result["interrupted_at_truth"] = dict(rec.latest or {})
@@ -644,14 +650,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(REPO / "config" / "companion_ardupilot.yaml"))
     p.add_argument("--controller-config", default=str(REPO / "config" / "controller.yaml"))
     p.add_argument("--rate-hz", type=float, default=None,
-                   help="control / telemetry rate for both files (copies in RUN; default: the companion file's)")
+                   help="control / telemetry rate for both files (fly --set / --set-controller; default: the files')")
     p.add_argument("--airframe", default=str(REPO / "config" / "airframes" / "arducopter_quad.yaml"))
     p.add_argument("--mavproxy", action="store_true", help="through MAVProxy (--out udp:127.0.0.1:14551)")
     p.add_argument("--guid-options", type=int, default=8)
     p.add_argument("--guid-timeout-s", type=float, default=None, help="GUID_TIMEOUT to set (default: ArduPilot's 3 s)")
     p.add_argument("--no-takeoff", dest="takeoff", action="store_false", help="leave it on the ground, disarmed")
-    p.add_argument("--interrupt", choices=("term", "stop"), default=None,
-                   help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time")
+    p.add_argument("--interrupt", choices=("term", "stop", "stall-mavproxy"), default=None,
+                   help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time, or "
+                        "MAVProxy stopped for --stall-s")
+    p.add_argument("--stall-s", type=float, default=0.6, help="how long --interrupt stall-mavproxy freezes MAVProxy")
     p.add_argument("--interrupt-at-s", type=float, default=4.0)
     p.add_argument("--rate-probe", default=None, help="comma-separated rates (Hz) to request and measure first")
     p.add_argument("--takeoff-m", type=float, default=None, help="take-off height (default: the scenario's start)")
@@ -680,10 +688,50 @@ def table(paths: list[str]) -> str:
     return "\n".join(lines)
 
 
+def arrival_gaps(run: Path, min_gap_ms: float = 100.0) -> dict:
+    """Where ATTITUDE arrived late through MAVProxy: from MAVProxy's telemetry log (its receive time of each
+    message from the vehicle) and the harness's recorder (truth.csv: its own receive time on TCP 5763, a second
+    client of the same SITL), the gaps of at least ``min_gap_ms`` between consecutive ATTITUDE in MAVProxy's
+    receive time, each with the vehicle-clock gap and the recorder's largest gap over the same vehicle times
+    (a gap the recorder saw too is SITL's or the machine's, not MAVProxy's). Also the counts per message type
+    that MAVProxy received from the vehicle and what it sent itself (source system 255)."""
+    mavutil = _mav()
+    tlog = mavutil.mavlink_connection(str(run / "mavproxy" / "mav.tlog"))
+    att, counts = [], {}
+    while True:
+        msg = tlog.recv_match()
+        if msg is None:
+            break
+        key = f"{msg.get_type()} {msg.get_srcSystem()}/{msg.get_srcComponent()}"
+        counts[key] = counts.get(key, 0) + 1
+        if msg.get_type() == "ATTITUDE" and msg.get_srcSystem() == 1:
+            att.append((msg.time_boot_ms, msg._timestamp))
+    rec: dict[int, float] = {}
+    with (run / "truth.csv").open() as fh:
+        for r in csv.DictReader(fh):
+            rec.setdefault(int(r["time_boot_ms"]), float(r["wall_s"]))
+    keys = sorted(rec)
+    gaps = []
+    for (b0, w0), (b1, w1) in zip(att, att[1:]):
+        if (w1 - w0) * 1000.0 >= min_gap_ms:
+            ks = [k for k in keys if b0 - 300 <= k <= b1 + 300]
+            rg = max((rec[b] - rec[a] for a, b in zip(ks, ks[1:])), default=None)
+            gaps.append({"time_boot_ms": b0, "vehicle_gap_ms": b1 - b0, "mavproxy_gap_ms": round(1000.0 * (w1 - w0)),
+                         "recorder_gap_ms": None if rg is None else round(1000.0 * rg)})
+    return {"attitude_received": len(att), "gaps": gaps, "counts": counts}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["table"]:
         print(table(argv[1:]))
+        return 0
+    if argv[:1] == ["analyse"]:  # ardupilot.py analyse RUN SCENARIO: the truth figures again (printed)
+        print(json.dumps(analyse(Path(argv[1]), Path(argv[2])), indent=2, default=str))
+        return 0
+    if argv[:1] == ["gaps"]:  # ardupilot.py gaps RUN...: MAVProxy's late ATTITUDE (arrival_gaps)
+        for run in argv[1:]:
+            print(run, json.dumps(arrival_gaps(Path(run))))
         return 0
     a = parser().parse_args(argv)
     if not a.ap:
