@@ -48,9 +48,9 @@ autopilot:                           # optional section
                                      #   set_guid_timeout_s, or refused (exit 5)
     set_guid_timeout_s: 0.3          # [s] [0.0, 5.0]: what a too long GUID_TIMEOUT is set to (PARAM_SET, confirmed by
                                      #   PARAM_VALUE; ArduPilot stores it); 0: never set it, refuse instead
-    abort_brake_s: 3.0               # [s] [0.0, 30.0]: after an abort or a stop: BRAKE first, then the hold mode once
-                                     #   the vehicle is at rest (in-plane speed < 0.3 m/s) or after this long (0: the
-                                     #   hold mode at once)
+    abort_brake_s: 3.0               # [s] [0.0, 30.0]: every hand-over from GUIDED (end action hold, stop, abort):
+                                     #   BRAKE first, then the hold mode once the vehicle is at rest (in-plane speed <
+                                     #   0.3 m/s) or after this long (0: the hold mode at once)
 latency_compensation:                # optional section: act on the state the setpoint will meet (Smith predictor)
   enabled: true                      # true | false: act on the state the setpoint will meet (Smith predictor); the
                                      #   round trip D is measured with TIMESYNC in vehicle time (0 in lockstep)

@@ -105,8 +105,8 @@ class AutopilotSettings:
             "0: never set it, refuse instead")
     ardupilot_abort_brake_s: float = param(
         3.0, ge=0.0, le=30.0, unit="s", key="ardupilot.abort_brake_s",
-        doc="after an abort or a stop: BRAKE first, then the hold mode once the vehicle is at rest (in-plane "
-            "speed < 0.3 m/s) or after this long (0: the hold mode at once)")
+        doc="every hand-over from GUIDED (end action hold, stop, abort): BRAKE first, then the hold mode once "
+            "the vehicle is at rest (in-plane speed < 0.3 m/s) or after this long (0: the hold mode at once)")
 
 
 @dataclass(frozen=True)

@@ -305,7 +305,12 @@ class Lifecycle:
     def _end_action(self) -> None:
         s = self.cfg.session
         self._ending = True  # a mode change away from OFFBOARD is ours now
-        self.session.set_hold()
+        if self.profile == "ardupilot":
+            # a reference that ends in motion (a harmonic track) is handed over at speed: brake first (at once
+            # to LOITER when already at rest, as at a setpoint's goal)
+            self.session.brake_then_hold(self._at_rest, self.cfg.autopilot.ardupilot_abort_brake_s)
+        else:
+            self.session.set_hold()
         self.streaming = False
         if s.end_action == "land":
             self.session.set_land()

@@ -95,6 +95,8 @@ class Recorder(threading.Thread):
         self.out, self.log, self.rate_hz = out, log, rate_hz
         self.movers = _movers(scenario)  # the scenario's moving obstacles, streamed on this link (see _stream)
         self.mission_t0_ms: int | None = None  # the streamer's mission time 0: the first GUIDED HEARTBEAT seen
+        # after the companion started (the harness's own take-off uses GUIDED too: not that one)
+        self.companion_started = threading.Event()
         self.stop = threading.Event()
         self.origin: tuple[int, int, float] | None = None  # lat e7, lon e7, alt m
         self.latest: dict | None = None
@@ -162,7 +164,8 @@ class Recorder(threading.Thread):
                     lpn = (msg.x, msg.y, msg.z)
                 elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
                     self.mode = msg.custom_mode
-                    if self.mode == MODE_GUIDED and self.mission_t0_ms is None and self.movers and boot_ms:
+                    if self.mode == MODE_GUIDED and self.mission_t0_ms is None and self.movers and boot_ms \
+                            and self.companion_started.is_set():
                         self.mission_t0_ms = boot_ms
                         self.log(f"obstacles move from time_boot_ms {boot_ms} (GUIDED seen)")
                     self.armed = bool(msg.base_mode & 128)
@@ -194,8 +197,8 @@ class Recorder(threading.Thread):
 
     def _stream(self, m, boot_ms: int, ow) -> None:
         """Each moving obstacle's LOCAL_POSITION_NED from its own system id (component 196), stamped with the
-        vehicle's time_boot_ms, frozen at its mission-time-0 position until GUIDED is seen, then moving in mission
-        time (as the PX4 harness's world does). ArduPilot forwards these broadcast messages to the companion's
+        vehicle's time_boot_ms, frozen at its mission-time-0 position until GUIDED is seen after the companion
+        started, then moving in mission time (as the PX4 harness's world does). ArduPilot forwards these broadcast messages to the companion's
         channel (MAVLink routing: a message without a target goes to every channel a system was heard on).
         Every position sent is a row of obstacles.csv (the truth analysis uses them)."""
         moving = self.mission_t0_ms is not None
@@ -537,6 +540,7 @@ def run_inside(a: argparse.Namespace) -> int:
         log("companion: " + " ".join(ccmd))
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t_fly = time.monotonic()
+        rec.companion_started.set()
         procs["companion"] = cp = subprocess.Popen(ccmd, cwd=REPO, env=env,
                                                    stdout=(run / "companion.log").open("w"),
                                                    stderr=subprocess.STDOUT, start_new_session=True)

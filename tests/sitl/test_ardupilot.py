@@ -124,3 +124,17 @@ def test_a_frozen_companion_leaves_guided_levelled_after_guid_timeout(tmp_path):
     assert min(float(r["up_m"]) for r in rows) > up_int - 1.0  # altitude held (climb rate 0), no fall
     levelled = [r for r in rows if int(r["time_boot_ms"]) > t_int + 5000]
     assert max(abs(float(r["pitch_rad"])) + abs(float(r["roll_rad"])) for r in levelled) < 0.05
+
+
+@pytest.mark.timeout(960)
+@pytest.mark.parametrize("scenario", ["b_sitl", "c_sitl"])
+def test_lifted_scenarios_are_safe_on_sitl_truth(tmp_path, scenario):
+    """The PX4 issue's lifted (b) (three static disks) and (c) (a disk circling, streamed by the harness as
+    sysid 101 through ArduPilot's routing): flown to the end, clear of every disk and the ground on truth (c: the
+    disk where it was streamed at each truth row's vehicle time), in the plane."""
+    res = _fly(tmp_path, "--scenario", str(HERE.parents[1] / "config" / "scenarios" / f"{scenario}.yaml"))
+    assert "harness_error" not in res and "analysis_error" not in res, res
+    assert res["companion_exit"] == 0, res.get("companion")
+    assert res["mission_span_s"] > 24.0  # the whole 25 s mission on truth
+    assert res["min_clearance_m"] > 0.0 and res["max_abs_lateral_m"] < 0.3
+    assert res["mode_at_end"] == 5 and res["armed_at_end"]
