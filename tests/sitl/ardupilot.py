@@ -43,6 +43,9 @@ HOME = "-35.363261,149.165230,584,353"  # ArduPilot's usual SITL home (CMAC)
 M_PER_E7_DEG = 0.011131884502145034  # metres per 1e-7 degree of latitude (ArduPilot's flat-earth scale)
 RC_CENTRED = (1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800)  # SITL's defaults, throttle (ch 3) centred
 MODE_GUIDED, MODE_LOITER = 4, 5
+# MAVProxy with only the modules a user needs to prepare the flight (param set, mode, arm): its default list
+# (wp, fence, rally, terrain, ftp, log, ...) handles every forwarded message in Python too (docs, section 4.2)
+MAVPROXY_MODULES = ("--default-modules", "param,mode,arm")
 
 
 def resolve_build(path: str | os.PathLike) -> tuple[Path, Path]:
@@ -87,9 +90,13 @@ class Recorder(threading.Thread):
     FIELDS = ["wall_s", "time_boot_ms", "north_m", "east_m", "up_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad",
               "pitch_rad", "yaw_rad", "ekf_x_m", "ekf_y_m", "ekf_z_m", "mode", "armed"]
 
-    def __init__(self, out: Path, log, rate_hz: float = 50.0) -> None:
+    def __init__(self, out: Path, log, rate_hz: float = 50.0, scenario: str | None = None) -> None:
         super().__init__(daemon=True)
         self.out, self.log, self.rate_hz = out, log, rate_hz
+        self.movers = _movers(scenario)  # the scenario's moving obstacles, streamed on this link (see _stream)
+        self.mission_t0_ms: int | None = None  # the streamer's mission time 0: the first GUIDED HEARTBEAT seen
+        # after the companion started (the harness's own take-off uses GUIDED too: not that one)
+        self.companion_started = threading.Event()
         self.stop = threading.Event()
         self.origin: tuple[int, int, float] | None = None  # lat e7, lon e7, alt m
         self.latest: dict | None = None
@@ -122,6 +129,10 @@ class Recorder(threading.Thread):
         boot_ms = 0
         lpn = (math.nan, math.nan, math.nan)
         next_req = 0.0
+        ofh = (self.out.parent / "obstacles.csv").open("w", newline="") if self.movers else None
+        ow = csv.writer(ofh) if ofh else None
+        if ow:
+            ow.writerow(["wall_s", "t_mission_s", "id", "time_boot_ms", "north_m", "east_m", "down_m"])
         with self.out.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.FIELDS)
@@ -147,10 +158,16 @@ class Recorder(threading.Thread):
                 self.last_wall[t] = wall
                 if t == "ATTITUDE":
                     boot_ms = msg.time_boot_ms
+                    if self.movers:
+                        self._stream(m, boot_ms, ow)
                 elif t == "LOCAL_POSITION_NED":
                     lpn = (msg.x, msg.y, msg.z)
                 elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
                     self.mode = msg.custom_mode
+                    if self.mode == MODE_GUIDED and self.mission_t0_ms is None and self.movers and boot_ms \
+                            and self.companion_started.is_set():
+                        self.mission_t0_ms = boot_ms
+                        self.log(f"obstacles move from time_boot_ms {boot_ms} (GUIDED seen)")
                     self.armed = bool(msg.base_mode & 128)
                     self.ever_armed |= self.armed
                 elif t == "GPS_GLOBAL_ORIGIN" and self.origin is None:
@@ -174,7 +191,40 @@ class Recorder(threading.Thread):
                                 f"{msg.pitch:.5f}", f"{msg.yaw:.5f}", f"{lpn[0]:.4f}", f"{lpn[1]:.4f}",
                                 f"{lpn[2]:.4f}", self.mode, int(self.armed)])
                     self.rows += 1
+        if ofh:
+            ofh.close()
         m.close()
+
+    def _stream(self, m, boot_ms: int, ow) -> None:
+        """Each moving obstacle's LOCAL_POSITION_NED from its own system id (component 196), stamped with the
+        vehicle's time_boot_ms, frozen at its mission-time-0 position until GUIDED is seen after the companion
+        started, then moving in mission time (as the PX4 harness's world does). ArduPilot forwards these broadcast messages to the companion's
+        channel (MAVLink routing: a message without a target goes to every channel a system was heard on).
+        Every position sent is a row of obstacles.csv (the truth analysis uses them)."""
+        moving = self.mission_t0_ms is not None
+        t = (boot_ms - self.mission_t0_ms) / 1000.0 if moving else 0.0
+        for o, enc in self.movers:
+            mx, my = o.motion_x, o.motion_y
+            north, up = mx.position(t), my.position(t)
+            vx, vy = (mx.velocity(t), my.velocity(t)) if moving else (0.0, 0.0)
+            msg = enc.local_position_ned_encode(boot_ms & 0xFFFFFFFF, north, 0.0, -up, vx, 0.0, -vy)
+            m.write(msg.pack(enc))
+            ow.writerow([f"{time.monotonic():.4f}", f"{t:.4f}", o.id, boot_ms, f"{north:.4f}", "0.0000",
+                         f"{-up:.4f}"])
+
+
+def _movers(scenario: str | None) -> list:
+    """(obstacle, MAVLink encoder as its sysid / compid 196) for the scenario's moving obstacles (plane at heading
+    0, offset 0: the companion_ardupilot.yaml plane)."""
+    if not scenario:
+        return []
+    sys.path.insert(0, str(REPO))
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mav2
+    from sim_vehicle.config import load_scenario_world
+
+    return [(o, mav2.MAVLink(None, srcSystem=int(o.mavlink_sysid), srcComponent=196))
+            for o in load_scenario_world(scenario).obstacles if o.kind == "moving"]
 
 
 class Control:
@@ -265,20 +315,12 @@ def centre_rc() -> None:
         s.sendto(struct.pack("<8H", *RC_CENTRED), ("127.0.0.1", 5501))
 
 
-def derived_configs(config: Path, controller: Path, rate_hz: float | None, run: Path) -> tuple[Path, Path]:
-    """The companion and controller files with one control rate (``companion fly`` wants them equal): as given
-    when ``rate_hz`` is None and they agree, else copies in ``run`` with control.rate_hz replaced."""
-    import yaml
-
-    c, k = yaml.safe_load(config.read_text()), yaml.safe_load(controller.read_text())
-    rate = float(rate_hz if rate_hz is not None else c["control"]["rate_hz"])
-    if float(c["control"]["rate_hz"]) == rate and float(k["control"]["rate_hz"]) == rate:
-        return config, controller
-    c["control"]["rate_hz"] = k["control"]["rate_hz"] = rate
-    out_c, out_k = run / f"companion_{rate:g}hz.yaml", run / f"controller_{rate:g}hz.yaml"
-    out_c.write_text(yaml.safe_dump(c, sort_keys=False))
-    out_k.write_text(yaml.safe_dump(k, sort_keys=False))
-    return out_c, out_k
+def rate_args(rate_hz: float | None) -> list[str]:
+    """``companion fly`` arguments for one control rate in both files (they must agree): the README's
+    ``--set control.rate_hz=R --set-controller control.rate_hz=R``; none for the files' own rate."""
+    if rate_hz is None:
+        return []
+    return ["--set", f"control.rate_hz={rate_hz:g}", "--set-controller", f"control.rate_hz={rate_hz:g}"]
 
 
 def _start_height(scenario: Path) -> float:
@@ -352,9 +394,13 @@ def analyse(run: Path, scenario_path: Path) -> dict:
             after.append(rec)
     if not mission:
         return out
+    movers = _streamed_movers(run, scn)  # id -> (radius, sorted [(time_boot_ms, north, up)])
     clear = []
-    for t, x, y, lat, _ in mission:
-        c = [math.hypot(x - ox, y - oy) - r for ox, oy, r in obs]
+    for t, x, y, lat, r in mission:
+        c = [math.hypot(x - ox, y - oy) - rad for ox, oy, rad in obs]
+        for rad, track in movers.values():  # where the streamed obstacle was at this truth row's vehicle time
+            _, on, ou = _at(track, int(r["time_boot_ms"]))
+            c.append(math.hypot(x - on, y - ou) - rad)
         c.append(y - ground)
         clear.append(min(c))
     srt = sorted(clear)
@@ -373,6 +419,8 @@ def analyse(run: Path, scenario_path: Path) -> dict:
                                                m[2] - ref_of.sample(m[0]).position_m[1]) for m in mission),
         "final_t_s": last[0],
         "final_truth": {"north_m": last[1], "up_m": last[2], "east_m": last[3]},
+        "max_abs_pitch_rad": max(abs(float(m[4]["pitch_rad"])) for m in mission),
+        "max_abs_roll_rad": max(abs(float(m[4]["roll_rad"])) for m in mission),
         "ekf_vs_truth_max_m": max(ekf_dev) if ekf_dev else None,
         "ekf_vs_truth_final_m": ekf_dev[-1] if ekf_dev else None,
     })
@@ -382,9 +430,33 @@ def analyse(run: Path, scenario_path: Path) -> dict:
             "modes": sorted({a[4]["mode"] for a in after}),
             "max_drift_m": max(math.hypot(a[1] - last[1], a[2] - last[2]) for a in after),
             "min_up_m": min(a[2] for a in after),
+            "max_abs_pitch_rad": max(abs(float(a[4]["pitch_rad"])) for a in after),
             "last": {"north_m": after[-1][1], "up_m": after[-1][2], "armed": after[-1][4]["armed"]},
         }
     return out
+
+
+def _streamed_movers(run: Path, scn) -> dict:
+    """The moving obstacles as streamed (obstacles.csv): id -> (radius m, [(time_boot_ms, north m, up m)])."""
+    path = run / "obstacles.csv"
+    radius = {o.id: float(o.radius_m) for o in scn.obstacles if o.kind == "moving"}
+    if not radius:
+        return {}
+    if not path.exists():
+        raise RuntimeError(f"the scenario has moving obstacles but {path} is missing")
+    tracks: dict = {k: [] for k in radius}
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            tracks[r["id"]].append((int(r["time_boot_ms"]), float(r["north_m"]), -float(r["down_m"])))
+    return {k: (radius[k], sorted(v)) for k, v in tracks.items()}
+
+
+def _at(track: list, t_ms: int) -> tuple:
+    """The streamed sample at or just before t_ms (the first one before the stream began)."""
+    import bisect
+
+    i = bisect.bisect_right(track, (t_ms, math.inf, math.inf)) - 1
+    return track[max(i, 0)]
 
 
 # ------------------------------------------------------------------------------------------------ inner run
@@ -402,7 +474,7 @@ def run_inside(a: argparse.Namespace) -> int:
                     "guid_options": a.guid_options, "interrupt": a.interrupt, "started_utc":
                     time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     procs: dict[str, subprocess.Popen | None] = {"sitl": None, "mavproxy": None, "companion": None}
-    rec = Recorder(run / "truth.csv", log)
+    rec = Recorder(run / "truth.csv", log, scenario=str(a.scenario))
     code = 1
     try:
         sdir = run / "sitl"
@@ -453,20 +525,22 @@ def run_inside(a: argparse.Namespace) -> int:
             mdir = run / "mavproxy"
             mdir.mkdir(exist_ok=True)
             mcmd = ["mavproxy.py", "--master", "tcp:127.0.0.1:5760", "--out", "udp:127.0.0.1:14551",
-                    "--daemon", "--non-interactive", "--streamrate", "-1", "--state-basedir", str(mdir)]
+                    "--daemon", "--non-interactive", "--streamrate", "-1", *MAVPROXY_MODULES,
+                    "--state-basedir", str(mdir)]
             log("mavproxy: " + " ".join(mcmd))
             procs["mavproxy"] = subprocess.Popen(mcmd, cwd=mdir, stdout=(mdir / "mavproxy.log").open("w"),
                                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                                  start_new_session=True)
             connect = "udpin:127.0.0.1:14551"
             time.sleep(5.0)  # MAVProxy's connection to 5760 first
-        cfg, ctl_cfg = derived_configs(Path(a.config), Path(a.controller_config), a.rate_hz, run)
-        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(cfg), "--controller-config", str(ctl_cfg),
+        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(a.config),
+                "--controller-config", str(a.controller_config), *rate_args(a.rate_hz),
                 "--airframe", str(a.airframe), "--scenario", str(a.scenario), "--out", str(run / "companion"),
                 "--connect", connect]
         log("companion: " + " ".join(ccmd))
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t_fly = time.monotonic()
+        rec.companion_started.set()
         procs["companion"] = cp = subprocess.Popen(ccmd, cwd=REPO, env=env,
                                                    stdout=(run / "companion.log").open("w"),
                                                    stderr=subprocess.STDOUT, start_new_session=True)
@@ -474,7 +548,19 @@ def run_inside(a: argparse.Namespace) -> int:
             # mission time: the companion's GUIDED, seen on the recorder's HEARTBEAT (1 Hz: up to 1 s late)
             if _wait(lambda: rec.mode == MODE_GUIDED or cp.poll() is not None, 60.0):
                 time.sleep(a.interrupt_at_s)
-                if cp.poll() is None:
+                if cp.poll() is None and a.interrupt == "stall-mavproxy":
+                    # MAVProxy frozen for --stall-s: nothing forwarded either way (the stall seen under load)
+                    mp = procs["mavproxy"]
+                    if mp is None:
+                        raise RuntimeError("--interrupt stall-mavproxy needs --mavproxy")
+                    os.killpg(mp.pid, signal.SIGSTOP)
+                    result["interrupted_at_truth"] = dict(rec.latest or {})
+                    log(f"MAVProxy stopped for {a.stall_s:g} s")
+                    time.sleep(a.stall_s)
+                    os.killpg(mp.pid, signal.SIGCONT)
+                    result["stall_end_truth"] = dict(rec.latest or {})
+                    log("MAVProxy continued")
+                elif cp.poll() is None:
                     sig = signal.SIGTERM if a.interrupt == "term" else signal.SIGSTOP
                     os.killpg(cp.pid, sig)
                     result["interrupted_at_truth"] = dict(rec.latest or {})
@@ -568,14 +654,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(REPO / "config" / "companion_ardupilot.yaml"))
     p.add_argument("--controller-config", default=str(REPO / "config" / "controller.yaml"))
     p.add_argument("--rate-hz", type=float, default=None,
-                   help="control / telemetry rate for both files (copies in RUN; default: the companion file's)")
+                   help="control / telemetry rate for both files (fly --set / --set-controller; default: the files')")
     p.add_argument("--airframe", default=str(REPO / "config" / "airframes" / "arducopter_quad.yaml"))
     p.add_argument("--mavproxy", action="store_true", help="through MAVProxy (--out udp:127.0.0.1:14551)")
     p.add_argument("--guid-options", type=int, default=8)
     p.add_argument("--guid-timeout-s", type=float, default=None, help="GUID_TIMEOUT to set (default: ArduPilot's 3 s)")
     p.add_argument("--no-takeoff", dest="takeoff", action="store_false", help="leave it on the ground, disarmed")
-    p.add_argument("--interrupt", choices=("term", "stop"), default=None,
-                   help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time")
+    p.add_argument("--interrupt", choices=("term", "stop", "stall-mavproxy"), default=None,
+                   help="SIGTERM (stop: hold) or SIGSTOP (frozen companion) at --interrupt-at-s mission time, or "
+                        "MAVProxy stopped for --stall-s")
+    p.add_argument("--stall-s", type=float, default=0.6, help="how long --interrupt stall-mavproxy freezes MAVProxy")
     p.add_argument("--interrupt-at-s", type=float, default=4.0)
     p.add_argument("--rate-probe", default=None, help="comma-separated rates (Hz) to request and measure first")
     p.add_argument("--takeoff-m", type=float, default=None, help="take-off height (default: the scenario's start)")
@@ -604,10 +692,50 @@ def table(paths: list[str]) -> str:
     return "\n".join(lines)
 
 
+def arrival_gaps(run: Path, min_gap_ms: float = 100.0) -> dict:
+    """Where ATTITUDE arrived late through MAVProxy: from MAVProxy's telemetry log (its receive time of each
+    message from the vehicle) and the harness's recorder (truth.csv: its own receive time on TCP 5763, a second
+    client of the same SITL), the gaps of at least ``min_gap_ms`` between consecutive ATTITUDE in MAVProxy's
+    receive time, each with the vehicle-clock gap and the recorder's largest gap over the same vehicle times
+    (a gap the recorder saw too is SITL's or the machine's, not MAVProxy's). Also the counts per message type
+    that MAVProxy received from the vehicle and what it sent itself (source system 255)."""
+    mavutil = _mav()
+    tlog = mavutil.mavlink_connection(str(run / "mavproxy" / "mav.tlog"))
+    att, counts = [], {}
+    while True:
+        msg = tlog.recv_match()
+        if msg is None:
+            break
+        key = f"{msg.get_type()} {msg.get_srcSystem()}/{msg.get_srcComponent()}"
+        counts[key] = counts.get(key, 0) + 1
+        if msg.get_type() == "ATTITUDE" and msg.get_srcSystem() == 1:
+            att.append((msg.time_boot_ms, msg._timestamp))
+    rec: dict[int, float] = {}
+    with (run / "truth.csv").open() as fh:
+        for r in csv.DictReader(fh):
+            rec.setdefault(int(r["time_boot_ms"]), float(r["wall_s"]))
+    keys = sorted(rec)
+    gaps = []
+    for (b0, w0), (b1, w1) in zip(att, att[1:]):
+        if (w1 - w0) * 1000.0 >= min_gap_ms:
+            ks = [k for k in keys if b0 - 300 <= k <= b1 + 300]
+            rg = max((rec[b] - rec[a] for a, b in zip(ks, ks[1:])), default=None)
+            gaps.append({"time_boot_ms": b0, "vehicle_gap_ms": b1 - b0, "mavproxy_gap_ms": round(1000.0 * (w1 - w0)),
+                         "recorder_gap_ms": None if rg is None else round(1000.0 * rg)})
+    return {"attitude_received": len(att), "gaps": gaps, "counts": counts}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["table"]:
         print(table(argv[1:]))
+        return 0
+    if argv[:1] == ["analyse"]:  # ardupilot.py analyse RUN SCENARIO: the truth figures again (printed)
+        print(json.dumps(analyse(Path(argv[1]), Path(argv[2])), indent=2, default=str))
+        return 0
+    if argv[:1] == ["gaps"]:  # ardupilot.py gaps RUN...: MAVProxy's late ATTITUDE (arrival_gaps)
+        for run in argv[1:]:
+            print(run, json.dumps(arrival_gaps(Path(run))))
         return 0
     a = parser().parse_args(argv)
     if not a.ap:
