@@ -1,7 +1,7 @@
 """``sim-vehicle``: the bundled software vehicle on a MAVLink link.
 
     sim-vehicle --scenario PATH --connect URL [--realtime | --speedup N | --lockstep [--speedup N]]
-                --out DIR [--seed N] [--duration S] [--config PATH] [--gcs URL]
+                --out DIR [--seed N] [--duration S] [--config PATH] [--gcs URL] [--no-tlog]
                 [--dynamics planar|3d] [--autopilot px4|ardupilot] [--inject KEY[=VALUE] ...]
 
 ``--connect tcpin:127.0.0.1:5760`` serves TCP like ArduPilot SITL (one client at a time).
@@ -134,8 +134,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="change one key of --config (or of the defaults; validated like the file; repeatable), "
                         "e.g. mismatch.mass_scale=1.2")
     p.add_argument("--inject", action="append", default=[], metavar="KEY[=VALUE]", help="fault injection")
+    p.add_argument("--no-tlog", action="store_true",
+                   help="write no OUT/vehicle.tlog (every MAVLink frame of --connect, both ways; vehicle-gcsN.tlog "
+                        "for each --gcs)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
+
+
+CONSOLE_LOG = "console.log"  # in --out: what the vehicle logged to stderr
+
+
+def _log_to_console_and_out(out: str, level: str) -> logging.Handler | None:
+    """Log to stderr and to OUT/console.log in one format; the file's handler, None when OUT cannot be written."""
+    fmt = "%(asctime)s sim-vehicle %(levelname)s %(message)s"
+    logging.basicConfig(level=getattr(logging, level), stream=sys.stderr, format=fmt)
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(Path(out) / CONSOLE_LOG, mode="w")
+    except OSError as exc:
+        print(f"sim-vehicle: --out {out}: cannot write {CONSOLE_LOG} ({exc.strerror or exc}); logging to stderr only",
+              file=sys.stderr)
+        return None
+    handler.setFormatter(logging.Formatter(fmt))
+    logging.getLogger().addHandler(handler)
+    return handler
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,8 +174,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s sim-vehicle %(levelname)s %(message)s")
+    handler = _log_to_console_and_out(args.out, args.log_level)
+    try:
+        return _run(args, inject)
+    finally:
+        if handler is not None:
+            logging.getLogger().removeHandler(handler)
+            handler.close()
+
+
+def _run(args: argparse.Namespace, inject: Injections) -> int:
     try:
         cfg = with_overrides(load_vehicle_config(args.config, sets=args.sets), dynamics=args.dynamics, profile=args.autopilot)
         scenario = load_scenario_world(args.scenario if args.scenario is not None else config_path("scenarios/a.yaml"))
@@ -162,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     time_mode = TimeMode(lockstep=args.lockstep, speedup=args.speedup or 1.0)
     server = VehicleServer(cfg, scenario, [args.connect, *args.gcs], Path(args.out), seed=args.seed,
-                           time_mode=time_mode, duration_s=args.duration, inject=inject)
+                           time_mode=time_mode, duration_s=args.duration, inject=inject, tlog=not args.no_tlog)
 
     def _on_signal(signum: int, _frame: object) -> None:
         server.request_stop(signal.Signals(signum).name)

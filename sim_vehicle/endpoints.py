@@ -15,6 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_vehicle.protocol import VEHICLE_COMPID, VEHICLE_SYSID
+from sim_vehicle.tlog import TlogWriter
 
 log = logging.getLogger("sim_vehicle")
 
@@ -44,6 +45,8 @@ class Endpoint:
         self.authenticate_peers = False
         self._udpin = False
         self._datagrams = False
+        # every frame received and sent on this endpoint (the server sets it after open; None: no .tlog)
+        self.tlog: TlogWriter | None = None
 
     def open(self) -> None:
         if self.url.startswith("tcpin:"):
@@ -92,6 +95,9 @@ class Endpoint:
             if data is TCP_NEW_PEER:
                 self.reset_parser()  # a new TCP client: no bytes of the last one's stream carry over
                 continue
+            tlog = self.tlog
+            if tlog is not None and self._datagrams:
+                tlog.write(data)  # the datagram as it arrived, junk included
             parser = self.parser
             try:
                 msgs = parser.parse_buffer(data)
@@ -105,6 +111,10 @@ class Endpoint:
                 # empty one; the endpoint's parser holds no other state that matters, robust_parsing is set.)
                 msgs = list(msgs or ()) + [None]
                 self.reset_parser()
+            if tlog is not None and not self._datagrams and msgs:
+                for m in msgs:  # a byte stream: the frames as decoded
+                    if m is not None and m.get_type() != "BAD_DATA":
+                        tlog.write(m.get_msgbuf())
             if msgs:
                 if addr is not None:
                     for m in msgs:
@@ -122,6 +132,8 @@ class Endpoint:
             self.conn.write(data)
         except OSError as exc:
             log.debug("send failed on %s: %s", self.name, exc)
+        if self.tlog is not None:
+            self.tlog.write(data)
 
     def close(self) -> None:
         if self.conn is not None:
@@ -129,6 +141,8 @@ class Endpoint:
                 self.conn.close()
             except Exception:
                 pass
+        if self.tlog is not None:
+            self.tlog.close()  # flushes the buffered log
 
 
 def _host_port(scheme: str, address: str) -> tuple[str, int]:

@@ -37,6 +37,7 @@ from sim_vehicle.clock import Pacer, TimeMode, VehicleClock
 from sim_vehicle.commands import CommandHandler
 from sim_vehicle.config import ScenarioWorld, VehicleConfig
 from sim_vehicle.endpoints import Batch, Endpoint
+from sim_vehicle.tlog import TlogWriter
 from sim_vehicle.fastpack import SignatureVerifier
 from sim_vehicle.integrate import PeriodIntegrator, build_plant
 from sim_vehicle.params import ParamTable
@@ -61,6 +62,11 @@ class Injections:
     silence_after_s: float | None = None
 
 
+def tlog_name(endpoint_name: str) -> str:
+    """The .tlog of an endpoint in OUT: vehicle.tlog for --connect ("link"), vehicle-gcs1.tlog, ... for --gcs."""
+    return "vehicle.tlog" if endpoint_name == "link" else f"vehicle-{endpoint_name}.tlog"
+
+
 class VehicleServer:
     """The bundled vehicle. ``open()`` binds the endpoints; ``run()`` loops until stopped; ``close()``.
 
@@ -70,10 +76,11 @@ class VehicleServer:
     def __init__(self, cfg: VehicleConfig, scenario: ScenarioWorld, connect_urls: list[str], out_dir: str | Path,
                  *, seed: int = 0, time_mode: TimeMode = TimeMode(), duration_s: float | None = None,
                  inject: Injections = Injections(), wall_clock: Callable[[], float] = time.monotonic,
-                 unix_clock: Callable[[], float] = time.time) -> None:
+                 unix_clock: Callable[[], float] = time.time, tlog: bool = False) -> None:
         self.cfg, self.scenario, self.out_dir, self.seed = cfg, scenario, Path(out_dir), int(seed)
         self.time_mode, self.duration_s, self.inject, self.wall = time_mode, duration_s, inject, wall_clock
         self.endpoints = [Endpoint(u, "link" if i == 0 else f"gcs{i}") for i, u in enumerate(connect_urls)]
+        self.tlog = tlog  # OUT/vehicle.tlog (--connect), OUT/vehicle-gcsN.tlog (each --gcs): every frame, both ways
         t = cfg.timing
         self.clock = VehicleClock(t.physics_rate_hz, t.substeps)
         self.pacer = Pacer(time_mode, self.clock.period_s, t.lockstep_timeout_s, t.lockstep_spin_s,
@@ -169,6 +176,8 @@ class VehicleServer:
                 ep.open()
             except OSError as exc:  # name the endpoint (--connect or a --gcs) that could not be opened
                 raise OSError(exc.errno, f"cannot open {ep.url!r}: {exc.strerror or exc}") from None
+            if self.tlog:
+                ep.tlog = TlogWriter(self.out_dir / tlog_name(ep.name))
         self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
         self._wall0 = self.wall()
         self.pacer.next_deadline = self._wall0

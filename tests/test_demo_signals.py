@@ -65,6 +65,17 @@ def _interrupt_mid_flight(tmp_path: Path, sig: int, to_group: bool) -> tuple[int
             proc.wait(timeout=10)
 
 
+def setpoint_count(tlog: Path) -> int:
+    """SET_ATTITUDE_TARGET frames in a .tlog, read with pymavlink."""
+    from pymavlink import mavutil
+
+    conn, n = mavutil.mavlink_connection(str(tlog), dialect="common"), 0
+    while (msg := conn.recv_msg()) is not None:
+        n += msg.get_type() == "SET_ATTITUDE_TARGET"
+    conn.close()
+    return n
+
+
 def _check_clean_hold(out: Path, sig_name: str) -> None:
     for f in ("companion/steps.csv", "companion/summary.json", "vehicle/truth.csv", "vehicle/truth_summary.json",
               "summary.json", "companion.log", "vehicle.log"):
@@ -82,6 +93,11 @@ def _check_clean_hold(out: Path, sig_name: str) -> None:
     hold_at, stop_at = vlog.find("-> HOLD"), vlog.find("stopped (SIGTERM)")
     assert 0 <= hold_at < stop_at, vlog[-1500:]
     assert "SIGINT" not in vlog
+    # both sides' console logs and .tlogs, flushed: every setpoint the companion sent is in both .tlogs
+    for f in ("companion/console.log", "vehicle/console.log"):
+        assert b"mission start" in (out / f).read_bytes(), f
+    assert setpoint_count(out / "companion/companion.tlog") == comp["setpoints_sent"] == truth["accepted_setpoints"]
+    assert setpoint_count(out / "vehicle/vehicle.tlog") == comp["setpoints_sent"]
 
 
 @pytest.mark.integration

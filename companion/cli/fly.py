@@ -3,15 +3,17 @@
 
 Flies a scenario against a MAVLink vehicle (the bundled one, or a PX4 endpoint): waits for its heartbeat,
 sets and checks the telemetry rates, streams setpoints, arms, switches to OFFBOARD, flies the mission's
-reference with the EKF and the controller in the loop, then runs the end action. Writes DIR/steps.csv and
-DIR/summary.json. SIGINT / SIGTERM end the session safely (hold, stop streaming) with exit 0.
+reference with the EKF and the controller in the loop, then runs the end action. Writes DIR/steps.csv,
+DIR/summary.json, DIR/console.log (what it logged) and DIR/companion.tlog (every MAVLink frame of the link, both
+directions; --no-tlog: none). SIGINT / SIGTERM end the session safely (hold, stop streaming, logs written) with
+exit 130 / 143.
 
 Start-up prints one line per stage (link open and waiting for the vehicle's HEARTBEAT, heartbeat, parameters,
 rates, arm/mode, mission start). ``--rt-priority N`` runs the control loop under SCHED_FIFO (see
 companion/runtime/realtime.py); if the OS refuses, one line says so and the flight goes on.
 
 Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 4 no heartbeat, 5 refused (arm/mode),
-6 telemetry missing, 7 watchdog abort, 8 the link's port could not be opened.
+6 telemetry missing, 7 watchdog abort, 8 the link's port could not be opened, 130 SIGINT, 143 SIGTERM.
 """
 
 from __future__ import annotations
@@ -51,8 +53,31 @@ def _parser() -> argparse.ArgumentParser:
                         "flight goes on at normal priority")
     p.add_argument("--rt-cpu", type=int, default=None, metavar="CPU", help="pin the control loop to this CPU")
     p.add_argument("--rt-lock-memory", action="store_true", help="lock the process's memory (mlockall)")
+    p.add_argument("--no-tlog", action="store_true", help="write no DIR/companion.tlog")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
+
+
+CONSOLE_LOG = "console.log"  # in --out: what the run logged to stderr, also without a terminal
+
+
+_LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def _log_to_console_and_out(out: str, verbose: bool) -> logging.Handler | None:
+    """Log to stderr and to OUT/console.log, in one format (logging's FileHandler writes each record at once).
+    Returns the file's handler (main removes it at the end), None when OUT cannot be written."""
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format=_LOG_FORMAT, stream=sys.stderr)
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(Path(out) / CONSOLE_LOG, mode="w")
+    except OSError as exc:
+        print(f"companion fly: --out {out}: cannot write {CONSOLE_LOG} ({exc.strerror or exc}); logging to stderr "
+              "only", file=sys.stderr)
+        return None
+    handler.setFormatter(logging.Formatter(_LOG_FORMAT))
+    logging.getLogger().addHandler(handler)
+    return handler
 
 
 def _realtime_request(args, rc):
@@ -68,11 +93,16 @@ def _realtime_request(args, rc):
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    handler = _log_to_console_and_out(args.out, args.verbose)
+    try:
+        return _main(args)
+    finally:
+        if handler is not None:
+            logging.getLogger().removeHandler(handler)
+            handler.close()
+
+
+def _main(args: argparse.Namespace) -> int:
     from companion.config.companion import load_companion_config
     from companion.config.controller import load_controller_config
     from companion.config.errors import ConfigError
@@ -140,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario, cfg, ctrl, ccfg.model, args.out, connect=args.connect, cbf_enabled=not args.no_cbf,
             stop_requested=lambda: stop["requested"], realtime=realtime if realtime.any else None,
             defer_estimator=True,  # filterpy / scipy after the link is open and the wait announced
+            tlog=not args.no_tlog,
         )
         result = runner.run()
     finally:

@@ -20,7 +20,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -95,6 +95,8 @@ class DemoOptions:
     spawn: Callable[..., Any] | None = None
     # draw OUT/plots/*.png (about 2 s of matplotlib a run: a campaign, which keeps only the figures, does not)
     plots: bool = True
+    # each side writes a .tlog of its link (OUT/companion/companion.tlog, OUT/vehicle/vehicle.tlog); False: --no-tlog
+    tlog: bool = True
     # Polled while the flight runs: a signal number once SIGINT/SIGTERM reached the demo, else None. The demo
     # then forwards it to the companion (which holds the vehicle and writes its logs), waits up to
     # ``handover_timeout_s`` for it to end, and only then stops the vehicle (which writes its truth log).
@@ -220,7 +222,18 @@ def truth_metrics(scenario: Scenario, truth: dict[str, np.ndarray], reference) -
     return out
 
 
+def _absolute_paths(opts: DemoOptions) -> DemoOptions:
+    """The options with every path absolute: the children run in REPO_ROOT, not in the caller's directory."""
+    def absolute(p: Path | None) -> Path | None:
+        return None if p is None else Path(p).resolve()
+
+    return replace(opts, out_dir=absolute(opts.out_dir), scenario_path=absolute(opts.scenario_path),
+                   companion_config=absolute(opts.companion_config),
+                   controller_config=absolute(opts.controller_config), vehicle_config=absolute(opts.vehicle_config))
+
+
 def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
+    opts = _absolute_paths(opts)
     out = opts.out_dir
     out.mkdir(parents=True, exist_ok=True)
     vdir, cdir = out / "vehicle", out / "companion"
@@ -251,6 +264,8 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     ]
     if opts.vehicle_config:
         vehicle_cmd += ["--config", str(opts.vehicle_config)]
+    if not opts.tlog:
+        vehicle_cmd.append("--no-tlog")
     vehicle_cmd += opts.extra_vehicle_args
     def companion_cmd_for(cout: Path) -> list[str]:
         cmd = _python_cmd("companion.cli") + [
@@ -261,6 +276,8 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
         ]
         if not opts.cbf:
             cmd.append("--no-cbf")
+        if not opts.tlog:
+            cmd.append("--no-tlog")
         if opts.companion_config:
             cmd += ["--config", str(opts.companion_config)]
         if opts.controller_config:
@@ -571,6 +588,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="change one key of the vehicle configuration (sim-vehicle --set)")
     p.add_argument("--tcp", action="store_true",
                    help="the vehicle serves TCP (tcpin, like ArduPilot SITL) and the companion connects to it")
+    p.add_argument("--no-tlog", action="store_true",
+                   help="write no .tlog (by default OUT/companion/companion.tlog and OUT/vehicle/vehicle.tlog: every "
+                        "MAVLink frame of the link, both directions, as each side saw it)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -668,6 +688,7 @@ def main(argv: list[str] | None = None) -> int:
         vehicle_config=args.vehicle_config,
         transport="tcp" if args.tcp else "udp",
         stop_signal=lambda: stop["signal"],
+        tlog=not args.no_tlog,
     )
     old = {}
     try:

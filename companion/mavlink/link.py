@@ -39,6 +39,7 @@ from companion.mavlink.frames import (
     plane_position_from_ned,
 )
 from companion.mavlink.signing import VERDICT_OK, SignatureChecker
+from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.telemetry import (
     AttitudeSample,
     PositionSample,
@@ -226,6 +227,7 @@ class LinkConfig:
     read_budget_s: float = 0.001  # at most this long reading per poll (the runtime sets a fraction of its period)
     read_budget_datagrams: int = READ_BUDGET_DATAGRAMS
     receive_buffer_bytes: int = 4 * 1024 * 1024  # UDP: room for ~1 s of a 10k frames/s flood
+    tlog_path: str | None = None  # write every frame received and sent to this .tlog (companion/mavlink/tlog.py)
 
 
 def _finite(*values: float) -> bool:
@@ -254,6 +256,7 @@ class Link:
         self.hold_after_last_attitude = False
         self._held: list[tuple[tuple, int]] = []
         self.conn = None
+        self.tlog: TlogWriter | None = None
         self._next_heartbeat_s = 0.0
         self._obstacles = frozenset(config.obstacle_sysids)
         self._target = (config.target_system, config.target_component)
@@ -293,6 +296,8 @@ class Link:
             autoreconnect=False,
         )
         self.mav = self.conn.mav
+        if self.config.tlog_path is not None:
+            self._attach_tlog(TlogWriter(self.config.tlog_path))
         key = self.config.signing_key
         self._signed = key is not None
         self._require_signed = self._signed and self.config.require_signing
@@ -320,6 +325,19 @@ class Link:
                 self._kernel_ts = True
             except OSError:
                 self._kernel_ts = False
+
+    def _attach_tlog(self, tlog: TlogWriter) -> None:
+        """Log what is sent where every send ends: the connection's write (each frame as packed, signed or not);
+        what is received is logged where it is read (_poll_datagrams: each datagram as it arrived, before any
+        screening; _poll_stream: each decoded frame)."""
+        self.tlog = tlog
+        raw_write = self.conn.write
+
+        def write(buf) -> None:
+            raw_write(buf)
+            tlog.write(bytes(buf))
+
+        self.conn.write = write  # the instance's attribute: pymavlink's mav.send calls conn.write(buf)
 
     def _grow_receive_buffer(self, sock) -> int:
         """Ask for a receive buffer of ``receive_buffer_bytes`` (SO_RCVBUFFORCE where allowed, else SO_RCVBUF,
@@ -363,11 +381,15 @@ class Link:
         return True
 
     def close(self) -> None:
-        if self.conn is not None:
-            try:
-                self.conn.close()
-            finally:
-                self.conn = None
+        try:
+            if self.conn is not None:
+                try:
+                    self.conn.close()
+                finally:
+                    self.conn = None
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()  # flushes the buffered log
 
     def __enter__(self) -> "Link":
         self.open()
@@ -413,6 +435,8 @@ class Link:
                 continue
             if msg is None:
                 return n
+            if self.tlog is not None and msg.get_type() != "BAD_DATA":
+                self.tlog.write(msg.get_msgbuf(), arrival_ns)
             n += 1
             self._dispatch(msg, arrival_ns)
             if time.perf_counter() >= deadline:
@@ -468,6 +492,8 @@ class Link:
                 drained = True
                 break
             data, arrival_ns, addr = d
+            if self.tlog is not None:
+                self.tlog.write(data, arrival_ns)
             if data:
                 data = screen_datagram(data, self._target, self._target_ids, self._obstacles, self._screen)
             if data:

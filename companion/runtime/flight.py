@@ -79,6 +79,7 @@ log = logging.getLogger(__name__)
 
 PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 READ_BUDGET_FRACTION = 0.25  # of the control period: the most one poll spends reading before the loop answers
+TLOG_NAME = "companion.tlog"  # in --out: every frame of the link, both directions (companion/mavlink/tlog.py)
 _MAV_CMD_DO_SET_MODE = 176
 _MAV_RESULT_ACCEPTED = 0
 _StreamStats = StreamStats  # the name before the split
@@ -134,6 +135,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         wall_clock: Callable[[], float] = time.monotonic,
         realtime: RealtimeRequest | None = None,
         defer_estimator: bool = False,
+        tlog: bool = False,
     ) -> None:
         self.scenario = scenario
         self.cfg = config
@@ -146,6 +148,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.realtime = realtime
         self.realtime_status: dict | None = None
         self.stage_times_s: dict[str, float | None] = {}
+        self.tlog_path = self.out_dir / TLOG_NAME if tlog else None
         self.reference = reference_from_scenario(scenario.reference)
         self._period_ms = int(round(1000.0 * config.period_s))
         self.link = self._make_link(config, connect)
@@ -201,6 +204,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
                 plane_heading_rad=config.plane.heading_rad,
                 plane_offset_m=config.plane.offset_m,
                 read_budget_s=READ_BUDGET_FRACTION * config.period_s,
+                tlog_path=None if self.tlog_path is None else str(self.tlog_path),
             ),
             self,
             self.clock,
