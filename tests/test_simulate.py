@@ -102,9 +102,11 @@ def test_cli_writes_steps_summary_and_plots(tmp_path, capsys):
     assert float(rows[1]["t_s"]) == pytest.approx(1 / CFG.rate_hz)
     assert max(float(r["max_cbf_residual"]) for r in rows) == pytest.approx(s["max_cbf_residual"])
     for png in ("path.png", "inputs.png", "errors.png", "clearance.png"):
-        data = (out / png).read_bytes()
+        data = (out / "plots" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-    assert '"min_clearance_m"' in capsys.readouterr().out
+    table = capsys.readouterr().out  # the human table (companion/cli/report.py); the record is summary.json
+    assert "min clearance" in table and f"{s['min_clearance_m']:.4g} m" in table
+    assert not list(out.glob("*.png"))  # plots in OUT/plots/ only, as every command
 
 
 def test_cli_reports_config_errors_with_exit_code_3(tmp_path, capsys):

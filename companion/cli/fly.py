@@ -24,6 +24,7 @@ import signal
 import sys
 from pathlib import Path
 
+from companion.cli.report import fmt_value, format_rows
 from companion.exit_codes import ExitCode
 from companion.resources import config_path
 
@@ -177,15 +178,25 @@ def _main(args: argparse.Namespace) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     s = result.summary
-    keys = ("scenario", "cbf", "steps", "min_clearance_m", "infeasible_steps", "fallback_steps", "final_error_m",
-            "settle_time_s", "latency_us_median", "latency_us_p99", "late_steps")
     code = int(result.code)
     if stop["signal"] is not None and code == ExitCode.OK:
         # stopped by SIGINT / SIGTERM after a clean hold, logs written: not a completed mission
         code = int(ExitCode.INTERRUPTED if stop["signal"] == signal.SIGINT else ExitCode.TERMINATED)
-    print(f"companion fly: {result.message} (exit {code})")
     if s:
-        print({k: s.get(k) for k in keys})
+        print(format_rows(f"scenario ({s.get('scenario')}), {'CBF' if s.get('cbf') else 'baseline, no CBF'}, "
+                          f"{s.get('autopilot_profile') or 'vehicle'}", [
+            ("control steps", s.get("steps"), ""),
+            ("min clearance (estimate)", s.get("min_clearance_m"), "m"),
+            ("final error (estimate)", s.get("final_error_m"), "m"),
+            ("settle time, 5 cm (estimate)", s.get("settle_time_s"), "s"),
+            ("infeasible steps", s.get("infeasible_steps"), ""),
+            ("fallback steps", s.get("fallback_steps"), ""),
+            ("latency median / p99", f"{fmt_value(s.get('latency_us_median'))} / "
+                                     f"{fmt_value(s.get('latency_us_p99'))}", "us"),
+            ("late steps", s.get("late_steps"), ""),
+        ]))
+        print(f"  summary: {Path(args.out) / 'summary.json'}")
+    print(f"companion fly: {result.message} (exit {code})")
     return code
 
 

@@ -275,7 +275,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
             spawn = fork_popen
         opts = DemoOptions(scenario_path=scen_path, out_dir=out / "flight", seed=p["vehicle_seed"],
                            vehicle_config=veh_path, controller_config=ctl_path, timeout_s=spec.timeout_s,
-                           spawn=spawn, plots=False,
+                           spawn=spawn, plots=False, tlog=False,
                            # a watchdog abort (exit 7: the safe stop) is an outcome of the run, counted as such
                            allow_companion_failure=True)
         res = None

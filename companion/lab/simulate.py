@@ -235,7 +235,7 @@ def run_scenario(
 
 
 def write_outputs(result: SimulationResult, scenario: Scenario, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
-    """DIR/steps.csv, DIR/summary.json and (optionally) the plots. Returns the files written."""
+    """DIR/steps.csv, DIR/summary.json and (optionally) the plots in DIR/plots/. Returns the files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -253,7 +253,7 @@ def write_outputs(result: SimulationResult, scenario: Scenario, out_dir: str | P
 
         lim = result.summary["limits"]
         title = f"scenario {scenario.name} ({'CBF' if result.summary['cbf'] else 'no CBF'})"
-        written += plot_run(scenario, result.trace, out, max_thrust_n=lim["max_thrust_n"],
+        written += plot_run(scenario, result.trace, out / "plots", max_thrust_n=lim["max_thrust_n"],
                             max_moment_nm=lim["max_moment_nm"], title=title)
     return written
 
@@ -304,11 +304,27 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"companion simulate: {exc}", file=sys.stderr)
         return int(ExitCode.USAGE)
-    write_outputs(result, scenario, args.out, plots=not args.no_plots)
+    written = write_outputs(result, scenario, args.out, plots=not args.no_plots)
     s = result.summary
-    print(json.dumps({k: s[k] for k in ("scenario", "cbf", "min_clearance_m", "collided", "infeasible_steps",
-                                        "fallback_steps", "max_cbf_residual", "final_error_m", "settle_time_s",
-                                        "step_time_us_median", "step_time_us_p99")}))
+    from companion.cli.report import fmt_value, format_rows
+
+    print(format_rows(f"scenario ({s['scenario']}), {'CBF' if s['cbf'] else 'baseline, no CBF'}, simulated "
+                      "(exact state, in process)", [
+        ("min clearance", s["min_clearance_m"], "m"),
+        ("collided", s["collided"], ""),
+        ("final error", s["final_error_m"], "m"),
+        ("settle time, 5 cm", s["settle_time_s"], "s"),
+        ("control steps", s["steps"], ""),
+        ("infeasible steps", s["infeasible_steps"], ""),
+        ("fallback steps", s["fallback_steps"], ""),
+        ("max CBF residual", s["max_cbf_residual"], ""),
+        ("controller step median / p99",
+         f"{fmt_value(s['step_time_us_median'])} / {fmt_value(s['step_time_us_p99'])}", "us"),
+    ]))
+    print(f"  summary: {Path(args.out) / 'summary.json'}")
+    for f in written:
+        if f.suffix == ".png":
+            print(f"  plot:    {f}")
     return int(ExitCode.OK)
 
 
