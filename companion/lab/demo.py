@@ -97,6 +97,8 @@ class DemoOptions:
     plots: bool = True
     # each side writes a .tlog of its link (OUT/companion/companion.tlog, OUT/vehicle/vehicle.tlog); False: --no-tlog
     tlog: bool = True
+    # one line per stage (children started, mission start, companion ended, outputs written); None: silent
+    progress: Callable[[str], None] | None = None
     # Polled while the flight runs: a signal number once SIGINT/SIGTERM reached the demo, else None. The demo
     # then forwards it to the companion (which holds the vehicle and writes its logs), waits up to
     # ``handover_timeout_s`` for it to end, and only then stops the vehicle (which writes its truth log).
@@ -292,6 +294,8 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     restart: dict | None = None
     relay = None
     t_start = time.monotonic()
+    say = opts.progress or (lambda _msg: None)
+    announced_mission, next_look_s = opts.progress is None, 0.0
     with open(vlog, "wb") as vfh, open(clog, "wb") as cfh, open(rlog, "wb") if relay_cmd else open(os.devnull, "wb") as rfh:
         log.info("starting companion: %s", " ".join(companion_cmd[3:]))
         companion = _spawn(companion_cmd, cfh, env, REPO_ROOT, opts.spawn)
@@ -315,12 +319,20 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
         log.info("starting vehicle: %s", " ".join(vehicle_cmd[3:]))
         vehicle = _spawn(vehicle_cmd, vfh, env, REPO_ROOT, opts.spawn)
         procs.append(vehicle)
+        say(f"companion and vehicle started ({'real time' if opts.realtime else 'lockstep'}, {opts.transport} port "
+            f"{port}); logs in {out}")
         mission_wall_s: float | None = None
         interrupted: int | None = None
         handover_deadline = math.inf
         try:
             while True:
                 c_rc, v_rc = companion.poll(), vehicle.poll()
+                if not announced_mission and time.monotonic() >= next_look_s:
+                    next_look_s = time.monotonic() + 0.5
+                    if b"mission start" in clog.read_bytes():
+                        announced_mission = True
+                        say(f"mission start, {time.monotonic() - t_start:.1f} s after launch; "
+                            f"{scenario.duration_s:g} s of mission")
                 sig = opts.stop_signal() if opts.stop_signal is not None else None
                 if sig is not None and interrupted is None:
                     interrupted = sig
@@ -381,6 +393,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
             for p_ in procs:
                 _stop(p_, 5.0)
             raise
+        say(f"companion ended (exit {c_rc}); stopping the vehicle")
         v_rc = _stop(vehicle, 20.0)
         if relay is not None:
             _stop(relay, 10.0)
@@ -410,6 +423,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     except (OSError, ValueError) as exc:
         raise DemoError(f"a run output is missing or unreadable: {exc}") from None
     truth = read_csv_columns(vdir / "truth.csv")
+    say("merging the companion's summary with the vehicle's ground truth" + (", drawing the plots" if opts.plots else ""))
     summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart, relay_stats, out,
                             cdir / "steps.csv")
     return DemoResult(summary, out, v_rc, c_rc, wall, plots, restart, relay_stats)
@@ -689,6 +703,7 @@ def main(argv: list[str] | None = None) -> int:
         transport="tcp" if args.tcp else "udp",
         stop_signal=lambda: stop["signal"],
         tlog=not args.no_tlog,
+        progress=lambda msg: print(f"companion demo: {msg}", file=sys.stderr, flush=True),
     )
     old = {}
     try:

@@ -3,7 +3,7 @@
 Starts the target process with a real peer on loopback UDP (vehicle: the bundled sim-vehicle in lockstep,
 flown in OFFBOARD by a trivial client; companion: ``companion fly`` against the bundled vehicle), waits for the
 mission to start, throws N seeded fuzz frames at the target's own socket from a separate socket, stops the
-processes with SIGTERM and writes DIR/fuzz_report.json (also printed): frames sent per class, the target's
+processes with SIGTERM and writes DIR/summary.json (= DIR/fuzz_report.json; a short table on stdout): frames sent per class, the target's
 reject counters against what they must at least be, exit codes, setpoints the fuzzer saw the companion send
 (non-finite, out of range), and the vehicle's ground truth (non-finite or out-of-limit thrust / moment, thrust
 flown in OFFBOARD that the real client never sent).
@@ -852,7 +852,7 @@ def run(target: str, frames: int, seed: int, out: Path, scenario: Path | None = 
         start_timeout_s: float = 60.0, classes: tuple[str, ...] | None = None, stop_timeout_s: float = 20.0) -> dict:
     """One fuzz run; returns the report (also written to out/fuzz_report.json). ``report["ok"]`` is True when
     every check passed."""
-    out = Path(out)
+    out = Path(out).resolve()  # the processes it starts run in another directory
     out.mkdir(parents=True, exist_ok=True)
     scenario = Path(scenario) if scenario is not None else DEFAULT_SCENARIO[target]
     fn = fuzz_vehicle if target == "vehicle" else fuzz_companion
@@ -860,8 +860,25 @@ def run(target: str, frames: int, seed: int, out: Path, scenario: Path | None = 
     if classes is not None:
         rep["classes"] = list(classes)
     rep["ok"] = "error" not in rep and all(rep.get("checks", {}).values()) and bool(rep.get("checks"))
-    (out / "fuzz_report.json").write_text(json.dumps(rep, indent=2, default=str) + "\n")
+    text = json.dumps(rep, indent=2, default=str) + "\n"
+    (out / "fuzz_report.json").write_text(text)
+    (out / "summary.json").write_text(text)  # every command's record is OUT/summary.json (fuzz_report.json: the old name)
     return rep
+
+
+def format_report(rep: dict) -> str:
+    """The short human table of a fuzz run (the full record is OUT/summary.json)."""
+    from companion.cli.report import format_rows
+
+    checks = rep.get("checks", {})
+    failed = sorted(k for k, v in checks.items() if not v)
+    sent = rep.get("sent_by_class") or {}
+    rows = [("frames sent", sum(sent.values()) if sent else rep.get("frames"), ""),
+            ("classes", len(sent) if sent else None, ""),
+            ("checks passed", f"{len(checks) - len(failed)} / {len(checks)}", ""),
+            ("failed checks", ", ".join(failed) if failed else "none", ""),
+            ("result", "ok" if rep.get("ok") else "FAILED", "")]
+    return format_rows(f"fuzz {rep.get('target', '')}, seed {rep.get('seed', '-')}", rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -872,12 +889,15 @@ def main(argv: list[str] | None = None) -> int:
     classes = tuple(c.strip() for c in args.only.split(",")) if args.only else None
     name = f"fuzz-{args.target}-{args.seed}" + ("-" + "-".join(classes) if classes else "")
     out = Path(args.out) if args.out else Path("runs") / name
+    print(f"companion fuzz: fuzzing the {args.target} with {args.frames} frames (seed {args.seed}); outputs in {out}",
+          file=sys.stderr, flush=True)
     try:
         rep = run(args.target, args.frames, args.seed, out, args.scenario, args.start_timeout_s, classes)
     except ValueError as exc:
         print(f"companion fuzz: {exc}", file=sys.stderr)
         return int(ExitCode.USAGE)
-    print(json.dumps(rep, indent=2, default=str))
+    print(format_report(rep))
+    print(f"  summary: {out / 'summary.json'}")
     if "error" in rep:
         print(f"companion fuzz: {rep['error']}", file=sys.stderr)
         return int(ExitCode.PROCESS)
