@@ -565,6 +565,7 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
     summary["plots"] = [str(p) for p in write_plots(out_dir / "plots", rows, margin)]
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))  # every command's record: OUT/summary.json
     return summary
 
 

@@ -431,17 +431,26 @@ def run_campaign(opts: CampaignOptions, scenario: Scenario) -> list[dict]:
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     cfg = campaign_companion_config(opts)
     rows = []
+    total = len(opts.levels) * opts.repeat
     for i, level in enumerate(opts.levels):
         slug = "".join(ch if ch.isalnum() else "_" for ch in level.name).strip("_")
         for rep in range(opts.repeat):
             run_dir = opts.out_dir / scenario.name / f"{i:02d}-{slug}" / f"run{rep:02d}" if opts.repeat > 1 \
                 else opts.out_dir / scenario.name / f"{i:02d}-{slug}"
-            log.info("scenario (%s), level %s, run %d -> %s", scenario.name, level.name, rep + 1, run_dir)
+            n = i * opts.repeat + rep + 1
+            _progress(f"scenario ({scenario.name}) run {n}/{total}: {level.name}"
+                      + (f", repeat {rep + 1}" if opts.repeat > 1 else "") + f" -> {run_dir}")
             row = run_level(opts, scenario, level, run_dir, cfg)
             row["repeat"] = rep
             rows.append(row)
-            log.info("  %s", {k: row.get(k) for k in ("min_clearance_m", "collided", "failsafe_engaged", "goal_met")})
+            _progress(f"  min clearance (truth) {_f(row.get('min_clearance_m'))} m, collided {_f(row.get('collided'))}, "
+                      f"failsafe {_f(row.get('failsafe_engaged'))}, goal met {_f(row.get('goal_met'))}")
     return rows
+
+
+def _progress(msg: str) -> None:
+    """One line per run to stderr (stdout keeps the table)."""
+    print(f"companion impair: {msg}", file=sys.stderr, flush=True)
 
 
 def _f(v, fmt: str = "{:.3f}") -> str:
@@ -564,8 +573,9 @@ def write_outputs(rows: list[dict], out_dir: Path, command: list[str]) -> tuple[
     jpath, mpath = out_dir / "impair.json", out_dir / "impair.md"
     cmd = " ".join(shlex.quote(c) for c in command)
     agg = aggregate(rows)
-    jpath.write_text(json.dumps({"command": cmd, "python": sys.version.split()[0], "rows": rows, "aggregate": agg},
-                                indent=2))
+    text = json.dumps({"command": cmd, "python": sys.version.split()[0], "rows": rows, "aggregate": agg}, indent=2)
+    jpath.write_text(text)
+    (out_dir / "summary.json").write_text(text)  # every command's record is OUT/summary.json (impair.json: the old name)
     mpath.write_text(f"`{cmd}`\n\n{format_table(rows)}\n\n{format_aggregate(agg)}\n")
     return jpath, mpath
 
