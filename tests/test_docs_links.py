@@ -78,3 +78,10 @@ def test_the_checker_catches_bad_links(tmp_path, monkeypatch):
     joined = "\n".join(problems)
     for bad in ("../../etc/passwd", "nothere.md", "no-such-heading", "img/none.png", "../../outside.md"):
         assert bad in joined
+
+
+def test_readme_is_one_page_for_a_newcomer():
+    # issue 17: at most about 200 lines; dated tables live in docs/, linked
+    lines = (ROOT / "README.md").read_text().splitlines()
+    assert len(lines) <= 200, f"README.md has {len(lines)} lines (at most 200: move detail to docs/)"
+    assert any("docs/first-hour.md" in ln for ln in lines)
