@@ -129,10 +129,11 @@ class Endpoint:
 
     def write(self, data: bytes) -> None:
         try:
-            self.conn.write(data)
+            sent = self.conn.write(data)
         except OSError as exc:
             log.debug("send failed on %s: %s", self.name, exc)
-        if self.tlog is not None:
+            sent = False
+        if self.tlog is not None and sent is not False:  # False: nobody to send to, or dropped whole
             self.tlog.write(data)
 
     def close(self) -> None:
@@ -180,12 +181,14 @@ class UdpInConnection:
         except (BlockingIOError, InterruptedError, ConnectionRefusedError):
             return b"", None
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
+        """Send to every peer; False when there is none (nothing left the socket)."""
         try:
             for addr in self.peers:
                 self.port.sendto(data, addr)
         except OSError:
             pass  # as pymavlink's udpin: a send that fails is lost, like a datagram on the wire
+        return bool(self.peers)
 
     def close(self) -> None:
         self.port.close()
@@ -255,12 +258,13 @@ class TcpInConnection:
             self._drop_client("closed")
         return data
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
+        """Send or queue ``data`` whole; False when it was dropped (no client, or the client does not read)."""
         if self.port is None:
-            return
+            return False
         if self._out:
             if len(self._out) + len(data) > self.max_queue:
-                return  # the client does not read: drop whole datagrams, never part of a frame
+                return False  # the client does not read: drop whole datagrams, never part of a frame
             self._out += data
             data = bytes(self._out)
             self._out.clear()
@@ -270,9 +274,10 @@ class TcpInConnection:
             sent = 0
         except OSError as exc:
             self._drop_client(str(exc))
-            return
+            return False
         if sent < len(data):
             self._out += data[sent:]
+        return True
 
     def close(self) -> None:
         if self.port is not None:

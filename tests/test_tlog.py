@@ -105,10 +105,14 @@ def _mavlogdump() -> list[str]:
 
 @pytest.mark.integration
 @pytest.mark.timeout(400)
-def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups):
+@pytest.mark.parametrize("transport", ["udp", "tcp"])
+def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups, transport):
+    """udp: PX4's onboard link (datagrams, logged as they arrived); tcp: ArduPilot's tcpin (a byte stream, logged
+    frame by frame as decoded)."""
     out = tmp_path / "demo"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-    proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--out", str(out)], env=env,
+    tcp = ["--tcp"] if transport == "tcp" else []
+    proc = process_groups.start([sys.executable, "-m", "companion", "demo", *tcp, "--out", str(out)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
     stdout, stderr = proc.communicate(timeout=360)
     assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
@@ -130,7 +134,9 @@ def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path,
     got = {k: n for k, n in c.items() if k[:2] == VEHICLE}
     for k, n in got.items():
         assert 0 < n <= v[k], k
-    assert sum(got.values()) >= comp["link"]["received"]
+    assert sum(got.values()) >= comp["link"]["received"]  # UDP: stale datagrams are logged, not decoded
+    if transport == "tcp":
+        assert sum(got.values()) == comp["link"]["received"]
     assert got[(*VEHICLE, "ATTITUDE")] >= comp["steps"]  # every step answers one ATTITUDE
     # the same samples in the same order, none lost: the companion's are one unbroken run of the vehicle's (what the
     # vehicle sent before the companion's port was open, and after it closed, is only in the vehicle's)

@@ -234,11 +234,79 @@ def _absolute_paths(opts: DemoOptions) -> DemoOptions:
                    controller_config=absolute(opts.controller_config), vehicle_config=absolute(opts.vehicle_config))
 
 
+@dataclass
+class _Plan:
+    """What run_demo starts and where each side writes (every path absolute)."""
+
+    out: Path
+    vdir: Path
+    cdir: Path
+    port: int
+    vehicle_cmd: list[str]
+    relay_cmd: list[str] | None
+    companion_cmd_for: Callable[[Path], list[str]]
+    env: dict
+    vlog: Path
+    clog: Path
+    rlog: Path
+
+
+@dataclass
+class _Flight:
+    """The children of one flight and what watching them found."""
+
+    companion: Any
+    vehicle: Any
+    relay: Any
+    procs: list
+    cfh: Any  # the companion's log (the demo writes its own notes into it too)
+    t_start: float
+    cdir: Path  # the companion's --out (companion-restart after a restart)
+    c_rc: int | None = None
+    v_rc: int | None = None
+    interrupted: int | None = None
+    restart: dict | None = None
+    mission_wall_s: float | None = None
+    handover_deadline: float = math.inf
+    announced_mission: bool = False
+    next_look_s: float = 0.0
+
+
 def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
+    """Plan the processes, start them, watch the flight, stop them in order (the companion first: it holds the
+    vehicle), then check their exits and merge both sides' outputs."""
     opts = _absolute_paths(opts)
+    plan = _plan(opts, scenario)
+    say = opts.progress or (lambda _msg: None)
+    t_start = time.monotonic()
+    with open(plan.vlog, "wb") as vfh, open(plan.clog, "wb") as cfh, \
+            (open(plan.rlog, "wb") if plan.relay_cmd else open(os.devnull, "wb")) as rfh:
+        fl = _start(opts, plan, vfh, cfh, rfh, t_start)
+        fl.announced_mission = opts.progress is None
+        say(f"companion and vehicle started ({'real time' if opts.realtime else 'lockstep'}, {opts.transport} port "
+            f"{plan.port}); logs in {plan.out}")
+        try:
+            _watch(opts, scenario, plan, fl, say)
+        except BaseException:
+            for p_ in fl.procs:
+                _stop(p_, 5.0)
+            raise
+        say(f"companion ended (exit {fl.c_rc}); stopping the vehicle")
+        fl.v_rc = _stop(fl.vehicle, 20.0)
+        if fl.relay is not None:
+            _stop(fl.relay, 10.0)
+    wall = time.monotonic() - t_start
+    if fl.interrupted is not None:
+        return _interrupted_result(opts, scenario, fl.interrupted, fl.c_rc, fl.v_rc, wall, fl.restart, fl.cdir,
+                                   plan.vdir)
+    return _finish(opts, scenario, plan, fl, wall, say)
+
+
+def _plan(opts: DemoOptions, scenario: Scenario) -> _Plan:
+    """Ports and command lines: the vehicle, the companion (for a given --out), the relay when asked for."""
     out = opts.out_dir
     out.mkdir(parents=True, exist_ok=True)
-    vdir, cdir = out / "vehicle", out / "companion"
+    vdir = out / "vehicle"
     if opts.port is not None:
         check_udp_port_free(opts.port)
         port = opts.port
@@ -254,7 +322,6 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     if opts.relay_args is not None:
         relay_cmd = [sys.executable, "-m", "sim_vehicle.relay", "--listen", str(vehicle_port), "--forward",
                      str(port), "--stats", str(out / "relay.json"), *opts.relay_args]
-
     vehicle_cmd = _python_cmd("sim_vehicle.cli") + [
         "--scenario", str(opts.scenario_path),
         "--connect", f"udpout:127.0.0.1:{vehicle_port}" if opts.transport == "udp" else f"tcpin:127.0.0.1:{vehicle_port}",
@@ -269,6 +336,7 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     if not opts.tlog:
         vehicle_cmd.append("--no-tlog")
     vehicle_cmd += opts.extra_vehicle_args
+
     def companion_cmd_for(cout: Path) -> list[str]:
         cmd = _python_cmd("companion.cli") + [
             "fly",
@@ -286,121 +354,127 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
             cmd += ["--controller-config", str(opts.controller_config)]
         return cmd + opts.extra_companion_args
 
-    companion_cmd = companion_cmd_for(cdir)
     env = dict(os.environ)
     env.setdefault("MPLBACKEND", "Agg")
-    vlog, clog = out / "vehicle.log", out / "companion.log"
-    rlog = out / "relay.log"
-    restart: dict | None = None
-    relay = None
-    t_start = time.monotonic()
-    say = opts.progress or (lambda _msg: None)
-    announced_mission, next_look_s = opts.progress is None, 0.0
-    with open(vlog, "wb") as vfh, open(clog, "wb") as cfh, open(rlog, "wb") if relay_cmd else open(os.devnull, "wb") as rfh:
-        log.info("starting companion: %s", " ".join(companion_cmd[3:]))
-        companion = _spawn(companion_cmd, cfh, env, REPO_ROOT, opts.spawn)
-        procs = [companion]
-        if relay_cmd is not None:
-            log.info("starting relay: %s", " ".join(relay_cmd[1:]))
-            relay = _spawn(relay_cmd, rfh, env, REPO_ROOT, opts.spawn)
-            procs.append(relay)
-        # let the companion bind its udpin port first, so that no early vehicle packet is refused
-        time.sleep(0.3)
-        if companion.poll() is not None:
-            if relay is not None:
-                _stop(relay, 5.0)
-            raise DemoError(
-                f"companion exited at start with code {companion.returncode}; its log ({clog}):\n{_tail(clog)}",
-                child_cause(companion.returncode),
-            )
-        if relay is not None and relay.poll() is not None:
-            _stop(companion, 5.0)
-            raise DemoError(f"relay exited at start with code {relay.returncode}; its log ({rlog}):\n{_tail(rlog)}")
-        log.info("starting vehicle: %s", " ".join(vehicle_cmd[3:]))
-        vehicle = _spawn(vehicle_cmd, vfh, env, REPO_ROOT, opts.spawn)
-        procs.append(vehicle)
-        say(f"companion and vehicle started ({'real time' if opts.realtime else 'lockstep'}, {opts.transport} port "
-            f"{port}); logs in {out}")
-        mission_wall_s: float | None = None
-        interrupted: int | None = None
-        handover_deadline = math.inf
-        try:
-            while True:
-                c_rc, v_rc = companion.poll(), vehicle.poll()
-                if not announced_mission and time.monotonic() >= next_look_s:
-                    next_look_s = time.monotonic() + 0.5
-                    if b"mission start" in clog.read_bytes():
-                        announced_mission = True
-                        say(f"mission start, {time.monotonic() - t_start:.1f} s after launch; "
-                            f"{scenario.duration_s:g} s of mission")
-                sig = opts.stop_signal() if opts.stop_signal is not None else None
-                if sig is not None and interrupted is None:
-                    interrupted = sig
-                    handover_deadline = time.monotonic() + opts.handover_timeout_s
-                    cfh.write(f"\n==== demo: {signal.Signals(sig).name} received; passed on to the companion, "
-                              f"the vehicle runs until the companion has ended ====\n".encode())
-                    cfh.flush()
-                    if c_rc is None:
-                        companion.send_signal(sig)
-                if interrupted is not None and c_rc is None and time.monotonic() > handover_deadline:
-                    log.error("the companion did not end within %.0f s of %s; stopping it",
-                              opts.handover_timeout_s, signal.Signals(interrupted).name)
-                    c_rc = _stop(companion, 10.0)
-                    break
-                if (
-                    opts.restart_at_s is not None and restart is None and c_rc is None and interrupted is None
-                    and mission_wall_s is None and b"mission start" in clog.read_bytes()
-                ):
-                    mission_wall_s = time.monotonic()
-                if (
-                    restart is None and mission_wall_s is not None and c_rc is None and interrupted is None
-                    and time.monotonic() - mission_wall_s >= opts.restart_at_s  # type: ignore[operator]
-                ):
-                    companion.kill()  # SIGKILL: no safe stop, no logs, as a crash would leave it
-                    companion.wait(timeout=10)
-                    killed = time.monotonic()
-                    cdir2 = out / "companion-restart"
-                    cmd2 = companion_cmd_for(cdir2)
-                    cfh.write(f"\n==== demo: companion killed (SIGKILL) {killed - mission_wall_s:.3f} s after its "
-                              f"mission start; restarting ====\n".encode())
-                    cfh.flush()
-                    log.info("companion killed; restarting: %s", " ".join(cmd2[3:]))
-                    companion = _spawn(cmd2, cfh, env, REPO_ROOT, opts.spawn)
-                    procs.append(companion)
-                    restart = {"killed_after_mission_start_s": killed - mission_wall_s, "out_dir": str(cdir2),
-                               "restarted_wall_s": time.monotonic() - killed}
-                    cdir = cdir2
-                    continue
-                if c_rc is not None:
-                    break
-                if v_rc is not None:
-                    _stop(companion, 10.0)
-                    raise DemoError(f"vehicle exited early with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}",
-                                    child_cause(v_rc))
-                if time.monotonic() - t_start > opts.timeout_s and interrupted is None:
-                    _stop(companion, 10.0)
-                    _stop(vehicle, 10.0)
-                    raise DemoError(
-                        f"timed out after {opts.timeout_s:.0f} s; companion log ({clog}):\n{_tail(clog)}\n"
-                        f"vehicle log ({vlog}):\n{_tail(vlog)}"
-                    )
-                time.sleep(0.05)
-            if opts.linger_s > 0.0 and interrupted is None:
-                t_end = time.monotonic() + opts.linger_s
-                while time.monotonic() < t_end and vehicle.poll() is None:
-                    time.sleep(0.05)
-        except BaseException:
-            for p_ in procs:
-                _stop(p_, 5.0)
-            raise
-        say(f"companion ended (exit {c_rc}); stopping the vehicle")
-        v_rc = _stop(vehicle, 20.0)
+    return _Plan(out, vdir, out / "companion", port, vehicle_cmd, relay_cmd, companion_cmd_for, env,
+                 out / "vehicle.log", out / "companion.log", out / "relay.log")
+
+
+def _start(opts: DemoOptions, plan: _Plan, vfh, cfh, rfh, t_start: float) -> _Flight:
+    """The companion first (and the relay), so that its port is bound before the vehicle's first datagram."""
+    companion_cmd = plan.companion_cmd_for(plan.cdir)
+    log.info("starting companion: %s", " ".join(companion_cmd[3:]))
+    companion = _spawn(companion_cmd, cfh, plan.env, REPO_ROOT, opts.spawn)
+    procs, relay = [companion], None
+    if plan.relay_cmd is not None:
+        log.info("starting relay: %s", " ".join(plan.relay_cmd[1:]))
+        relay = _spawn(plan.relay_cmd, rfh, plan.env, REPO_ROOT, opts.spawn)
+        procs.append(relay)
+    # let the companion bind its udpin port first, so that no early vehicle packet is refused
+    time.sleep(0.3)
+    if companion.poll() is not None:
         if relay is not None:
-            _stop(relay, 10.0)
-    wall = time.monotonic() - t_start
-    if interrupted is not None:
-        return _interrupted_result(opts, scenario, interrupted, c_rc, v_rc, wall, restart, cdir, vdir)
-    if opts.restart_at_s is not None and restart is None:
+            _stop(relay, 5.0)
+        raise DemoError(
+            f"companion exited at start with code {companion.returncode}; its log ({plan.clog}):\n{_tail(plan.clog)}",
+            child_cause(companion.returncode),
+        )
+    if relay is not None and relay.poll() is not None:
+        _stop(companion, 5.0)
+        raise DemoError(f"relay exited at start with code {relay.returncode}; its log ({plan.rlog}):\n"
+                        f"{_tail(plan.rlog)}")
+    log.info("starting vehicle: %s", " ".join(plan.vehicle_cmd[3:]))
+    vehicle = _spawn(plan.vehicle_cmd, vfh, plan.env, REPO_ROOT, opts.spawn)
+    procs.append(vehicle)
+    return _Flight(companion, vehicle, relay, procs, cfh, t_start, plan.cdir)
+
+
+def _watch(opts: DemoOptions, scenario: Scenario, plan: _Plan, fl: _Flight, say: Callable[[str], None]) -> None:
+    """Until the companion has ended (or its handover after a signal timed out); then linger. DemoError when the
+    vehicle ends first or the demo times out."""
+    while True:
+        fl.c_rc, fl.v_rc = fl.companion.poll(), fl.vehicle.poll()
+        if not fl.announced_mission and time.monotonic() >= fl.next_look_s:
+            fl.next_look_s = time.monotonic() + 0.5
+            if b"mission start" in plan.clog.read_bytes():
+                fl.announced_mission = True
+                say(f"mission start, {time.monotonic() - fl.t_start:.1f} s after launch; "
+                    f"{scenario.duration_s:g} s of mission")
+        if _pass_on_signal(opts, fl):
+            break
+        if _restart_if_due(opts, plan, fl):
+            continue
+        if fl.c_rc is not None:
+            break
+        if fl.v_rc is not None:
+            _stop(fl.companion, 10.0)
+            raise DemoError(f"vehicle exited early with code {fl.v_rc}; its log ({plan.vlog}):\n{_tail(plan.vlog)}",
+                            child_cause(fl.v_rc))
+        if time.monotonic() - fl.t_start > opts.timeout_s and fl.interrupted is None:
+            _stop(fl.companion, 10.0)
+            _stop(fl.vehicle, 10.0)
+            raise DemoError(
+                f"timed out after {opts.timeout_s:.0f} s; companion log ({plan.clog}):\n{_tail(plan.clog)}\n"
+                f"vehicle log ({plan.vlog}):\n{_tail(plan.vlog)}"
+            )
+        time.sleep(0.05)
+    if opts.linger_s > 0.0 and fl.interrupted is None:
+        t_end = time.monotonic() + opts.linger_s
+        while time.monotonic() < t_end and fl.vehicle.poll() is None:
+            time.sleep(0.05)
+
+
+def _pass_on_signal(opts: DemoOptions, fl: _Flight) -> bool:
+    """A SIGINT/SIGTERM that reached the demo goes to the companion (which holds the vehicle and writes its logs);
+    True when the companion has not ended within ``handover_timeout_s`` of it (then it is stopped)."""
+    sig = opts.stop_signal() if opts.stop_signal is not None else None
+    if sig is not None and fl.interrupted is None:
+        fl.interrupted = sig
+        fl.handover_deadline = time.monotonic() + opts.handover_timeout_s
+        fl.cfh.write(f"\n==== demo: {signal.Signals(sig).name} received; passed on to the companion, "
+                     f"the vehicle runs until the companion has ended ====\n".encode())
+        fl.cfh.flush()
+        if fl.c_rc is None:
+            fl.companion.send_signal(sig)
+    if fl.interrupted is not None and fl.c_rc is None and time.monotonic() > fl.handover_deadline:
+        log.error("the companion did not end within %.0f s of %s; stopping it",
+                  opts.handover_timeout_s, signal.Signals(fl.interrupted).name)
+        fl.c_rc = _stop(fl.companion, 10.0)
+        return True
+    return False
+
+
+def _restart_if_due(opts: DemoOptions, plan: _Plan, fl: _Flight) -> bool:
+    """``restart_at_s``: kill -9 the companion that long after its mission start and start a new one on the same
+    port, writing to OUT/companion-restart (once). True when it did."""
+    if opts.restart_at_s is None or fl.restart is not None or fl.c_rc is not None or fl.interrupted is not None:
+        return False
+    if fl.mission_wall_s is None and b"mission start" in plan.clog.read_bytes():
+        fl.mission_wall_s = time.monotonic()
+    if fl.mission_wall_s is None or time.monotonic() - fl.mission_wall_s < opts.restart_at_s:
+        return False
+    fl.companion.kill()  # SIGKILL: no safe stop, no logs, as a crash would leave it
+    fl.companion.wait(timeout=10)
+    killed = time.monotonic()
+    cdir2 = plan.out / "companion-restart"
+    cmd2 = plan.companion_cmd_for(cdir2)
+    fl.cfh.write(f"\n==== demo: companion killed (SIGKILL) {killed - fl.mission_wall_s:.3f} s after its "
+                 f"mission start; restarting ====\n".encode())
+    fl.cfh.flush()
+    log.info("companion killed; restarting: %s", " ".join(cmd2[3:]))
+    fl.companion = _spawn(cmd2, fl.cfh, plan.env, REPO_ROOT, opts.spawn)
+    fl.procs.append(fl.companion)
+    fl.restart = {"killed_after_mission_start_s": killed - fl.mission_wall_s, "out_dir": str(cdir2),
+                  "restarted_wall_s": time.monotonic() - killed}
+    fl.cdir = cdir2
+    return True
+
+
+def _finish(opts: DemoOptions, scenario: Scenario, plan: _Plan, fl: _Flight, wall: float,
+            say: Callable[[str], None]) -> DemoResult:
+    """Both sides ended: their exit codes checked (a child's own cause passed on), their outputs merged."""
+    c_rc, v_rc, clog, vlog, rlog = fl.c_rc, fl.v_rc, plan.clog, plan.vlog, plan.rlog
+    if opts.restart_at_s is not None and fl.restart is None:
         raise DemoError(f"the companion was to be restarted {opts.restart_at_s} s after its mission start, but it "
                         f"ended (code {c_rc}) before; its log ({clog}):\n{_tail(clog)}")
     if c_rc != 0 and not opts.allow_companion_failure:
@@ -411,22 +485,21 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     if v_rc != 0:
         raise DemoError(f"vehicle exited with code {v_rc}; its log ({vlog}):\n{_tail(vlog)}", child_cause(v_rc))
     relay_stats = None
-    if relay_cmd is not None:
+    if plan.relay_cmd is not None:
         try:
-            relay_stats = json.loads((out / "relay.json").read_text())
+            relay_stats = json.loads((plan.out / "relay.json").read_text())
         except (OSError, ValueError) as exc:
             raise DemoError(f"the relay's counters are missing or unreadable: {exc}; its log ({rlog}):\n{_tail(rlog)}")
-
     try:
-        comp_summary = json.loads((cdir / "summary.json").read_text())
-        truth_summary = json.loads((vdir / "truth_summary.json").read_text())
+        comp_summary = json.loads((fl.cdir / "summary.json").read_text())
+        truth_summary = json.loads((plan.vdir / "truth_summary.json").read_text())
     except (OSError, ValueError) as exc:
         raise DemoError(f"a run output is missing or unreadable: {exc}") from None
-    truth = read_csv_columns(vdir / "truth.csv")
+    truth = read_csv_columns(plan.vdir / "truth.csv")
     say("merging the companion's summary with the vehicle's ground truth" + (", drawing the plots" if opts.plots else ""))
-    summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, restart, relay_stats, out,
-                            cdir / "steps.csv")
-    return DemoResult(summary, out, v_rc, c_rc, wall, plots, restart, relay_stats)
+    summary, plots = _merge(opts, scenario, comp_summary, truth_summary, truth, wall, c_rc, fl.restart, relay_stats,
+                            plan.out, fl.cdir / "steps.csv")
+    return DemoResult(summary, plan.out, v_rc, c_rc, wall, plots, fl.restart, relay_stats)
 
 
 def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summary: dict, truth: dict,
