@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", default=DEFAULT_CONNECT,
                    help=f"pymavlink connection string (default {DEFAULT_CONNECT}: where companion fly listens)")
     p.add_argument("--out", default="runs/sim-vehicle",
-                   help="directory for truth.csv and truth_summary.json (default runs/sim-vehicle)")
+                   help="directory for truth.csv, truth_summary.json, console.log and vehicle.tlog (default runs/sim-vehicle)")
     p.add_argument("--gcs", action="append", default=[], help="a further endpoint for a ground station")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock (the default)")
     p.add_argument("--speedup", type=_positive_float, default=None, help="pace at N times real time")
