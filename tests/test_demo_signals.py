@@ -147,3 +147,20 @@ def test_help_lists_every_exit_code(capsys):
     text = capsys.readouterr().out
     listed = {int(line.split()[0]) for line in text.split("exit codes:")[1].splitlines() if line.strip()[:1].isdigit()}
     assert listed == {int(c) for c in ExitCode}
+
+
+def test_a_closed_stderr_does_not_end_the_demo(monkeypatch):
+    # Ctrl-C reaches the whole foreground group: a pipe reader of the demo's stderr (| tee) dies with it, and the
+    # demo's next progress line must not raise out of its signal handler or the flight loop
+    import io
+
+    class Broken(io.TextIOBase):
+        def write(self, _s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(sys, "stderr", Broken())
+    demo_cli._note("mission start")  # no exception
+    closed = io.StringIO()
+    closed.close()
+    monkeypatch.setattr(sys, "stderr", closed)
+    demo_cli._note("companion ended")  # ValueError: I/O operation on closed file, swallowed

@@ -745,6 +745,15 @@ def _check_sets(args: argparse.Namespace) -> None:
         load_vehicle_config(args.vehicle_config, sets=args.vehicle_sets)
 
 
+def _note(msg: str) -> None:
+    """A progress line on stderr. A closed stderr (a pipe whose reader died with the terminal's Ctrl-C) must not
+    end the demo: the flight and its handover go on, and the logs are written as always."""
+    try:
+        print(f"companion demo: {msg}", file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -760,8 +769,7 @@ def main(argv: list[str] | None = None) -> int:
     def _on_signal(signum: int, _frame: object) -> None:
         if stop["signal"] is None:
             stop["signal"] = signum
-            print(f"companion demo: {signal.Signals(signum).name}: stopping; the companion holds the vehicle and "
-                  "writes its logs first", file=sys.stderr, flush=True)
+            _note(f"{signal.Signals(signum).name}: stopping; the companion holds the vehicle and writes its logs first")
     opts = DemoOptions(
         scenario_path=args.scenario,
         out_dir=out,
@@ -776,7 +784,7 @@ def main(argv: list[str] | None = None) -> int:
         transport="tcp" if args.tcp else "udp",
         stop_signal=lambda: stop["signal"],
         tlog=not args.no_tlog,
-        progress=lambda msg: print(f"companion demo: {msg}", file=sys.stderr, flush=True),
+        progress=_note,
     )
     old = {}
     try:
