@@ -761,7 +761,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         _check_sets(args)
     except (ConfigError, VehicleConfigError) as exc:
-        print(f"companion demo: {exc}", file=sys.stderr)
+        _note(str(exc))
         return ExitCode.CONFIG
     out = args.out or Path("runs") / f"demo-{scenario.name}{'' if not args.no_cbf else '-nocbf'}"
     stop: dict[str, int | None] = {"signal": None}
@@ -793,10 +793,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             result = run_demo(opts, scenario)
         except DemoError as exc:
-            print(f"companion demo: {exc}", file=sys.stderr)
+            _note(str(exc))
             return exc.code
         except KeyboardInterrupt:  # only where no handler could be installed
-            print("companion demo: interrupted; both processes stopped", file=sys.stderr)
+            _note("interrupted; both processes stopped")
             return ExitCode.INTERRUPTED
     finally:
         for s, h in old.items():
@@ -805,16 +805,15 @@ def main(argv: list[str] | None = None) -> int:
         if "steps" in result.summary:
             print(format_table(result.summary))
         print(f"  summary: {out / 'summary.json'}")
-        print(f"companion demo: interrupted by {signal.Signals(result.interrupted).name}: companion exit "
-              f"{result.companion_exit}, vehicle exit {result.vehicle_exit}; both sides' logs are in {out}",
-              file=sys.stderr)
+        _note(f"interrupted by {signal.Signals(result.interrupted).name}: companion exit {result.companion_exit}, "
+              f"vehicle exit {result.vehicle_exit}; both sides' logs are in {out}")
         return 128 + int(result.interrupted)
     print(format_table(result.summary))
     print(f"  summary: {out / 'summary.json'}")
     for p in result.plots:
         print(f"  plot:    {p}")
     if opts.cbf and (result.summary.get("collided") or not result.summary.get("min_clearance_m", -1) > 0):
-        print("companion demo: the vehicle's ground truth shows a collision with the CBF on", file=sys.stderr)
+        _note("the vehicle's ground truth shows a collision with the CBF on")
         return ExitCode.FAILURE
     return ExitCode.OK
 
