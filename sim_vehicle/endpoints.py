@@ -15,6 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_vehicle.protocol import VEHICLE_COMPID, VEHICLE_SYSID
+from sim_vehicle.tlog import TlogWriter
 
 log = logging.getLogger("sim_vehicle")
 
@@ -44,6 +45,8 @@ class Endpoint:
         self.authenticate_peers = False
         self._udpin = False
         self._datagrams = False
+        # every frame received and sent on this endpoint (the server sets it after open; None: no .tlog)
+        self.tlog: TlogWriter | None = None
 
     def open(self) -> None:
         if self.url.startswith("tcpin:"):
@@ -92,6 +95,9 @@ class Endpoint:
             if data is TCP_NEW_PEER:
                 self.reset_parser()  # a new TCP client: no bytes of the last one's stream carry over
                 continue
+            tlog = self.tlog
+            if tlog is not None and self._datagrams:
+                tlog.write(data)  # the datagram as it arrived, junk included
             parser = self.parser
             try:
                 msgs = parser.parse_buffer(data)
@@ -105,6 +111,10 @@ class Endpoint:
                 # empty one; the endpoint's parser holds no other state that matters, robust_parsing is set.)
                 msgs = list(msgs or ()) + [None]
                 self.reset_parser()
+            if tlog is not None and not self._datagrams and msgs:
+                for m in msgs:  # a byte stream: the frames as decoded
+                    if m is not None and m.get_type() != "BAD_DATA":
+                        tlog.write(m.get_msgbuf())
             if msgs:
                 if addr is not None:
                     for m in msgs:
@@ -119,9 +129,12 @@ class Endpoint:
 
     def write(self, data: bytes) -> None:
         try:
-            self.conn.write(data)
+            sent = self.conn.write(data)
         except OSError as exc:
             log.debug("send failed on %s: %s", self.name, exc)
+            sent = False
+        if self.tlog is not None and sent is not False:  # False: nobody to send to, or dropped whole
+            self.tlog.write(data)
 
     def close(self) -> None:
         if self.conn is not None:
@@ -129,6 +142,8 @@ class Endpoint:
                 self.conn.close()
             except Exception:
                 pass
+        if self.tlog is not None:
+            self.tlog.close()  # flushes the buffered log
 
 
 def _host_port(scheme: str, address: str) -> tuple[str, int]:
@@ -166,12 +181,14 @@ class UdpInConnection:
         except (BlockingIOError, InterruptedError, ConnectionRefusedError):
             return b"", None
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
+        """Send to every peer; False when there is none (nothing left the socket)."""
         try:
             for addr in self.peers:
                 self.port.sendto(data, addr)
         except OSError:
             pass  # as pymavlink's udpin: a send that fails is lost, like a datagram on the wire
+        return bool(self.peers)
 
     def close(self) -> None:
         self.port.close()
@@ -241,12 +258,13 @@ class TcpInConnection:
             self._drop_client("closed")
         return data
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
+        """Send or queue ``data`` whole; False when it was dropped (no client, or the client does not read)."""
         if self.port is None:
-            return
+            return False
         if self._out:
             if len(self._out) + len(data) > self.max_queue:
-                return  # the client does not read: drop whole datagrams, never part of a frame
+                return False  # the client does not read: drop whole datagrams, never part of a frame
             self._out += data
             data = bytes(self._out)
             self._out.clear()
@@ -256,9 +274,10 @@ class TcpInConnection:
             sent = 0
         except OSError as exc:
             self._drop_client(str(exc))
-            return
+            return False
         if sent < len(data):
             self._out += data[sent:]
+        return True
 
     def close(self) -> None:
         if self.port is not None:

@@ -65,6 +65,17 @@ def _interrupt_mid_flight(tmp_path: Path, sig: int, to_group: bool) -> tuple[int
             proc.wait(timeout=10)
 
 
+def setpoint_count(tlog: Path) -> int:
+    """SET_ATTITUDE_TARGET frames in a .tlog, read with pymavlink."""
+    from pymavlink import mavutil
+
+    conn, n = mavutil.mavlink_connection(str(tlog), dialect="common"), 0
+    while (msg := conn.recv_msg()) is not None:
+        n += msg.get_type() == "SET_ATTITUDE_TARGET"
+    conn.close()
+    return n
+
+
 def _check_clean_hold(out: Path, sig_name: str) -> None:
     for f in ("companion/steps.csv", "companion/summary.json", "vehicle/truth.csv", "vehicle/truth_summary.json",
               "summary.json", "companion.log", "vehicle.log"):
@@ -82,6 +93,11 @@ def _check_clean_hold(out: Path, sig_name: str) -> None:
     hold_at, stop_at = vlog.find("-> HOLD"), vlog.find("stopped (SIGTERM)")
     assert 0 <= hold_at < stop_at, vlog[-1500:]
     assert "SIGINT" not in vlog
+    # both sides' console logs and .tlogs, flushed: every setpoint the companion sent is in both .tlogs
+    for f in ("companion/console.log", "vehicle/console.log"):
+        assert b"mission start" in (out / f).read_bytes(), f
+    assert setpoint_count(out / "companion/companion.tlog") == comp["setpoints_sent"] == truth["accepted_setpoints"]
+    assert setpoint_count(out / "vehicle/vehicle.tlog") == comp["setpoints_sent"]
 
 
 @pytest.mark.integration
@@ -131,3 +147,20 @@ def test_help_lists_every_exit_code(capsys):
     text = capsys.readouterr().out
     listed = {int(line.split()[0]) for line in text.split("exit codes:")[1].splitlines() if line.strip()[:1].isdigit()}
     assert listed == {int(c) for c in ExitCode}
+
+
+def test_a_closed_stderr_does_not_end_the_demo(monkeypatch):
+    # Ctrl-C reaches the whole foreground group: a pipe reader of the demo's stderr (| tee) dies with it, and the
+    # demo's next progress line must not raise out of its signal handler or the flight loop
+    import io
+
+    class Broken(io.TextIOBase):
+        def write(self, _s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(sys, "stderr", Broken())
+    demo_cli._note("mission start")  # no exception
+    closed = io.StringIO()
+    closed.close()
+    monkeypatch.setattr(sys, "stderr", closed)
+    demo_cli._note("companion ended")  # ValueError: I/O operation on closed file, swallowed

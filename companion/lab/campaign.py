@@ -270,7 +270,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
             spawn = fork_popen
         opts = DemoOptions(scenario_path=scen_path, out_dir=out / "flight", seed=p["vehicle_seed"],
                            vehicle_config=veh_path, controller_config=ctl_path, timeout_s=spec.timeout_s,
-                           spawn=spawn, plots=False,
+                           spawn=spawn, plots=False, tlog=False,
                            # a watchdog abort (exit 7: the safe stop) is an outcome of the run, counted as such
                            allow_companion_failure=True)
         res = None
@@ -574,6 +574,7 @@ def _write_summary(out_dir: Path, rows: list[dict], extra: dict, wall: float, ma
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
     summary["plots"] = [str(p) for p in write_plots(out_dir / "plots", rows, margin)]
     (out_dir / "campaign_summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))  # every command's record: OUT/summary.json
     return summary
 
 
