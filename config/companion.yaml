@@ -14,7 +14,8 @@ link:
     link_id: 0                       # [0, 255]: the link id in our signatures
     require: true                    # true | false: with a key: refuse unsigned / badly signed / replayed frames
 control:
-  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: telemetry / control rate requested from the vehicle
+  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: the control rate of companion fly: requested from the
+                                     #   vehicle, checked against what it streams
 rate_loop:
   tau_s: 0.02                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
                                      #   - q))

@@ -5,7 +5,8 @@ base: companion.yaml
 link:
   connect: "udpin:127.0.0.1:14540"   # a string: pymavlink connection string; --connect overrides it
 control:
-  rate_hz: 100.0                     # [Hz] [10.0, 2000.0]: telemetry / control rate requested from the vehicle
+  rate_hz: 100.0                     # [Hz] [10.0, 2000.0]: the control rate of companion fly: requested from the
+                                     #   vehicle, checked against what it streams
 rate_loop:
   tau_s: 0.05                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
                                      #   - q))

@@ -66,7 +66,8 @@ escape:
                                      #   this
 
 control:
-  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: control rate
+  rate_hz: 250.0                     # [Hz] [10.0, 2000.0]: control rate of companion simulate; companion fly runs at
+                                     #   the companion file's
 
 qp:
   backend: daqp                      # daqp | osqp: daqp: exact dense active set (default: fastest to meet the

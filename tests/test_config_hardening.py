@@ -75,7 +75,8 @@ def test_shipped_scenarios_load_on_both_sides(path):
 
 
 def test_shipped_files_agree_on_the_control_rate():
-    # `companion fly` refuses a pair of files whose control rates differ; the shipped ones must agree.
+    # `companion fly` runs at the companion file's rate; the shipped controller file's (companion simulate's) is
+    # the same, so that simulate and the lockstep demo fly the same periods.
     assert load_companion_config(CONFIG / "companion.yaml").rate_hz == load_controller_config(
         CONFIG / "controller.yaml").rate_hz
 
@@ -322,19 +323,21 @@ def test_every_error_class_is_covered_for_every_loader():
 
 
 @pytest.mark.timeout(90)
-def test_fly_refuses_control_rates_that_disagree(tmp_path):
+def test_fly_runs_at_the_companion_files_control_rate(tmp_path):
+    # One control-rate setting: the companion file's control.rate_hz; a controller file with another rate (the
+    # rate of companion simulate) is not refused, fly says which rate it runs at and goes on to the vehicle
+    # (here a port nobody sends to: the heartbeat timeout, exit 4, not a configuration error).
     data = yaml.safe_load((CONFIG / "companion.yaml").read_text())
     set_key(data, "control.rate_hz", 200.0)
-    bad = tmp_path / "companion.yaml"
-    bad.write_text(yaml.safe_dump(data, sort_keys=False))
-    case = Case("rate-mismatch", "companion", "fly", "control.rate_hz", 200.0)
-    proc = _run(_command(case, bad, tmp_path))
-    assert proc.returncode == EXIT_CONFIG and "Traceback" not in proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, proc.stderr
-    msg = lines[0]
-    assert str(bad) in msg and "control.rate_hz = 200.0" in msg
-    assert str(CONFIG / "controller.yaml") in msg and "250.0" in msg and "must agree" in msg and "(allowed: 250" in msg
+    set_key(data, "session.heartbeat_timeout_s", 1.0)
+    other = tmp_path / "companion.yaml"
+    other.write_text(yaml.safe_dump(data, sort_keys=False))
+    case = Case("rate-from-companion", "companion", "fly", "control.rate_hz", 200.0)
+    proc = _run(_command(case, other, tmp_path))
+    assert proc.returncode == int(ExitCode.NO_HEARTBEAT), (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    said = [ln for ln in proc.stderr.splitlines() if "control rate 200 Hz from" in ln]
+    assert len(said) == 1 and str(other) in said[0] and "control.rate_hz = 250" in said[0], proc.stderr
 
 
 @pytest.mark.timeout(90)

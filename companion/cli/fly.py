@@ -17,6 +17,7 @@ Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 4 no heartbeat, 5 refused
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -88,13 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
+    # One control-rate setting: fly runs at the companion file's control.rate_hz (requested from the vehicle
+    # and checked against what it streams at start-up). The controller file's control.rate_hz is the rate of
+    # the offline tools (companion simulate, bench), which have no vehicle; here it is replaced.
     if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
-        print(
-            f"companion fly: configuration error: {args.config}: control.rate_hz = {cfg.rate_hz}: differs from "
-            f"{args.controller_config}: control.rate_hz = {ccfg.rate_hz} (allowed: {ccfg.rate_hz:g}, the two must agree)",
-            file=sys.stderr,
-        )
-        return int(ExitCode.CONFIG)
+        logging.getLogger("companion.fly").info(
+            "control rate %g Hz from %s (control.rate_hz); %s's control.rate_hz = %g is for companion simulate only",
+            cfg.rate_hz, args.config, args.controller_config, ccfg.rate_hz)
+    ccfg = dataclasses.replace(ccfg, rate_hz=cfg.rate_hz)
     varying = [(i, o) for i, o in enumerate(scenario.obstacles) if o.radius_varies]
     if varying:  # in flight each obstacle's radius is the scenario's constant radius_m
         i, o = varying[0]

@@ -127,6 +127,16 @@ declare(
                                      doc="roll and yaw rate setpoints clipped to this"),
     max_tilt_compensation=Param(1.2, ge=1.0, le=2.0,
                                             doc="thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this"),
+    lateral_ki_per_s3=Param(0.0, ge=0.0, le=100.0, unit="1/s^3",
+                            doc="integral action: + ki * integral(lateral dt) inside roll_des; 0 = PD only; "
+                                "needs kd * kp > ki"),
+    max_integral_roll_rad=Param(0.0, ge=0.0, le=0.5, unit="rad",
+                                doc="the integral term's share of roll_des is kept within this (anti-windup)"),
+    lateral_rate_source=Param("reported", choices=("reported", "positions"),
+                              doc="lateral_rate: the vehicle's reported velocity | a filtered difference of its "
+                                  "positions"),
+    lateral_rate_filter_tau_s=Param(0.1, ge=0.0, le=2.0, unit="s",
+                                    doc="(positions) low-pass of the position difference"),
     gravity_m_s2=INTERNAL,  # the controller model's, set by the runtime
 )
 
@@ -238,7 +248,8 @@ class RealtimeSettings:
 class CompanionConfig:
     link: LinkSettings = section(LinkSettings, required=True)
     rate_hz: float = param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz",
-                           doc="telemetry / control rate requested from the vehicle")
+                           doc="the control rate of companion fly: requested from the vehicle, checked against what it "
+                               "streams")
     tau_s: float = param(ge=1e-4, le=1.0, unit="s", key="rate_loop.tau_s",
                          doc="the vehicle's pitch-rate loop time constant (M = J/tau (q_sp - q))")
     thrust_map: ThrustMap = section(ThrustMap, required=True, doc="F = scale * c(u), c(u) = (1 - k) u + k u^2, "
@@ -305,6 +316,12 @@ def load_companion_config(path: str | Path, *, sets: Iterable[str] = ()) -> Comp
             f, "watchdog.telemetry_stale_s", wd.telemetry_stale_s, "must exceed one control period",
             f"({1.0 / cfg.rate_hz:.6g}, 60]",
         )
+    og = cfg.out_of_plane.gains
+    if og.lateral_ki_per_s3 > 0.0 and not og.lateral_ki_per_s3 < og.lateral_kp_per_s2 * og.lateral_kd_per_s:
+        # s^3 + kd s^2 + kp s + ki: stable (Routh-Hurwitz) only for kd kp > ki
+        raise ConfigError(f, "out_of_plane.lateral_ki_per_s3", og.lateral_ki_per_s3,
+                          "the lateral hold with integral action is unstable unless ki < kp * kd",
+                          f"[0, {og.lateral_kp_per_s2 * og.lateral_kd_per_s:g})")
     cpu = cfg.realtime.cpu
     if cpu is not None and cpu >= (os.cpu_count() or 1):
         raise ConfigError(f, "realtime.cpu", cpu, f"no such CPU on this machine ({os.cpu_count()} CPUs)",

@@ -124,7 +124,8 @@ declare(
     position=SectionSpec(), orientation=SectionSpec(), cbf=SectionSpec(),
     qp=SectionSpec(),
     escape=SectionSpec(doc="deadlock detection and escape (docs/deadlock.md); optional: absent keys take the defaults"),
-    rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz", doc="control rate"),
+    rate_hz=Param(ge=10.0, le=2000.0, unit="Hz", key="control.rate_hz",
+                  doc="control rate of companion simulate; companion fly runs at the companion file's"),
     source=INTERNAL,
 )
 SCHEMA = Schema(ControllerConfig, search=[DEFAULT_CONTROLLER_CONFIG.parent])

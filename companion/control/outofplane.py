@@ -32,6 +32,13 @@ class OutOfPlaneGains:
     max_rate_rad_s: float
     max_tilt_compensation: float
     gravity_m_s2: float = 9.81
+    # integral action on the lateral offset (LateralHold below); 0: the PD law above, as the bundled vehicle flies
+    lateral_ki_per_s3: float = 0.0
+    max_integral_roll_rad: float = 0.0  # |ki ∫lateral dt| / g is kept within this roll (anti-windup)
+    # "reported": the lateral rate the vehicle reports; "positions": a filtered difference of its positions (an
+    # autopilot whose velocity estimate disagrees with its own position for seconds, e.g. PX4 SIH)
+    lateral_rate_source: str = "reported"
+    lateral_rate_filter_tau_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -86,3 +93,55 @@ def out_of_plane_rates_axes(g: OutOfPlaneGains, lateral_m: float, lateral_rate_m
     p = _clip(g.roll_gain_per_s * (err[0] * bx[0] + err[1] * bx[1] + err[2] * bx[2]), g.max_rate_rad_s)
     r = _clip(g.yaw_gain_per_s * (err[0] * bz[0] + err[1] * bz[1] + err[2] * bz[2]), g.max_rate_rad_s)
     return OutOfPlaneCommand(p, r, roll_wanted)
+
+
+class LateralHold:
+    """The lateral offset, its rate and its integral, from one position sample to the next (vehicle time).
+
+    The PD law leaves a steady offset under any steady lateral force it does not know of: an attitude estimate
+    biased in roll by δφ holds the vehicle at lateral = -g δφ / kp, a reported lateral velocity biased by δv at
+    -kd δv / kp. The integral term ki ∫lateral dt removes it; the hold then reads
+
+        φ_des = clip(-(kp·lateral + kd·lateral_rate + ki·∫lateral dt) / g, ±φ_max)
+
+    with ki ∫lateral dt / g kept within ±max_integral_roll_rad (the integral stops growing there), and
+    kd·kp > ki for the third-order loop to be stable. With ``lateral_rate_source = "positions"`` the rate is the
+    difference of successive positions, low-passed with ``lateral_rate_filter_tau_s``. Pure: the times are the
+    samples' own (time_boot_ms); a sample that is not newer than the last one changes nothing.
+    """
+
+    def __init__(self, g: OutOfPlaneGains) -> None:
+        if g.lateral_rate_source not in ("reported", "positions"):
+            raise ValueError(f"lateral_rate_source = {g.lateral_rate_source!r}: allowed reported, positions")
+        self.g = g
+        self.integral_m_s = 0.0
+        self._t_ms: int | None = None
+        self._lat_m = 0.0
+        self._rate_m_s = 0.0
+
+    def update(self, time_boot_ms: int, lateral_m: float, reported_rate_m_s: float) -> tuple[float, float]:
+        """(lateral rate, integral term as an acceleration ki ∫lateral dt) after this sample."""
+        g = self.g
+        if self._t_ms is None:
+            self._t_ms, self._lat_m = time_boot_ms, lateral_m
+            self._rate_m_s = reported_rate_m_s
+        elif time_boot_ms > self._t_ms:
+            dt = (time_boot_ms - self._t_ms) / 1000.0
+            if g.lateral_rate_source == "positions":
+                a = dt / (g.lateral_rate_filter_tau_s + dt) if g.lateral_rate_filter_tau_s > 0.0 else 1.0
+                self._rate_m_s += a * ((lateral_m - self._lat_m) / dt - self._rate_m_s)
+            if g.lateral_ki_per_s3 > 0.0:
+                lim = g.max_integral_roll_rad * g.gravity_m_s2 / g.lateral_ki_per_s3
+                self.integral_m_s = _clip(self.integral_m_s + lateral_m * dt, lim)
+            self._t_ms, self._lat_m = time_boot_ms, lateral_m
+        rate = reported_rate_m_s if g.lateral_rate_source == "reported" else self._rate_m_s
+        return rate, g.lateral_ki_per_s3 * self.integral_m_s
+
+
+def out_of_plane_rates_held(g: OutOfPlaneGains, hold: LateralHold, time_boot_ms: int, lateral_m: float,
+                            reported_rate_m_s: float, body_axes: tuple[float, ...]) -> OutOfPlaneCommand:
+    """:func:`out_of_plane_rates_axes` with the rate and the integral of :class:`LateralHold`: the integral enters
+    as an offset of the lateral, lateral + ki ∫lateral dt / kp (kp > 0), or, with kp = 0, not at all."""
+    rate, i_acc = hold.update(time_boot_ms, lateral_m, reported_rate_m_s)
+    lat = lateral_m + (i_acc / g.lateral_kp_per_s2 if g.lateral_kp_per_s2 > 0.0 else 0.0)
+    return out_of_plane_rates_axes(g, lat, rate, body_axes)

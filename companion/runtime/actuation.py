@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from companion.control.outofplane import out_of_plane_rates_axes, tilt_compensation
+from companion.control.outofplane import LateralHold, out_of_plane_rates_axes, out_of_plane_rates_held, tilt_compensation
 from companion.estimation.hover import HoverThrustEstimator, thrust_curve_inverse
 from companion.mavlink.telemetry import AttitudeSample, PositionSample
 from companion.runtime.setpoint import RateLoopInverse, ThrustMapper
@@ -43,6 +43,9 @@ class Actuator:
         self.thrust = thrust
         self.hover = hover
         self.oop = oop
+        # integral action / rate from positions on the lateral axis (px4); None: the PD law on what is reported
+        self.lateral_hold = (LateralHold(oop) if oop is not None and (oop.lateral_ki_per_s3 > 0.0
+                             or oop.lateral_rate_source != "reported") else None)
         self.mass_kg = mass_kg
         self.gravity_m_s2 = gravity_m_s2
         self.intervals = {k: 0 for k in self.inverses}  # how many setpoints assumed each interval
@@ -64,7 +67,11 @@ class Actuator:
         p_sp = r_sp = 0.0
         tilt = 1.0
         if self.oop is not None and pos is not None:
-            cmd = out_of_plane_rates_axes(self.oop, pos.lateral_m, pos.lateral_rate_m_s, sample.body_axes)
+            if self.lateral_hold is None:
+                cmd = out_of_plane_rates_axes(self.oop, pos.lateral_m, pos.lateral_rate_m_s, sample.body_axes)
+            else:
+                cmd = out_of_plane_rates_held(self.oop, self.lateral_hold, pos.time_boot_ms, pos.lateral_m,
+                                              pos.lateral_rate_m_s, sample.body_axes)
             p_sp, r_sp = cmd.roll_rate_rad_s, cmd.yaw_rate_rad_s
             tilt = tilt_compensation(sample.thrust_lateral, self.oop.max_tilt_compensation)
         u, clipped = self.thrust.normalised(thrust_n * tilt)

@@ -175,19 +175,14 @@ class Netns:
 
 def _derived_companion_config(src: Path, instance: int, dst: Path) -> dict:
     data = yaml.safe_load(src.read_text())
+    if data.get("base"):  # an override file: its base is named relative to the file it is in
+        data["base"] = str((Path(src).resolve().parent / data["base"]).resolve())
     if instance:
         data["link"]["connect"] = f"udpin:127.0.0.1:{14540 + instance}"
         data["link"]["target_system"] = instance + 1
         data["link"]["source_system"] = instance + 1
     dst.write_text(yaml.safe_dump(data, sort_keys=False))
     return data
-
-
-def _derived_controller_config(src: Path, rate_hz: float, dst: Path) -> None:
-    """The one controller file with the companion file's control rate (`companion fly` wants them equal)."""
-    data = yaml.safe_load(src.read_text())
-    data["control"]["rate_hz"] = rate_hz
-    dst.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
 def _truth_rows(path: Path) -> list[dict]:
@@ -366,8 +361,7 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
     instance = free_instance()
     ccfg_path = run_dir / "companion.yaml"
     ccfg = _derived_companion_config(Path(opts.companion_config), instance, ccfg_path)
-    ctl_path = run_dir / "controller.yaml"
-    _derived_controller_config(Path(opts.controller_config), float(ccfg["control"]["rate_hz"]), ctl_path)
+    ctl_path = Path(opts.controller_config)  # as shipped: fly runs at the companion file's control rate
     result = FlightResult(str(run_dir), None, instance)
     env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
