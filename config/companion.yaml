@@ -66,6 +66,13 @@ out_of_plane:                        # optional section: roll, yaw and lateral h
   yaw_gain_per_s: 3.0                # [1/s] (0.0, 100.0]: yaw rate = -gain * (yaw - heading)
   max_rate_rad_s: 3.0                # [rad/s] (0.0, 30.0]: roll and yaw rate setpoints clipped to this
   max_tilt_compensation: 1.2         # [1.0, 2.0]: thrust scaled by 1 / sqrt(1 - t_lateral^2), at most this
+  lateral_ki_per_s3: 0.0             # [1/s^3] [0.0, 100.0]: integral action: + ki * integral(lateral dt) inside
+                                     #   roll_des; 0 = PD only; needs kd * kp > ki
+  max_integral_roll_rad: 0.0         # [rad] [0.0, 0.5]: the integral term's share of roll_des is kept within this
+                                     #   (anti-windup)
+  lateral_rate_source: reported      # reported | positions: lateral_rate: the vehicle's reported velocity | a
+                                     #   filtered difference of its positions
+  lateral_rate_filter_tau_s: 0.1     # [s] [0.0, 2.0]: (positions) low-pass of the position difference
 estimator:                           # tuned for the bundled vehicle's default sensor noise (1 sigma)
   position_sigma_m: 0.01             # [m] (0.0, 10.0]: position measurement noise, 1 sigma
   velocity_sigma_m_s: 0.02           # [m/s] (0.0, 10.0]: velocity measurement noise, 1 sigma
@@ -117,6 +124,9 @@ watchdog:
   max_angle_sigma_rad: 0.3           # [rad] (0.0, 10.0]: estimator divergence bound (1 sigma)
   late_step_fraction: 1.0            # (0.0, 100.0]: a step is late when its latency exceeds this fraction of the
                                      #   period
+  brake_before_hold_s: 1.5           # [s] [0.0, 10.0]: on giving up (repeated infeasibility) with a sound estimate:
+                                     #   stop where we are with the barrier on, at most this long, then hold; 0: hold at
+                                     #   once
 realtime:                            # optional section: the control loop's scheduling (docs/realtime.md)
   priority: 0                        # [0, 99]: SCHED_FIFO priority (--rt-priority); 0: normal scheduling
   cpu: null                          # [0, 4095] | null: pin the loop to this CPU (< the machine's CPU count); null:

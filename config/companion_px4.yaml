@@ -7,8 +7,9 @@ link:
 control:
   rate_hz: 100.0                     # [Hz] [10.0, 2000.0]: the control rate of companion fly: requested from the
                                      #   vehicle, checked against what it streams
-rate_loop:
-  tau_s: 0.05                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
+rate_loop:                           # PX4's rate loop + SIH's 50 ms motor lag, fitted to recorded flights (docs/sitl-px4.md):
+                                     # 32 ms dead time + 20 ms + 40 ms lags; 0.05 s rang at 2 Hz (pitch +-0.5 rad)
+  tau_s: 0.1                         # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
                                      #   - q))
 thrust_map:
   kind: hover                        # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
@@ -22,6 +23,15 @@ hover_estimator:
 autopilot:
   profile: px4                       # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
                                      #   must match
+out_of_plane:                        # PX4's LOCAL_POSITION_NED velocity disagrees with its own position by up to
+                                     # 0.4 m/s for seconds, and its roll estimate is a few 0.01 rad off: the rate from
+                                     # positions and integral action remove the offsets the PD hold kept (docs/sitl-px4.md)
+  lateral_ki_per_s3: 5.0             # [1/s^3] [0.0, 100.0]: integral action: + ki * integral(lateral dt) inside
+                                     #   roll_des; 0 = PD only; needs kd * kp > ki
+  max_integral_roll_rad: 0.1         # [rad] [0.0, 0.5]: the integral term's share of roll_des is kept within this
+                                     #   (anti-windup)
+  lateral_rate_source: positions     # reported | positions: lateral_rate: the vehicle's reported velocity | a
+                                     #   filtered difference of its positions
 estimator:                           # LOCAL_POSITION_NED / ATTITUDE are PX4's own (smooth) estimates; the model misses
                                      # SIH's drag (1 N per m/s) and motor lag (50 ms): larger process noise
   position_sigma_m: 0.02             # [m] (0.0, 10.0]: position measurement noise, 1 sigma

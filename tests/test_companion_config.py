@@ -77,12 +77,17 @@ def test_fly_cli_reports_a_config_error_with_exit_3(tmp_path, capsys):
     assert "rate_loop.tau_s = 5.0" in err and "[0.0001, 1.0]" in err
 
 
-def test_fly_cli_rejects_a_rate_that_disagrees_with_the_controller(tmp_path, capsys):
-    p = _write(tmp_path, lambda d: d["control"].update(rate_hz=500.0))
+def test_fly_cli_runs_at_the_companion_files_rate_whatever_the_controller_file_says(tmp_path, caplog):
+    # one control-rate setting (issue 14): 500 Hz here, 250 Hz in the controller file (companion simulate's);
+    # not a configuration error: fly goes on to wait for the vehicle (none here: exit 4)
+    p = _write(tmp_path, lambda d: (d["control"].update(rate_hz=500.0),
+                                    d["session"].update(heartbeat_timeout_s=0.5)))
+    caplog.set_level("INFO")
     rc = fly_cli.main(["--scenario", str(ROOT / "config/scenarios/a.yaml"), "--out", str(tmp_path / "o"),
-                       "--config", str(p)])
-    assert rc == ExitCode.CONFIG
-    assert "control.rate_hz = 500.0" in capsys.readouterr().err
+                       "--config", str(p), "--connect", "udpin:127.0.0.1:1"])
+    assert rc == ExitCode.NO_HEARTBEAT
+    assert any("control rate 500 Hz from" in r.getMessage() and "control.rate_hz = 250" in r.getMessage()
+               for r in caplog.records)
 
 
 def test_fly_cli_usage_error_is_exit_2():

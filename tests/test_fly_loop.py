@@ -183,6 +183,7 @@ class AlwaysInfeasible(SequentialController):
 
 def test_repeated_infeasibility_aborts_after_the_configured_count(tmp_path):
     r, link, sc, clock = _runner(tmp_path, "a", AlwaysInfeasible)
+    r.cfg = dataclasses.replace(r.cfg, watchdog=dataclasses.replace(r.cfg.watchdog, brake_before_hold_s=0.0))
     T = _start(r, sc, clock)
     limit = r.cfg.watchdog.max_consecutive_infeasible
     for k in range(limit - 1):
@@ -190,6 +191,88 @@ def test_repeated_infeasibility_aborts_after_the_configured_count(tmp_path):
     assert r.abort is None
     _period(r, sc, T + 4 * limit, clock=clock)
     assert r.abort is not None and "infeasible" in r.abort[1] and f"{limit} steps in a row" in r.abort[1]
+
+
+class InfeasibleRecording(SequentialController):
+    """Feasible for the first ``feasible_steps`` steps, then always infeasible; records each step's reference."""
+
+    refs: list = []
+    feasible_steps = 150
+
+    def step(self, t, x, ref, obstacles):
+        type(self).refs.append((ref.position_m, ref.velocity_m_s, len(obstacles)))
+        res = super().step(t, x, ref, obstacles)
+        if len(type(self).refs) <= self.feasible_steps:
+            return res
+        return res._replace(status=StepStatus.INFEASIBLE, fallback=True)
+
+
+def _moving(k):
+    """a_sitl's start (a level hover at (0, 3)), accelerating along x at 2 m/s^2 from mission start: 1.2 m/s
+    when it gives up, never at rest."""
+    t = 0.004 * k
+    return (t * t, 3.0, 0.0, 2.0 * t, 0.0, 0.0)
+
+
+def _give_up(r, sc, clock, T):
+    InfeasibleRecording.refs = []
+    n = InfeasibleRecording.feasible_steps + r.cfg.watchdog.max_consecutive_infeasible
+    for k in range(n):
+        _period(r, sc, T + 4 * k, clock=clock, state=_moving(k))
+    assert r.abort is None and r._brake is not None and "infeasible" in r._brake.reason
+    return n
+
+
+def test_giving_up_brakes_with_the_barrier_on_for_at_most_the_bound_then_aborts(tmp_path):
+    """Repeated infeasibility with a sound estimate: the loop keeps flying the controller (its barrier rows
+    included), toward a stop where it gave up, for at most watchdog.brake_before_hold_s of mission time; the
+    abort (and so the hold) follows, its reason saying so."""
+    r, link, sc, clock = _runner(tmp_path, "a_sitl", InfeasibleRecording)
+    bound = r.cfg.watchdog.brake_before_hold_s
+    assert bound > 0.0  # the shipped configuration brakes first
+    T = _start(r, sc, clock)
+    k = n = _give_up(r, sc, clock, T)
+    x_stop = (float(r.ekf.x[0]), float(r.ekf.x[1]))
+    n_sent = len(link.setpoints)
+    while r.abort is None and k < n + 2000:
+        _period(r, sc, T + 4 * k, clock=clock, state=_moving(k))
+        k += 1
+    braked = k - n  # periods answered while braking (the abort is set in the last one's step)
+    assert len(link.setpoints) == n_sent + braked
+    assert braked == pytest.approx(bound / 0.004, abs=1.5)  # the bound, in mission time
+    refs = InfeasibleRecording.refs[n:]
+    assert len(refs) == braked
+    assert all(p == pytest.approx(x_stop) and v == (0.0, 0.0) for p, v, _ in refs)  # stop where it gave up
+    assert all(m == len(sc.obstacles) >= 1 for _, _, m in refs)  # the barrier's obstacles in every step
+    code, reason = r.abort
+    assert code == ExitCode.WATCHDOG and "infeasible" in reason and "braked" in reason and "time bound" in reason
+    s = r._summary(code, reason)["brake"]
+    assert s["start_t_s"] == pytest.approx(0.004 * (n - 1)) and s["stopped"] is False
+    assert s["end_t_s"] - s["start_t_s"] == pytest.approx(bound, abs=0.0041) and s["start_speed_m_s"] > 1.0
+
+
+def test_braking_ends_once_the_estimate_is_at_rest_and_level(tmp_path):
+    r, link, sc, clock = _runner(tmp_path, "a_sitl", InfeasibleRecording)
+    T = _start(r, sc, clock)
+    k = n = _give_up(r, sc, clock, T)
+    x, _, _, v, _, _ = _moving(n)
+    while r.abort is None and k < n + 1000:  # decelerating at 4 m/s^2 to a stop, level
+        v = max(0.0, v - 4.0 * 0.004)
+        x += v * 0.004
+        _period(r, sc, T + 4 * k, clock=clock, state=(x, 3.0, 0.0, v, 0.0, 0.0))
+        k += 1
+    assert r.abort is not None and "at rest and level" in r.abort[1] and r._brake.stopped
+    assert r._brake.end_s - r._brake.start_s < r.cfg.watchdog.brake_before_hold_s
+
+
+def test_an_unsound_estimate_while_braking_aborts_at_once(tmp_path):
+    r, link, sc, clock = _runner(tmp_path, "a_sitl", InfeasibleRecording)
+    T = _start(r, sc, clock)
+    n = _give_up(r, sc, clock, T)
+    sent = len(link.setpoints)
+    r.ekf.kf.x[0] = float("nan")
+    _period(r, sc, T + 4 * n, clock=clock, state=_moving(n))
+    assert r.abort is not None and "estimator diverged" in r.abort[1] and len(link.setpoints) == sent
 
 
 def test_estimator_divergence_aborts_before_computing_from_the_estimate(tmp_path):

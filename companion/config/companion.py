@@ -223,6 +223,10 @@ class WatchdogSettings:
     max_angle_sigma_rad: float = param(gt=0.0, le=10.0, unit="rad", doc="estimator divergence bound (1 sigma)")
     late_step_fraction: float = param(gt=0.0, le=100.0,
                                       doc="a step is late when its latency exceeds this fraction of the period")
+    brake_before_hold_s: float = param(1.5, ge=0.0, le=10.0, unit="s",
+                                       doc="on giving up (repeated infeasibility) with a sound estimate: stop "
+                                           "where we are with the barrier on, at most this long, then hold; 0: "
+                                           "hold at once")
 
 
 @dataclass(frozen=True)

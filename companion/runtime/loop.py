@@ -30,6 +30,7 @@ import numpy as np
 
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
+from companion.control.reference import SetpointRef
 from companion.control.outofplane import tilt_compensation
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
@@ -47,6 +48,23 @@ CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one 
 HELD_RESTART_FALLBACK_MS = 2000
 # Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
 PRE_MISSION_PUMP_CAP_S = 0.25
+# giving up (PeriodLoop._give_up): braking ends when the estimate is this still, or at its time bound
+BRAKE_STOP_SPEED_M_S = 0.2
+BRAKE_LEVEL_RAD = 0.1
+BRAKE_LEVEL_RATE_RAD_S = 0.5
+
+
+@dataclasses.dataclass
+class BrakeState:
+    start_s: float  # mission time braking began
+    until_s: float  # its bound
+    code: ExitCode  # the abort that follows
+    reason: str
+    ref: "SetpointRef"
+    start_speed_m_s: float
+    end_s: float | None = None
+    end_speed_m_s: float | None = None
+    stopped: bool = False
 PRE_MISSION_PUMP_MAX_POLLS = 50
 
 
@@ -334,6 +352,8 @@ class PeriodLoop:
         return x, comp_s
 
     def _reference_at(self, t_c: float, x: np.ndarray):
+        if self._brake is not None:
+            return self._brake.ref.sample(t_c)  # giving up: stop where we are, the barrier rows still on
         if t_c > self.scenario.duration_s and self.cfg.session.end_action == "park":
             return self._park_ref(x).sample(t_c)  # the park end action: the CBF stays on, the reference moves away
         if t_c > self.scenario.duration_s and self._hover_ref is not None:
@@ -439,15 +459,43 @@ class PeriodLoop:
 
     def _step_watchdogs(self, t: float, res) -> None:
         wd = self.cfg.watchdog
+        if self._brake is not None:
+            self._brake_step(t)
+            return
         if res.status is not StepStatus.SOLVED or res.fallback:
             self._consecutive_infeasible += 1
             if self._consecutive_infeasible >= wd.max_consecutive_infeasible:
-                self._set_abort(
-                    ExitCode.WATCHDOG,
-                    f"controller infeasible/unverified {self._consecutive_infeasible} steps in a row (t = {t:.3f} s, "
-                    f"status {res.status.value}, limit {wd.max_consecutive_infeasible})",
-                )
+                self._give_up(t, ExitCode.WATCHDOG,
+                              f"controller infeasible/unverified {self._consecutive_infeasible} steps in a row (t = "
+                              f"{t:.3f} s, status {res.status.value}, limit {wd.max_consecutive_infeasible})")
         else:
             self._consecutive_infeasible = 0
-        if t >= self._flight_end_s:
+        if t >= self._flight_end_s and self._brake is None:
             self.mission_done = True
+
+    # ------------------------------------------------------------------------------------ giving up safely
+    def _give_up(self, t: float, code: ExitCode, reason: str) -> None:
+        """The mission cannot go on, but the estimate is sound (it was checked before this step): first stop
+        where we are, with the controller and its barrier rows still flying (``watchdog.brake_before_hold_s``
+        of mission time at most), then the abort and the autopilot's hold. With 0: the abort at once."""
+        bs = self.cfg.watchdog.brake_before_hold_s
+        if bs <= 0.0:
+            self._set_abort(code, reason)
+            return
+        x = self.ekf.x
+        self._brake = BrakeState(t, t + bs, code, reason, SetpointRef(float(x[0]), float(x[1])),
+                                 math.hypot(float(x[3]), float(x[4])))
+        log.warning("giving up (%s): braking to (%.2f, %.2f) m with the barrier on, at most %g s, then hold",
+                    reason, float(x[0]), float(x[1]), bs)
+
+    def _brake_step(self, t: float) -> None:
+        """Braking: done once the estimate is at rest and level (BRAKE_* below), or at its time bound."""
+        b = self._brake
+        x = self.ekf.x
+        speed = math.hypot(float(x[3]), float(x[4]))
+        still = speed < BRAKE_STOP_SPEED_M_S and abs(float(x[2])) < BRAKE_LEVEL_RAD \
+            and abs(float(x[5])) < BRAKE_LEVEL_RATE_RAD_S
+        if still or t >= b.until_s:
+            b.end_s, b.end_speed_m_s, b.stopped = t, speed, still
+            how = "at rest and level" if still else f"time bound reached, {speed:.2f} m/s"
+            self._set_abort(b.code, f"{b.reason}; braked {t - b.start_s:.2f} s first ({how})")

@@ -78,6 +78,11 @@ def _session(r: "FlightRunner", code: ExitCode, message: str) -> dict:
         "limits": {"max_thrust_n": r.model.max_thrust_n, "max_moment_nm": r.model.max_moment_nm},
         "exit_code": int(code),
         "exit_reason": message,
+        # giving up: braking with the barrier on before the hold (PeriodLoop._give_up); None: no brake
+        "brake": None if getattr(r, "_brake", None) is None else {
+            "start_t_s": r._brake.start_s, "end_t_s": r._brake.end_s, "bound_s": r._brake.until_s - r._brake.start_s,
+            "start_speed_m_s": r._brake.start_speed_m_s, "end_speed_m_s": r._brake.end_speed_m_s,
+            "stopped": r._brake.stopped, "reason": r._brake.reason},
         "mission_start_time_boot_ms": r.mission_t0_ms,
         "took_over_armed_vehicle": r.took_over,
         "end_action": r.cfg.session.end_action,
