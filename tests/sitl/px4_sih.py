@@ -58,6 +58,29 @@ class FlightOptions:
     # PX4 parameters in effect from boot, for those that need a reboot (e.g. EKF2_HGT_REF): PX4 is booted once
     # in the fresh working directory, they are set (PX4 saves them there), PX4 is shut down and booted again
     boot_params: dict = field(default_factory=dict)
+    # the indoor external-vision configuration (docs/sitl-px4.md): the world process sends the truth plus
+    # ev_noise_m of white noise as a motion-capture ODOMETRY, and PX4 fuses it instead of GNSS / baro / mag
+    ev: bool = False
+    ev_noise_m: float = 0.005
+    # real-time priority (SCHED_FIFO) for PX4 and the companion's loop, as on a vehicle whose autopilot has a CPU
+    # of its own: PX4 under ``chrt -f rt_priority``, ``companion fly --rt-priority rt_priority + 1``; 0: off
+    rt_priority: int = 0
+
+
+# EKF2 set up for an external-vision (motion-capture) source instead of GNSS, baro and mag; every one needs a
+# reboot or is read at EKF2's start (src/modules/ekf2/params_external_vision.yaml, module.yaml,
+# params_gnss.yaml, params_barometer.yaml, params_magnetometer.yaml of the PX4 tree)
+EV_BOOT_PARAMS = {
+    "EKF2_EV_CTRL": 15,  # horizontal and vertical position, 3D velocity, yaw
+    "EKF2_HGT_REF": 3,  # vision
+    "EKF2_GPS_CTRL": 0,
+    "EKF2_BARO_CTRL": 0,
+    "EKF2_MAG_TYPE": 5,  # none
+    "EKF2_EV_DELAY": 0.0,
+    "EKF2_EVP_NOISE": 0.01,  # lower bounds of the reported variances (m, rad, m/s)
+    "EKF2_EVA_NOISE": 0.01,
+    "EKF2_EVV_NOISE": 0.05,
+}
 
 
 @dataclass
@@ -373,21 +396,22 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
         with Netns(ns_name) as ns:
             client = lambda name, *a: ns.cmd(str(build / "bin" / f"px4-{name}"), "--instance", str(instance), *a)  # noqa: E731
 
-            def _boot(log):
-                p = subprocess.Popen(ns.cmd(str(px4_bin), "-d", "-i", str(instance), str(build / "etc")),
+            def _boot(log, ready="Ready for takeoff"):
+                rt = ["chrt", "-f", str(opts.rt_priority)] if opts.rt_priority else []
+                p = subprocess.Popen(ns.cmd(*rt, str(px4_bin), "-d", "-i", str(instance), str(build / "etc")),
                                      cwd=run_dir / "px4-wd", env=env, stdout=log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
                 path = Path(log.name)
-                _wait_for(lambda: p.poll() is not None or "Ready for takeoff" in path.read_text(), 90.0,
-                          "PX4 'Ready for takeoff'")
+                _wait_for(lambda: p.poll() is not None or ready in path.read_text(), 90.0, f"PX4 '{ready}'")
                 if p.poll() is not None:
                     raise HarnessError(f"PX4 exited {p.returncode} at start; see {path}")
                 return p
 
-            if opts.boot_params:
+            boot_params = {**(EV_BOOT_PARAMS if opts.ev else {}), **opts.boot_params}
+            if boot_params:
                 with open(run_dir / "px4-boot1.log", "w") as log1:
                     px4 = _boot(log1)
-                    for name, value in opts.boot_params.items():
+                    for name, value in boot_params.items():
                         _run(client("param", "set", name, str(value)), env=env)
                     _run(client("param", "save"), env=env)
                     _run(client("shutdown"), env=env, check=False)
@@ -396,19 +420,24 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
                     except subprocess.TimeoutExpired:
                         pass
                     _kill_group(px4)
-            px4 = _boot(log_px4)
-            shown = [_run(client("param", "show", name), env=env, check=False).stdout for name in opts.boot_params]
+            # with EV, EKF2 has no position before the world process sends it: PX4 is ready once booted
+            px4 = _boot(log_px4, "Startup script returned successfully" if opts.ev else "Ready for takeoff")
+            shown = [_run(client("param", "show", name), env=env, check=False).stdout for name in boot_params]
             (run_dir / "px4-boot-params.txt").write_text("".join(shown))
             plane = ccfg.get("plane", {}) or {}
             world = subprocess.Popen(
                 ns.cmd(sys.executable, str(WORLD), "--instance", str(instance), "--out", str(run_dir / "world"),
                        "--scenario", str(opts.scenario), "--plane-heading-rad", str(plane.get("heading_rad", 0.0)),
-                       "--plane-offset-m", str(plane.get("offset_m", 0.0))),
+                       "--plane-offset-m", str(plane.get("offset_m", 0.0)),
+                       *(["--ev", "--ev-noise-m", str(opts.ev_noise_m)] if opts.ev else [])),
                 env=env, stdout=log_world, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
             truth_csv = run_dir / "world" / "truth.csv"
             _run(client("mavlink", "stream", "-u", str(19450 + instance), "-s", "HIL_STATE_QUATERNION", "-r", "100"),
                  env=env)
             _wait_for(lambda: len(_truth_rows(truth_csv)) > 5, 30.0, "ground truth on the SIH link")
+            if opts.ev:  # EKF2 aligns on the vision stream first; PX4 says so
+                _wait_for(lambda: "Ready for takeoff" in Path(log_px4.name).read_text(), 90.0,
+                          "PX4 'Ready for takeoff' on external vision")
             for name, value in {"MIS_TAKEOFF_ALT": start_up_m, **opts.params}.items():
                 _run(client("param", "set", name, str(value)), env=env)
             _wait_for(lambda: _run(client("commander", "takeoff"), env=env, check=False).returncode == 0
@@ -422,7 +451,8 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
             time.sleep(opts.settle_s)
             fly_cmd = ns.cmd(sys.executable, "-m", "companion", "fly", "--config", str(ccfg_path),
                              "--controller-config", str(ctl_path), "--airframe", str(opts.airframe),
-                             "--scenario", str(opts.scenario), "--out", str(run_dir / "fly"))
+                             "--scenario", str(opts.scenario), "--out", str(run_dir / "fly"),
+                             *(["--rt-priority", str(opts.rt_priority + 1)] if opts.rt_priority else []))
             (run_dir / "fly-command.txt").write_text(" ".join(fly_cmd) + "\n")
             result.load_avg_1min = os.getloadavg()[0]
             with open(run_dir / "fly.log", "w") as lf:
@@ -498,6 +528,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=1)
     p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
                    help="PX4 parameter in effect from boot (int or float), e.g. EKF2_HGT_REF=0; repeatable")
+    p.add_argument("--ev-mocap", action="store_true",
+                   help="the indoor external-vision configuration: the truth (+ --ev-noise-m) as motion capture, "
+                        "EKF2 fusing it instead of GNSS / baro / mag (a configuration of its own: docs/sitl-px4.md)")
+    p.add_argument("--ev-noise-m", type=float, default=0.005)
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="PX4 under chrt -f N and the companion with --rt-priority N+1 (SCHED_FIFO); 0: off")
     p.add_argument("--out", default=str(ROOT / "runs" / "sitl-px4"))
     p.add_argument("--table", action="store_true", help="print the table of the flights already in --out; fly none")
     p.add_argument("--rejudge", action="store_true", help="with --table: judge the recorded flights again first")
@@ -522,7 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         name, _, v = item.partition("=")
         boot[name] = float(v) if any(ch in v for ch in ".eE") else int(v)
     opts = FlightOptions(Path(a.build), Path(a.scenario), Path(a.config), Path(a.controller_config), Path(a.airframe),
-                         boot_params=boot)
+                         boot_params=boot, ev=a.ev_mocap, ev_noise_m=a.ev_noise_m, rt_priority=a.rt_priority)
     rows = []
     for k in range(a.runs):
         try:

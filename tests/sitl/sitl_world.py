@@ -9,6 +9,12 @@
   mission-time-0 position until PX4 reports OFFBOARD, then moving in mission time; every position sent goes to
   obstacles.csv.
 
+- with ``--ev``: a motion-capture stand-in for the indoor external-vision (EV) configuration (docs/sitl-px4.md):
+  every HIL_STATE_QUATERNION becomes an ODOMETRY to PX4 on the GCS link (position in NED from the first truth
+  sample, plus white noise of ``--ev-noise-m``; the truth's attitude and NED velocity), and
+  SET_GPS_GLOBAL_ORIGIN at that first sample (PX4's EKF2 then has a global origin without GNSS). The default
+  GPS configuration never sends these.
+
 Every row is flushed at once. Ends on SIGTERM / SIGINT.
 
     python3 tests/sitl/sitl_world.py --instance N --out DIR [--scenario S.yaml --plane-heading-rad H --plane-offset-m O]
@@ -44,7 +50,58 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="scenario with moving obstacles to stream")
     p.add_argument("--plane-heading-rad", type=float, default=0.0)
     p.add_argument("--plane-offset-m", type=float, default=0.0)
+    p.add_argument("--ev", action="store_true", help="send the truth to PX4 as external vision (ODOMETRY)")
+    p.add_argument("--ev-noise-m", type=float, default=0.005, help="EV position noise, 1 sigma per axis (m)")
+    p.add_argument("--ev-seed", type=int, default=1)
     return p
+
+
+class MocapStandIn:
+    """The truth as a motion-capture system would report it: ODOMETRY in a NED frame whose origin is the first
+    truth sample (where the vehicle stood at boot), and that origin as PX4's global origin."""
+
+    EARTH_RADIUS_M = 6371000.0
+    ORIGIN_REPEATS = 5  # SET_GPS_GLOBAL_ORIGIN once a second, a few times (a datagram may be lost)
+
+    def __init__(self, noise_m: float, seed: int) -> None:
+        import random
+
+        self.noise_m = noise_m
+        self.rng = random.Random(seed)
+        self.origin = None
+        self.sent = 0
+        self._origin_sent = 0
+        self._next_origin_s = 0.0
+
+    def on_truth(self, msg, conn, target_system: int, now: float) -> None:
+        if not getattr(conn, "clients", None) and getattr(conn, "last_address", None) is None:
+            return  # PX4's GCS link not heard yet: nowhere to send
+        if self.origin is None:
+            self.origin = (msg.lat, msg.lon, msg.alt)
+        lat0, lon0, alt0 = self.origin
+        k = math.radians(1e-7) * self.EARTH_RADIUS_M
+        n = (msg.lat - lat0) * k + self.rng.gauss(0.0, self.noise_m)
+        e = (msg.lon - lon0) * k * math.cos(math.radians(lat0 * 1e-7)) + self.rng.gauss(0.0, self.noise_m)
+        d = -(msg.alt - alt0) * 1e-3 + self.rng.gauss(0.0, self.noise_m)
+        var_p = max(self.noise_m, 1e-3) ** 2
+        pose_cov = [0.0] * 21
+        pose_cov[0] = pose_cov[6] = pose_cov[11] = var_p
+        pose_cov[15] = pose_cov[18] = pose_cov[20] = 0.01 ** 2
+        vel_cov = [0.0] * 21
+        vel_cov[0] = vel_cov[6] = vel_cov[11] = 0.05 ** 2
+        q = msg.attitude_quaternion
+        # estimator type VISION: PX4's receiver publishes MOCAP to a topic EKF2 does not read
+        # (src/modules/mavlink/mavlink_receiver.cpp, handle_message_odometry)
+        conn.mav.odometry_send(msg.time_usec, mav2.MAV_FRAME_LOCAL_NED, mav2.MAV_FRAME_LOCAL_NED, n, e, d, list(q),
+                               msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0, msg.rollspeed, msg.pitchspeed,
+                               msg.yawspeed, pose_cov, vel_cov, 0, mav2.MAV_ESTIMATOR_TYPE_VISION, 100)
+        self.sent += 1
+        if self._origin_sent < self.ORIGIN_REPEATS and now >= self._next_origin_s:
+            # altitude 0: EKF2 shifts its local height by the change of the origin's altitude when the origin is
+            # set after it aligned on vision heights (489 m here); the companion and the judge use local heights
+            conn.mav.set_gps_global_origin_send(target_system, lat0, lon0, 0, int(time.time() * 1e6))
+            self._origin_sent += 1
+            self._next_origin_s = now + 1.0
 
 
 class Movers:
@@ -102,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14550", dialect="common")
     movers = Movers(args.scenario, args.plane_heading_rad, args.plane_offset_m, ("127.0.0.1", 14540 + n))
     vehicle_sysid = n + 1
+    mocap = MocapStandIn(args.ev_noise_m, args.ev_seed) if args.ev else None
     f_truth = open(out / "truth.csv", "w", newline="")
     f_gcs = open(out / "gcs.csv", "w", newline="")
     f_obs = open(out / "obstacles.csv", "w", newline="")
@@ -139,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
                         wt.writerow([f"{now:.6f}", f"{time.monotonic():.6f}", msg.lat, msg.lon, msg.alt, msg.vx, msg.vy,
                                      msg.vz, q[0], q[1], q[2], q[3], msg.pitchspeed])
                         f_truth.flush()
+                        if mocap is not None:
+                            mocap.on_truth(msg, gcs, vehicle_sysid, now)
                     elif msg.get_srcSystem() != vehicle_sysid:
                         continue
                     elif t == "ATTITUDE":
