@@ -32,3 +32,14 @@ def test_tracking_scenarios_on_px4_sih(px4_build, tmp_path, name):
     r = fly_once(FlightOptions(px4_build, SCEN / f"{name}.yaml"), tmp_path / name)
     assert r.exit_code == 0, (r.note, r.companion_summary.get("exit_reason"))
     assert r.min_clearance_m is not None and r.min_clearance_m > 0.0
+
+
+@pytest.mark.timeout(480)
+def test_a_sitl_on_px4_sih_with_external_vision(px4_build, tmp_path):
+    """The indoor configuration (docs/sitl-px4.md, "External vision"): PX4's EKF2 on a motion-capture stand-in
+    (the truth plus 5 mm of noise) instead of GNSS; the same thresholds, judged on the same truth."""
+    r = fly_once(FlightOptions(px4_build, SCEN / "a_sitl.yaml", ev=True), tmp_path / "a-ev")
+    assert r.exit_code == 0, (r.note, r.companion_summary.get("exit_reason"))
+    assert r.min_clearance_m is not None and r.min_clearance_m > 0.0
+    assert r.max_abs_lateral_m < 0.3
+    assert r.final_error_m < 0.1
