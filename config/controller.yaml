@@ -10,6 +10,8 @@ model:
   max_thrust_n: 40.0                 # [N] (0.0, inf): F_max
   max_moment_nm: 20.0                # [N m] (0.0, inf): M_max
   gravity_m_s2: 9.81                 # [m/s^2] (0.0, inf): g
+  moment_arm_m: 0.0                  # [m] [0.0, 10.0]: |M| <= arm * min(F, F_max - F) as well (rotor thrust
+                                     #   differences); 0: the box alone
 
 # Position level: V = 1/2 m|e_v|^2 + 1/2 k1|e_x|^2 + eps1 e_x.e_v; condition dV/dt + eta1 V <= 0,
 # with k1 = m k1_per_kg and eps1 = m eps1_per_kg (the bundled m = 1 kg: k1 = 6 N/m, eps1 = 2 N s/m).

@@ -44,6 +44,8 @@ declare(
     max_thrust_n=Param(**POS, unit="N", doc="F_max"),
     max_moment_nm=Param(**POS, unit="N m", doc="M_max"),
     gravity_m_s2=Param(**POS, unit="m/s^2", doc="g"),
+    moment_arm_m=Param(0.0, ge=0.0, le=10.0, unit="m",
+                       doc="|M| <= arm * min(F, F_max - F) as well (rotor thrust differences); 0: the box alone"),
 )
 declare(
     PositionGains,

@@ -292,6 +292,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.park: ParkPoint | None = None
         self._consecutive_infeasible = 0
         self._brake = None  # giving up: braking with the barrier on before the hold (PeriodLoop._give_up)
+        self._last_total_thrust_n: float | None = None  # the last setpoint's thrust (thrust-dependent M bound)
         self._armed_by_us = False
         self.took_over = False  # the vehicle was already armed when this session first heard it
         self.held_restart_ms: int | None = None  # when the held estimate restarted (see HELD_RESTART_FALLBACK_MS)

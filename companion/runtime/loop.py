@@ -36,6 +36,7 @@ from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
 from companion.mavlink.telemetry import AttitudeSample, PositionSample
+from companion.model.params import thrust_limited_moment_nm
 
 log = logging.getLogger(__name__)
 
@@ -380,7 +381,14 @@ class PeriodLoop:
         oop = self.actuator.oop
         tilt_env = (tilt_compensation(sample.thrust_lateral, oop.max_tilt_compensation)
                     if oop is not None and self._last_pos is not None else 1.0)
-        self.ctrl.set_envelope(self.actuator.thrust.force_n(1.0) / tilt_env, self.model.max_moment_nm)
+        f_full = self.actuator.thrust.force_n(1.0)
+        m_env = self.model.max_moment_nm
+        if self.model.moment_arm_m > 0.0:
+            # the moment the rotors can add at the thrust they now give (the last setpoint's, through the
+            # thrust map; the hover thrust before the first): |M| <= arm min(F, F_max - F)
+            f_now = self._last_total_thrust_n if self._last_total_thrust_n is not None else self.model.hover_thrust_n
+            m_env = thrust_limited_moment_nm(self.model.moment_arm_m, f_now, f_full, m_env)
+        self.ctrl.set_envelope(f_full / tilt_env, m_env)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t_c, x, ref, obstacles)
@@ -413,6 +421,7 @@ class PeriodLoop:
         t_vehicle_s = self._vt(t_ms)
         self.thrust_clips += int(act.clipped)
         F_in, M_in = self.actuator.applied_input(act, q)
+        self._last_total_thrust_n = self.actuator.thrust.force_n(act.thrust)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
         self.ekf.apply_input(t_apply, F_in, M_in)
         if pos is not None:
