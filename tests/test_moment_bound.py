@@ -47,11 +47,14 @@ def test_model_refuses_a_negative_arm():
         ModelParams(moment_arm_m=-0.1)
 
 
-def test_the_sih_airframe_carries_its_arm_and_the_shipped_controller_none():
-    sih = load_controller_config(ROOT / "config" / "controller.yaml",
-                                 airframe=ROOT / "config" / "airframes" / "px4_sih_quadx.yaml")
-    assert sih.model.moment_arm_m == 0.2
+def test_an_airframe_can_carry_an_arm_and_the_shipped_files_carry_none(tmp_path):
+    # SIH's 0.2 m is not shipped (docs/sitl-px4.md: with it 2 of 3 flights stalled at the disk)
+    src = ROOT / "config" / "airframes" / "px4_sih_quadx.yaml"
+    assert load_controller_config(ROOT / "config" / "controller.yaml", airframe=src).model.moment_arm_m == 0.0
     assert load_controller_config(ROOT / "config" / "controller.yaml").model.moment_arm_m == 0.0
+    f = tmp_path / "sih_arm.yaml"
+    f.write_text(src.read_text().replace("moment_arm_m: 0.0", "moment_arm_m: 0.2"))
+    assert load_controller_config(ROOT / "config" / "controller.yaml", airframe=f).model.moment_arm_m == 0.2
 
 
 def test_the_loop_gives_the_controller_the_bound_at_the_last_thrust(tmp_path):

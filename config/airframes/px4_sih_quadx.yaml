@@ -18,8 +18,10 @@ model:
   # sih.cpp:323: M_pitch = L_PITCH T_MAX (u0 - u1 + u2 - u3), at most 0.2 m x 5 N x 2 = 2.0 N m
   max_moment_nm: 2.0
   # the same arm bounds the moment by the thrust: two rotor pairs at a, b in [0, 1] give F = 2 T_MAX (a + b),
-  # M = 2 L_PITCH T_MAX (a - b), so |M| <= L_PITCH min(F, 20 N - F) (companion/model/params.py)
-  moment_arm_m: 0.2
+  # M = 2 L_PITCH T_MAX (a - b), so |M| <= L_PITCH min(F, 20 N - F) (companion/model/params.py). SIH's arm is
+  # 0.2 m, but shipped 0 (the box alone): with 0.2, 2 of 3 flights of a_sitl stalled at the disk and escaped
+  # under it (final error 5.7 m and 0.6 m on the truth), none of 5 without it (docs/sitl-px4.md)
+  moment_arm_m: 0.0
   gravity_m_s2: 9.81
 # Not modelled by the planar controller (for reference): motor lag SIH_T_TAU 0.05 s (sih_params.c:327,
 # sih.cpp:312), linear drag SIH_KDV 1.0 N/(m/s) (sih_params.c:215, sih.cpp:325), hover at
