@@ -194,17 +194,25 @@ def test_repeated_infeasibility_aborts_after_the_configured_count(tmp_path):
 
 
 class InfeasibleRecording(SequentialController):
-    """Feasible for the first ``feasible_steps`` steps, then always infeasible; records each step's reference."""
+    """Feasible for the first ``feasible_steps`` steps, then infeasible ``infeasible_steps`` steps in a row (None:
+    for ever), then feasible again; records each step's reference."""
 
     refs: list = []
     feasible_steps = 150
+    infeasible_steps: int | None = 10
 
     def step(self, t, x, ref, obstacles):
-        type(self).refs.append((ref.position_m, ref.velocity_m_s, len(obstacles)))
+        type(self).refs.append((ref.position_m, ref.velocity_m_s, ref.accel_m_s2, len(obstacles)))
         res = super().step(t, x, ref, obstacles)
-        if len(type(self).refs) <= self.feasible_steps:
+        k = len(type(self).refs)
+        if k <= self.feasible_steps or (self.infeasible_steps is not None
+                                        and k > self.feasible_steps + self.infeasible_steps):
             return res
         return res._replace(status=StepStatus.INFEASIBLE, fallback=True)
+
+
+class InfeasibleForEver(InfeasibleRecording):
+    infeasible_steps = None
 
 
 def _moving(k):
@@ -242,8 +250,16 @@ def test_giving_up_brakes_with_the_barrier_on_for_at_most_the_bound_then_aborts(
     assert braked == pytest.approx(bound / 0.004, abs=1.5)  # the bound, in mission time
     refs = InfeasibleRecording.refs[n:]
     assert len(refs) == braked
-    assert all(p == pytest.approx(x_stop) and v == (0.0, 0.0) for p, v, _ in refs)  # stop where it gave up
-    assert all(m == len(sc.obstacles) >= 1 for _, _, m in refs)  # the barrier's obstacles in every step
+    # a stop from where it gave up, at the speed it had: the reference's velocity decays, never faster than
+    # BRAKE_DECEL_M_S2, and its position moves on along the way it was going
+    v0 = r._brake.ref.v0
+    assert refs[0][0] == pytest.approx(x_stop, abs=0.01) and refs[0][1] == pytest.approx(v0, abs=0.03)  # a period on
+    assert math.hypot(*v0) > 1.0
+    speeds = [math.hypot(*v) for _, v, _, _ in refs]
+    assert all(b < a for a, b in zip(speeds, speeds[1:]))
+    assert max(math.hypot(*a) for _, _, a, _ in refs) <= 3.0 + 1e-9
+    assert refs[-1][0][0] > refs[0][0][0]  # moving on in +x while it stops
+    assert all(m == len(sc.obstacles) >= 1 for _, _, _, m in refs)  # the barrier's obstacles in every step
     code, reason = r.abort
     assert code == ExitCode.WATCHDOG and "infeasible" in reason and "braked" in reason and "time bound" in reason
     s = r._summary(code, reason)["brake"]
@@ -263,6 +279,16 @@ def test_braking_ends_once_the_estimate_is_at_rest_and_level(tmp_path):
         k += 1
     assert r.abort is not None and "at rest and level" in r.abort[1] and r._brake.stopped
     assert r._brake.end_s - r._brake.start_s < r.cfg.watchdog.brake_before_hold_s
+
+
+def test_an_infeasible_step_while_braking_ends_the_brake_at_once(tmp_path):
+    # the fallback's input is no brake (on PX4 SIH it flipped a braking vehicle, docs/sitl-px4.md): hand over
+    r, link, sc, clock = _runner(tmp_path, "a_sitl", InfeasibleForEver)
+    T = _start(r, sc, clock)
+    n = _give_up(r, sc, clock, T)
+    _period(r, sc, T + 4 * n, clock=clock, state=_moving(n))
+    assert r.abort is not None and "infeasible again" in r.abort[1] and r._brake.end_s == pytest.approx(
+        0.004 * n)
 
 
 def test_an_unsound_estimate_while_braking_aborts_at_once(tmp_path):

@@ -89,3 +89,26 @@ def obstacle_state_from_scenario(ob: ObstacleConfig, t_s: float) -> ObstacleStat
     x, vx, ax = _axis(ob.motion.x, t_s)
     y, vy, ay = _axis(ob.motion.y, t_s)
     return ObstacleState(ob.id, (x, y), (vx, vy), (ax, ay), *b)
+
+
+class StopRef:
+    """A stop from (p0, v0) at time t0, the velocity decaying with time constant τ:
+    p(t) = p0 + v0 τ (1 − e^(−(t−t0)/τ)), v(t) = v0 e^(−(t−t0)/τ), a(t) = −v(t)/τ (constant before t0).
+    τ = max(min_tau_s, |v0| / max_decel_m_s2): the deceleration asked for never exceeds max_decel_m_s2."""
+
+    def __init__(self, t0_s: float, p0_m: tuple[float, float], v0_m_s: tuple[float, float],
+                 max_decel_m_s2: float = 3.0, min_tau_s: float = 0.3) -> None:
+        self.t0_s = float(t0_s)
+        self.p0 = (float(p0_m[0]), float(p0_m[1]))
+        self.v0 = (float(v0_m_s[0]), float(v0_m_s[1]))
+        self.tau_s = max(min_tau_s, math.hypot(*self.v0) / max_decel_m_s2)
+        self.is_setpoint = False
+
+    def sample(self, t_s: float) -> RefSample:
+        dt = max(0.0, t_s - self.t0_s)
+        e = math.exp(-dt / self.tau_s)
+        k = self.tau_s * (1.0 - e)
+        tau = self.tau_s
+        return RefSample((self.p0[0] + self.v0[0] * k, self.p0[1] + self.v0[1] * k),
+                         (self.v0[0] * e, self.v0[1] * e), (-self.v0[0] * e / tau, -self.v0[1] * e / tau),
+                         (self.v0[0] * e / tau**2, self.v0[1] * e / tau**2))

@@ -30,7 +30,7 @@ import numpy as np
 
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
-from companion.control.reference import SetpointRef
+from companion.control.reference import StopRef
 from companion.control.outofplane import tilt_compensation
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
@@ -53,6 +53,7 @@ PRE_MISSION_PUMP_CAP_S = 0.25
 BRAKE_STOP_SPEED_M_S = 0.2
 BRAKE_LEVEL_RAD = 0.1
 BRAKE_LEVEL_RATE_RAD_S = 0.5
+BRAKE_DECEL_M_S2 = 3.0  # the stop's reference decelerates at most this hard (StopRef)
 
 
 @dataclasses.dataclass
@@ -61,7 +62,7 @@ class BrakeState:
     until_s: float  # its bound
     code: ExitCode  # the abort that follows
     reason: str
-    ref: "SetpointRef"
+    ref: "StopRef"
     start_speed_m_s: float
     end_s: float | None = None
     end_speed_m_s: float | None = None
@@ -469,7 +470,7 @@ class PeriodLoop:
     def _step_watchdogs(self, t: float, res) -> None:
         wd = self.cfg.watchdog
         if self._brake is not None:
-            self._brake_step(t)
+            self._brake_step(t, res)
             return
         if res.status is not StepStatus.SOLVED or res.fallback:
             self._consecutive_infeasible += 1
@@ -492,19 +493,23 @@ class PeriodLoop:
             self._set_abort(code, reason)
             return
         x = self.ekf.x
-        self._brake = BrakeState(t, t + bs, code, reason, SetpointRef(float(x[0]), float(x[1])),
-                                 math.hypot(float(x[3]), float(x[4])))
-        log.warning("giving up (%s): braking to (%.2f, %.2f) m with the barrier on, at most %g s, then hold",
-                    reason, float(x[0]), float(x[1]), bs)
+        ref = StopRef(t, (float(x[0]), float(x[1])), (float(x[3]), float(x[4])), BRAKE_DECEL_M_S2)
+        self._brake = BrakeState(t, t + bs, code, reason, ref, math.hypot(float(x[3]), float(x[4])))
+        log.warning("giving up (%s): braking from (%.2f, %.2f) m at %.2f m/s with the barrier on (tau %.2f s), "
+                    "at most %g s, then hold", reason, float(x[0]), float(x[1]), self._brake.start_speed_m_s,
+                    ref.tau_s, bs)
 
-    def _brake_step(self, t: float) -> None:
-        """Braking: done once the estimate is at rest and level (BRAKE_* below), or at its time bound."""
+    def _brake_step(self, t: float, res) -> None:
+        """Braking: done once the estimate is at rest and level (BRAKE_* below), or at its time bound, or at
+        once when a step is infeasible or unverified (the fallback's input is not a brake: hand over)."""
         b = self._brake
         x = self.ekf.x
         speed = math.hypot(float(x[3]), float(x[4]))
         still = speed < BRAKE_STOP_SPEED_M_S and abs(float(x[2])) < BRAKE_LEVEL_RAD \
             and abs(float(x[5])) < BRAKE_LEVEL_RATE_RAD_S
-        if still or t >= b.until_s:
+        unverified = res.status is not StepStatus.SOLVED or res.fallback
+        if still or unverified or t >= b.until_s:
             b.end_s, b.end_speed_m_s, b.stopped = t, speed, still
-            how = "at rest and level" if still else f"time bound reached, {speed:.2f} m/s"
+            how = ("at rest and level" if still else f"infeasible again, {speed:.2f} m/s" if unverified
+                   else f"time bound reached, {speed:.2f} m/s")
             self._set_abort(b.code, f"{b.reason}; braked {t - b.start_s:.2f} s first ({how})")
