@@ -389,6 +389,7 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
     env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     px4 = world = None
+    booted: list[subprocess.Popen] = []  # every PX4 started for this flight (boot for parameters, flight)
     log_px4 = open(run_dir / "px4.log", "w")
     log_world = open(run_dir / "world.log", "w")
     ns_name = f"cpx4-{os.getpid()}-{instance}"
@@ -401,6 +402,7 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
                 p = subprocess.Popen(ns.cmd(*rt, str(px4_bin), "-d", "-i", str(instance), str(build / "etc")),
                                      cwd=run_dir / "px4-wd", env=env, stdout=log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
+                booted.append(p)  # known to the clean-up before it is ready (a SIGTERM while waiting)
                 path = Path(log.name)
                 _wait_for(lambda: p.poll() is not None or ready in path.read_text(), 90.0, f"PX4 '{ready}'")
                 if p.poll() is not None:
@@ -469,7 +471,8 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
         _kill_group(world)
         if px4 is not None and px4.poll() is None:
             _run([str(build / "bin" / "px4-shutdown"), "--instance", str(instance)], check=False, timeout=10, env=env)
-        _kill_group(px4)
+        for p in booted:
+            _kill_group(p)
         log_px4.close()
         log_world.close()
         _run(["ip", "netns", "delete", ns_name], check=False)  # already gone unless __exit__ did not run
