@@ -19,6 +19,7 @@ Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 4 no heartbeat, 5 refused
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -122,6 +123,14 @@ def _main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"companion fly: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
+    # One control-rate setting: fly runs at the companion file's control.rate_hz (requested from the vehicle
+    # and checked against what it streams at start-up). The controller file's control.rate_hz is the rate of
+    # the offline tools (companion simulate, bench), which have no vehicle; here it is replaced.
+    if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
+        logging.getLogger("companion.fly").info(
+            "control rate %g Hz from %s (control.rate_hz); %s's control.rate_hz = %g is for companion simulate only",
+            cfg.rate_hz, args.config, args.controller_config, ccfg.rate_hz)
+    ccfg = dataclasses.replace(ccfg, rate_hz=cfg.rate_hz)
     problem = _configs_disagree(args, cfg, ccfg, scenario)
     if problem:
         print(f"companion fly: configuration error: {problem}", file=sys.stderr)
@@ -140,12 +149,8 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def _configs_disagree(args: argparse.Namespace, cfg, ccfg, scenario) -> str | None:
-    """What makes the three files unfit to fly together, or None: the two control rates differ, an obstacle's
-    radius changes (flown only by ``companion simulate``), or the controller plans with more thrust than the
+    """What makes the three files unfit to fly together, or None: an obstacle's radius changes (flown only by ``companion simulate``), or the controller plans with more thrust than the
     companion's thrust map can ask for (one actuator envelope)."""
-    if abs(ccfg.rate_hz - cfg.rate_hz) > 1e-9:
-        return (f"{args.config}: control.rate_hz = {cfg.rate_hz}: differs from "
-                f"{args.controller_config}: control.rate_hz = {ccfg.rate_hz} (allowed: {ccfg.rate_hz:g}, the two must agree)")
     varying = [(i, o) for i, o in enumerate(scenario.obstacles) if o.radius_varies]
     if varying:  # in flight each obstacle's radius is the scenario's constant radius_m
         i, o = varying[0]

@@ -30,11 +30,13 @@ import numpy as np
 
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
+from companion.control.reference import StopRef
 from companion.control.outofplane import tilt_compensation
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
 from companion.mavlink.telemetry import AttitudeSample, PositionSample
+from companion.model.params import thrust_limited_moment_nm
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +49,24 @@ CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one 
 HELD_RESTART_FALLBACK_MS = 2000
 # Before the mission a pump waits this long (wall) at most for an ATTITUDE (see _pump).
 PRE_MISSION_PUMP_CAP_S = 0.25
+# giving up (PeriodLoop._give_up): braking ends when the estimate is this still, or at its time bound
+BRAKE_STOP_SPEED_M_S = 0.2
+BRAKE_LEVEL_RAD = 0.1
+BRAKE_LEVEL_RATE_RAD_S = 0.5
+BRAKE_DECEL_M_S2 = 3.0  # the stop's reference decelerates at most this hard (StopRef)
+
+
+@dataclasses.dataclass
+class BrakeState:
+    start_s: float  # mission time braking began
+    until_s: float  # its bound
+    code: ExitCode  # the abort that follows
+    reason: str
+    ref: "StopRef"
+    start_speed_m_s: float
+    end_s: float | None = None
+    end_speed_m_s: float | None = None
+    stopped: bool = False
 PRE_MISSION_PUMP_MAX_POLLS = 50
 
 
@@ -334,6 +354,8 @@ class PeriodLoop:
         return x, comp_s
 
     def _reference_at(self, t_c: float, x: np.ndarray):
+        if self._brake is not None:
+            return self._brake.ref.sample(t_c)  # giving up: stop where we are, the barrier rows still on
         if t_c > self.scenario.duration_s and self.cfg.session.end_action == "park":
             return self._park_ref(x).sample(t_c)  # the park end action: the CBF stays on, the reference moves away
         if t_c > self.scenario.duration_s and self._hover_ref is not None:
@@ -360,7 +382,14 @@ class PeriodLoop:
         oop = self.actuator.oop
         tilt_env = (tilt_compensation(sample.thrust_lateral, oop.max_tilt_compensation)
                     if oop is not None and self._last_pos is not None else 1.0)
-        self.ctrl.set_envelope(self.actuator.thrust.force_n(1.0) / tilt_env, self.model.max_moment_nm)
+        f_full = self.actuator.thrust.force_n(1.0)
+        m_env = self.model.max_moment_nm
+        if self.model.moment_arm_m > 0.0:
+            # the moment the rotors can add at the thrust they now give (the last setpoint's, through the
+            # thrust map; the hover thrust before the first): |M| <= arm min(F, F_max - F)
+            f_now = self._last_total_thrust_n if self._last_total_thrust_n is not None else self.model.hover_thrust_n
+            m_env = thrust_limited_moment_nm(self.model.moment_arm_m, f_now, f_full, m_env)
+        self.ctrl.set_envelope(f_full / tilt_env, m_env)
         c0 = time.perf_counter_ns()
         try:
             res = self.ctrl.step(t_c, x, ref, obstacles)
@@ -393,6 +422,7 @@ class PeriodLoop:
         t_vehicle_s = self._vt(t_ms)
         self.thrust_clips += int(act.clipped)
         F_in, M_in = self.actuator.applied_input(act, q)
+        self._last_total_thrust_n = self.actuator.thrust.force_n(act.thrust)
         t_apply = self.inputs.add(t_vehicle_s + comp_s, F_in, M_in, act.thrust)
         self.ekf.apply_input(t_apply, F_in, M_in)
         if pos is not None:
@@ -439,15 +469,47 @@ class PeriodLoop:
 
     def _step_watchdogs(self, t: float, res) -> None:
         wd = self.cfg.watchdog
+        if self._brake is not None:
+            self._brake_step(t, res)
+            return
         if res.status is not StepStatus.SOLVED or res.fallback:
             self._consecutive_infeasible += 1
             if self._consecutive_infeasible >= wd.max_consecutive_infeasible:
-                self._set_abort(
-                    ExitCode.WATCHDOG,
-                    f"controller infeasible/unverified {self._consecutive_infeasible} steps in a row (t = {t:.3f} s, "
-                    f"status {res.status.value}, limit {wd.max_consecutive_infeasible})",
-                )
+                self._give_up(t, ExitCode.WATCHDOG,
+                              f"controller infeasible/unverified {self._consecutive_infeasible} steps in a row (t = "
+                              f"{t:.3f} s, status {res.status.value}, limit {wd.max_consecutive_infeasible})")
         else:
             self._consecutive_infeasible = 0
-        if t >= self._flight_end_s:
+        if t >= self._flight_end_s and self._brake is None:
             self.mission_done = True
+
+    # ------------------------------------------------------------------------------------ giving up safely
+    def _give_up(self, t: float, code: ExitCode, reason: str) -> None:
+        """The mission cannot go on, but the estimate is sound (it was checked before this step): first stop
+        where we are, with the controller and its barrier rows still flying (``watchdog.brake_before_hold_s``
+        of mission time at most), then the abort and the autopilot's hold. With 0: the abort at once."""
+        bs = self.cfg.watchdog.brake_before_hold_s
+        if bs <= 0.0:
+            self._set_abort(code, reason)
+            return
+        x = self.ekf.x
+        ref = StopRef(t, (float(x[0]), float(x[1])), (float(x[3]), float(x[4])), BRAKE_DECEL_M_S2)
+        self._brake = BrakeState(t, t + bs, code, reason, ref, math.hypot(float(x[3]), float(x[4])))
+        log.warning("giving up (%s): braking from (%.2f, %.2f) m at %.2f m/s with the barrier on (tau %.2f s), "
+                    "at most %g s, then hold", reason, float(x[0]), float(x[1]), self._brake.start_speed_m_s,
+                    ref.tau_s, bs)
+
+    def _brake_step(self, t: float, res) -> None:
+        """Braking: done once the estimate is at rest and level (BRAKE_* below), or at its time bound, or at
+        once when a step is infeasible or unverified (the fallback's input is not a brake: hand over)."""
+        b = self._brake
+        x = self.ekf.x
+        speed = math.hypot(float(x[3]), float(x[4]))
+        still = speed < BRAKE_STOP_SPEED_M_S and abs(float(x[2])) < BRAKE_LEVEL_RAD \
+            and abs(float(x[5])) < BRAKE_LEVEL_RATE_RAD_S
+        unverified = res.status is not StepStatus.SOLVED or res.fallback
+        if still or unverified or t >= b.until_s:
+            b.end_s, b.end_speed_m_s, b.stopped = t, speed, still
+            how = ("at rest and level" if still else f"infeasible again, {speed:.2f} m/s" if unverified
+                   else f"time bound reached, {speed:.2f} m/s")
+            self._set_abort(b.code, f"{b.reason}; braked {t - b.start_s:.2f} s first ({how})")
