@@ -20,6 +20,7 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from companion.exit_codes import ExitCode
@@ -66,7 +67,9 @@ def _realtime_request(args, rc):
     return RealtimeRequest(prio, rc.cpu if args.rt_cpu is None else args.rt_cpu, rc.lock_memory or args.rt_lock_memory)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, transport=None) -> int:
+    """``companion fly``. ``transport`` (a companion.mavlink.transport.DatagramTransport): the link's datagrams go
+    through it instead of the ``--connect`` socket (the lab's in-process mode)."""
     args = _parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
@@ -134,10 +137,14 @@ def main(argv: list[str] | None = None) -> int:
         stop["requested"] = True
         stop["signal"] = stop["signal"] or signum
 
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # signal handlers can only be set from the main thread (a flight in another thread, e.g. a Dask worker's
+    # task, is stopped by its caller)
+    on_main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if on_main else {}
     try:
         runner = FlightRunner(
             scenario, cfg, ctrl, ccfg.model, args.out, connect=args.connect, cbf_enabled=not args.no_cbf,
+            transport=transport,
             stop_requested=lambda: stop["requested"], realtime=realtime if realtime.any else None,
             defer_estimator=True,  # filterpy / scipy after the link is open and the wait announced
         )

@@ -100,9 +100,10 @@ class RunSpec:
     params: dict[str, Any]
     keep_files: bool = False
     timeout_s: float = 180.0
-    # "fork": the worker forks its already-imported interpreter for each side of the run
-    # (companion/lab/spawn.py); "exec": a fresh interpreter for each, as `companion demo` does
-    spawn: str = "fork"
+    # "inproc": both sides in the worker's own process on an in-memory link (companion/lab/inproc.py; the same
+    # ground truth as the two-process flight); "fork": the worker forks its already-imported interpreter for
+    # each side of the run (companion/lab/spawn.py); "exec": a fresh interpreter for each, as `companion demo` does
+    spawn: str = "inproc"
 
 
 def _u(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
@@ -230,6 +231,8 @@ def controller_dict(base: dict, margin: float) -> dict:
     return d
 
 
+SPAWN_MODES = ("inproc", "fork", "exec")
+
 # what a run's row holds besides its parameters (same order in runs.csv)
 RESULT_KEYS = ["ok", "error", "min_clearance_m", "collided", "infeasible_steps", "fallback_steps",
                "unverified_steps", "failsafes", "final_error_m", "max_error_m", "exit_reason", "wall_time_s",
@@ -268,7 +271,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
         ctl_path.write_text(yaml.safe_dump(controller_dict(yaml.safe_load(BASE_CONTROLLER.read_text()), spec.margin)))
         scenario = load_scenario(scen_path)
         spawn = None
-        if spec.spawn == "fork":
+        if spec.spawn in ("fork", "inproc"):
             from companion.lab.spawn import fork_popen, preload
 
             preload()  # once per worker process: later calls find every module imported
@@ -279,7 +282,13 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
                            # a watchdog abort (exit 7: the safe stop) is an outcome of the run, counted as such
                            allow_companion_failure=True)
         res = None
-        for attempt in range(2):  # a port taken between picking it and binding it: one retry on a new port
+        if spec.spawn == "inproc":
+            from companion.lab.inproc import run_inprocess
+
+            res = run_inprocess(opts, scenario)
+            if res.interrupted is not None:  # SIGINT/SIGTERM reached this worker: the campaign is stopping
+                raise SystemExit(128 + int(res.interrupted))
+        for attempt in range(2 if res is None else 0):  # a port taken between picking and binding it: one retry
             try:
                 res = run_demo(opts, scenario)
                 break
@@ -482,7 +491,7 @@ def _check_resumable(path: Path, header: dict | None, want: dict) -> None:
 def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0, workers: int = 2,
                  cluster: str | None = None, env: Envelope = DEFAULT_ENVELOPE, keep_files: bool = False,
                  progress_stream: TextIO | None = None, timeout_s: float = 180.0,
-                 time_budget_s: float | None = None, resume: bool = False, spawn: str = "fork") -> dict:
+                 time_budget_s: float | None = None, resume: bool = False, spawn: str = "inproc") -> dict:
     """Fly ``runs`` randomised runs; write DIR/runs.csv, DIR/campaign_summary.json and DIR/plots/*.png.
 
     Every finished run is appended to DIR/runs.jsonl as it comes in (its first line names the campaign's
@@ -499,8 +508,8 @@ def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0
         raise ValueError(f"workers = {workers}: must be >= 1")
     if not (math.isfinite(margin) and margin >= 0.0):
         raise ValueError(f"margin = {margin}: must be finite and >= 0")
-    if spawn not in ("fork", "exec"):
-        raise ValueError(f"spawn = {spawn!r}: must be 'fork' or 'exec'")
+    if spawn not in SPAWN_MODES:
+        raise ValueError(f"spawn = {spawn!r}: must be one of {', '.join(SPAWN_MODES)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / RESULTS_FILE
@@ -705,9 +714,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start no run after this many seconds; the table holds the runs that finished")
     p.add_argument("--resume", action="store_true",
                    help="continue the campaign whose DIR/runs.jsonl is there: fly only the runs it lacks")
-    p.add_argument("--spawn", choices=("fork", "exec"), default="fork",
-                   help="start each run's two processes by forking the worker (default: imports paid once "
-                        "per worker) or as fresh interpreters (exec)")
+    p.add_argument("--spawn", choices=SPAWN_MODES, default="inproc",
+                   help="how a run flies: inproc (default: the vehicle and the companion in the worker's own "
+                        "process on an in-memory MAVLink link, the same ground truth as two processes), fork "
+                        "(two processes forked from the worker: imports paid once per worker) or exec (two fresh "
+                        "interpreters, as companion demo)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 

@@ -39,6 +39,7 @@ from companion.mavlink.frames import (
     plane_position_from_ned,
 )
 from companion.mavlink.signing import VERDICT_OK, SignatureChecker
+from companion.mavlink.transport import DatagramTransport, TransportConnection, TransportFile
 from companion.mavlink.telemetry import (
     AttitudeSample,
     PositionSample,
@@ -243,8 +244,11 @@ class Link:
         config: LinkConfig,
         handler: TelemetryHandler,
         wall_clock: Callable[[], float] = time.monotonic,
+        transport: DatagramTransport | None = None,
     ) -> None:
         self.config = config
+        # given a transport, the link's datagrams go through it instead of a socket (companion/mavlink/transport.py)
+        self.transport = transport
         self.handler = handler
         self.clock = wall_clock
         self.counters = LinkCounters()
@@ -285,6 +289,9 @@ class Link:
         # MAVLink 2 only. pymavlink's documented switch is this environment variable, read each time
         # mavlink_connection(dialect=...) loads the dialect: set here, when a link opens, not at import.
         os.environ["MAVLINK20"] = "1"
+        if self.transport is not None:
+            self._open_transport()
+            return
         self.conn = mavutil.mavlink_connection(
             self.config.connect,
             source_system=self.config.source_system,
@@ -320,6 +327,26 @@ class Link:
                 self._kernel_ts = True
             except OSError:
                 self._kernel_ts = False
+
+    def _open_transport(self) -> None:
+        """A link on a DatagramTransport: pymavlink's encoder and decoder as on UDP, the bytes through the
+        transport (no kernel timestamps: a datagram's arrival is when it reached the transport)."""
+        cfg = self.config
+        self.mav = MAV.MAVLink(TransportFile(self.transport), srcSystem=cfg.source_system,
+                               srcComponent=cfg.source_component, use_native=mavutil.default_native)
+        self.mav.robust_parsing = True  # as pymavlink's connections set it
+        self.conn = TransportConnection(self.transport, self.mav)
+        self._udp = True
+        self._kernel_ts = False
+        key = cfg.signing_key
+        self._signed = key is not None
+        self._require_signed = self._signed and cfg.require_signing
+        if key is not None:
+            self._checker = SignatureChecker(key, self.mav.signing)
+            # pymavlink's own setup (the signing fields and the initial timestamp), on this connection
+            mavutil.mavfile.setup_signing(self.conn, key, sign_outgoing=True,
+                                          allow_unsigned_callback=self._allow_unsigned, link_id=cfg.signing_link_id)
+            self.mav.check_signature = self._check_signature
 
     def _grow_receive_buffer(self, sock) -> int:
         """Ask for a receive buffer of ``receive_buffer_bytes`` (SO_RCVBUFFORCE where allowed, else SO_RCVBUF,
@@ -455,7 +482,8 @@ class Link:
         period, so a backlog costs reading, not decoding (counted in ``stale_datagrams``; not with signing,
         where every frame's signature is checked and a refused one counted). Returns the number of messages
         dispatched."""
-        sock = self.conn.port
+        transport = self.transport
+        sock = self.conn.port if transport is None else None
         budget = self.config.read_budget_datagrams
         deadline = time.perf_counter() + self.config.read_budget_s
         got: list[tuple[bytes, int, object, frozenset | None]] = []
@@ -463,7 +491,12 @@ class Link:
         for k in range(budget):
             if k and time.perf_counter() >= deadline:
                 break
-            d = self._recv_datagram(sock)
+            if transport is None:
+                d = self._recv_datagram(sock)
+            else:
+                d = transport.recv()
+                if d is not None:
+                    d = (d[0], d[1], None)
             if d is None:
                 drained = True
                 break

@@ -61,6 +61,7 @@ from companion.estimation.margin import AccuracyMargin, MarginConfig
 from companion.estimation.tracker import ObstacleTracker, TrackerConfig
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import Link, LinkConfig
+from companion.mavlink.transport import DatagramTransport
 from companion.mavlink.session import OffboardSession
 from companion.mavlink.telemetry import AttitudeSample, PositionSample, VehicleHeartbeat
 from companion.model.params import ModelParams
@@ -134,6 +135,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         wall_clock: Callable[[], float] = time.monotonic,
         realtime: RealtimeRequest | None = None,
         defer_estimator: bool = False,
+        transport: DatagramTransport | None = None,
     ) -> None:
         self.scenario = scenario
         self.cfg = config
@@ -148,7 +150,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.stage_times_s: dict[str, float | None] = {}
         self.reference = reference_from_scenario(scenario.reference)
         self._period_ms = int(round(1000.0 * config.period_s))
-        self.link = self._make_link(config, connect)
+        self.link = self._make_link(config, connect, transport)
         self.session = OffboardSession(
             self.link, self._pump, wall_clock, config.session.command_timeout_s, config.session.command_attempts,
             ardupilot_guided_mode=config.autopilot.ardupilot_guided_mode,
@@ -184,10 +186,11 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.link.hold_after_last_attitude = True  # until the mission starts (see PeriodLoop._pump)
 
     # ------------------------------------------------------------------------------------ construction
-    def _make_link(self, config: CompanionConfig, connect: str | None) -> Link:
+    def _make_link(self, config: CompanionConfig, connect: str | None,
+                   transport: DatagramTransport | None = None) -> Link:
         return Link(
             LinkConfig(
-                connect=connect or config.link.connect,
+                connect=transport.describe if transport is not None else (connect or config.link.connect),
                 source_system=config.link.source_system,
                 source_component=config.link.source_component,
                 target_system=config.link.target_system,
@@ -204,6 +207,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
             ),
             self,
             self.clock,
+            transport,
         )
 
     @staticmethod
