@@ -181,7 +181,15 @@ def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
         header = next(reader)
         rows = list(reader)
     cols: dict[str, np.ndarray] = {}
+    whole = rows and all(len(r) == len(header) for r in rows)
+    by_col = list(zip(*rows)) if whole else []
     for i, name in enumerate(header):
+        if whole:
+            try:  # a column of numbers, converted at once (every truth and step column but 'mode')
+                cols[name] = np.array(list(map(float, by_col[i])), dtype=float)
+                continue
+            except ValueError:
+                pass
         vals = np.empty(len(rows))
         for j, r in enumerate(rows):
             try:

@@ -42,6 +42,11 @@ log = logging.getLogger(__name__)
 
 # the vehicle stops itself this long (vehicle time) after the mission if the companion never ends it (as the demo)
 VEHICLE_DURATION_MARGIN_S = 30.0
+# Before the companion's setpoint stream is live (its start-up: heartbeat, parameters, stream rates, arming) the
+# lockstep vehicle is paced by the wall clock; here at this many times real time, since nothing else shares its
+# clock. The flight does not depend on how long the start-up took in wall time (docs/defects-19.md; the test
+# compares every mission truth row with the two-process flight's, whose start-up runs in real time).
+PRE_STREAM_SPEEDUP = 10.0
 # after the companion ended: how long the vehicle thread may take to stop and write its truth log (wall)
 VEHICLE_STOP_TIMEOUT_S = 60.0
 
@@ -151,13 +156,14 @@ def _vehicle_classes():
             raise OSError("an in-memory endpoint has no file descriptor")
 
     class InProcessVehicleServer(VehicleServer):
-        """The bundled vehicle in lockstep on one memory endpoint. The one change to its time loop: a period's
+        """The bundled vehicle in lockstep on one memory endpoint. What changes in its time loop: a period's
         wait blocks on the memory end instead of select(), and never spins (a spinning thread would hold the
-        GIL the companion's thread needs to answer)."""
+        GIL the companion's thread needs to answer); before the stream is live it is paced at
+        PRE_STREAM_SPEEDUP."""
 
         def __init__(self, end: MemoryDatagramEnd, cfg, scenario, out_dir, *, seed: int, duration_s: float) -> None:
-            super().__init__(cfg, scenario, [end.describe], out_dir, seed=seed, time_mode=TimeMode(lockstep=True),
-                             duration_s=duration_s)
+            super().__init__(cfg, scenario, [end.describe], out_dir, seed=seed,
+                             time_mode=TimeMode(lockstep=True, speedup=PRE_STREAM_SPEEDUP), duration_s=duration_s)
             self.endpoints = [MemoryEndpoint(end)]
             self.end = end
             self.pacer.lockstep_spin_s = 0.0

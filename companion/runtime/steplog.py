@@ -68,14 +68,9 @@ class StepLog:
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
-            for r in self.rows:
-                w.writerow([_fmt(v) for v in r])
-
-
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else str(v)
-    return v
+            # the csv module writes a float as str(v): the shortest repr that reads back to the same float ('nan',
+            # 'inf' for the others), also for a numpy float (whose repr would be 'np.float64(...)')
+            w.writerows(self.rows)
 
 
 def percentile(values: Sequence[float], q: float) -> float | None:
