@@ -146,6 +146,128 @@ def screen_datagram(data: bytes, target: tuple[int, int], target_ids: frozenset[
     return b"".join(keep) if cut else data
 
 
+# -- the fast path of the telemetry and the setpoint -------------------------------------------------------
+# pymavlink's generic decoder (parse_buffer: a frame object, a header object, a message object with its
+# fields set one by one) costs about 20 us per frame here, its encoder about as much: most of the link's work
+# in a period. The two telemetry messages the loop reads every period, and the setpoint it sends, have a fixed
+# layout, so they are decoded and encoded here with pymavlink's own metadata (wire format, CRC extra, id) and
+# the C CRC pymavlink uses (fastcrc's mcrf4xx). Only the clean case: an unsigned MAVLink 2 frame without flags,
+# whole, of one of these ids, with a good CRC. Any other datagram goes through pymavlink's decoder as before
+# (so a broken or unusual frame is judged and counted exactly as it was); tests/test_link_fast.py checks that
+# both paths give the same values and the same bytes.
+try:
+    from pymavlink.generator.mavcrc import mcrf4xx as _MCRF4XX  # None without fastcrc
+except ImportError:  # pragma: no cover - an older pymavlink
+    _MCRF4XX = None
+
+
+class FastFrame:
+    """A telemetry message decoded by :func:`fast_decode` (the attributes the link reads of pymavlink's)."""
+
+    __slots__ = ("src_system", "src_component", "time_boot_ms")
+    mtype = ""
+
+    def get_type(self) -> str:
+        return self.mtype
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self.src_system
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self.src_component
+
+
+class FastAttitude(FastFrame):
+    __slots__ = ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
+    mtype = "ATTITUDE"
+
+    def __init__(self, src_system, src_component, time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed):
+        self.src_system, self.src_component, self.time_boot_ms = src_system, src_component, time_boot_ms
+        self.roll, self.pitch, self.yaw = roll, pitch, yaw
+        self.rollspeed, self.pitchspeed, self.yawspeed = rollspeed, pitchspeed, yawspeed
+
+
+class FastPosition(FastFrame):
+    __slots__ = ("x", "y", "z", "vx", "vy", "vz")
+    mtype = "LOCAL_POSITION_NED"
+
+    def __init__(self, src_system, src_component, time_boot_ms, x, y, z, vx, vy, vz):
+        self.src_system, self.src_component, self.time_boot_ms = src_system, src_component, time_boot_ms
+        self.x, self.y, self.z, self.vx, self.vy, self.vz = x, y, z, vx, vy, vz
+
+
+def _fast_spec(msg_class, fast_class):
+    """(class, CRC extra byte, payload struct) when pymavlink's wire layout is the fields in order, else None."""
+    names = list(msg_class.fieldnames)
+    if (list(msg_class.ordered_fieldnames) != names or any(msg_class.array_lengths)
+            or names != ["time_boot_ms", *fast_class.__slots__]):
+        return None
+    return fast_class, bytes([msg_class.crc_extra]), struct.Struct(msg_class.unpacker.format)
+
+
+_FAST_SPECS = {} if _MCRF4XX is None else {
+    mid: spec for mid, spec in (
+        (MAV.MAVLINK_MSG_ID_ATTITUDE, _fast_spec(MAV.MAVLink_attitude_message, FastAttitude)),
+        (MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _fast_spec(MAV.MAVLink_local_position_ned_message, FastPosition)),
+    ) if spec is not None
+}
+
+
+def fast_decode(data: bytes) -> tuple[FastFrame, ...] | None:
+    """Every frame of a datagram of telemetry (screened: whole frames, headers known), or None when any frame
+    is not the clean case (then pymavlink's decoder judges the datagram)."""
+    out = []
+    i, n = 0, len(data)
+    specs = _FAST_SPECS
+    while i < n:
+        if n - i < 12 or data[i] != 0xFD or data[i + 2] or data[i + 3]:
+            return None
+        plen = data[i + 1]
+        spec = specs.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        end = i + 12 + plen
+        if spec is None or end > n:
+            return None
+        cls, crc_extra, st = spec
+        if plen > st.size or _MCRF4XX(data[i + 1:end - 2] + crc_extra, 0xFFFF) != (data[end - 2] | data[end - 1] << 8):
+            return None
+        payload = data[i + 10:end - 2]
+        if plen < st.size:  # MAVLink 2 drops a payload's trailing zero bytes
+            payload += bytes(st.size - plen)
+        out.append(cls(data[i + 5], data[i + 6], *st.unpack(payload)))
+        i = end
+    return tuple(out)
+
+
+_SET_ATTITUDE_TARGET = MAV.MAVLink_set_attitude_target_message
+_SAT_PAYLOAD = struct.Struct(_SET_ATTITUDE_TARGET.unpacker.format)
+_SAT_CRC_EXTRA = bytes([_SET_ATTITUDE_TARGET.crc_extra])
+_SAT_FAST = (_MCRF4XX is not None and list(_SET_ATTITUDE_TARGET.ordered_fieldnames) == [
+    "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust", "target_system",
+    "target_component", "type_mask"] and _SAT_PAYLOAD.format == "<I4fffffBBB")
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC16 = struct.Struct("<H")
+
+
+def fast_set_attitude_target(mav, time_boot_ms: int, target_system: int, target_component: int, type_mask: int,
+                             q, roll_rate: float, pitch_rate: float, yaw_rate: float, thrust: float) -> bytes:
+    """The bytes pymavlink's ``set_attitude_target_send`` writes for an unsigned encoder ``mav`` (MAVLink 2),
+    written to ``mav.file`` with the encoder's sequence and counters advanced as pymavlink's ``send`` does."""
+    payload = _SAT_PAYLOAD.pack(time_boot_ms, q[0], q[1], q[2], q[3], roll_rate, pitch_rate, yaw_rate, thrust,
+                                target_system, target_component, type_mask)
+    n = len(payload)
+    while n > 1 and payload[n - 1] == 0:
+        n -= 1
+    payload = payload[:n]
+    hdr = _V2_HEADER.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, _SET_ATTITUDE_TARGET.id & 0xFFFF,
+                          _SET_ATTITUDE_TARGET.id >> 16)
+    frame = hdr + payload + _CRC16.pack(_MCRF4XX(hdr[1:] + payload + _SAT_CRC_EXTRA, 0xFFFF))
+    mav.file.write(frame)
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(frame)
+    return frame
+
+
 # Linux: kernel receive timestamps (struct timespec) on a UDP socket. Python's socket module does not name it.
 _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@ll")
@@ -519,7 +641,12 @@ class Link:
                 if self._on_skipped is not None:
                     self._report_skipped(data)
                 continue
-            decoded.append((self._decode_datagram(data, addr), arrival_ns))
+            msgs = fast_decode(data) if kind is not None else None
+            if msgs is None:
+                msgs = self._decode_datagram(data, addr)
+            elif addr is not None:
+                self._remember_peer(addr)  # as _decode_datagram: a peer whose frames we accept and decoded
+            decoded.append((msgs, arrival_ns))
         if self.hold_after_last_attitude:
             # before the mission (lockstep repeatability, issue 19): what came after the newest ATTITUDE waits for
             # the next poll, so that what is handled with a period's answer does not depend on how reads batched
@@ -598,6 +725,20 @@ class Link:
     def _dispatch(self, msg, arrival_ns: int) -> None:
         c = self.counters
         c.received += 1
+        if isinstance(msg, FastFrame):  # a clean MAVLink 2 telemetry frame (fast_decode)
+            src = (msg.src_system, msg.src_component)
+            if src == self._target:
+                self.heard_target = True
+                self._dispatch_target(msg, msg.mtype, arrival_ns)
+                return
+            if src[0] in self._obstacles and src[1] == MAV_COMP_ID_OBSTACLE_AVOIDANCE and msg.mtype == "LOCAL_POSITION_NED":
+                sample = self._position(msg)
+                if sample is not None:
+                    c.accepted += 1
+                    self.handler.on_obstacle(src[0], sample, self.clock())
+                return
+            c.rejected_source += 1  # (the screen lets no other through)
+            return
         mtype = msg.get_type()
         buf = msg.get_msgbuf()
         if buf and buf[0] == 0xFE:  # MAVLink 1 (the stream path; UDP screens it out before decoding)
@@ -751,17 +892,22 @@ class Link:
                 f"refusing to send a non-finite or out-of-range setpoint: rates=({roll_rate_rad_s}, "
                 f"{pitch_rate_rad_s}, {yaw_rate_rad_s}) thrust={thrust}"
             )
-        self.mav.set_attitude_target_send(
-            int(time_boot_ms),
-            self.config.target_system,
-            self.config.target_component,
-            ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-            _IDENTITY_Q,
-            roll_rate_rad_s,
-            pitch_rate_rad_s,
-            yaw_rate_rad_s,
-            thrust,
-        )
+        if _SAT_FAST and not self.mav.signing.sign_outgoing and self.mav.send_callback is None:
+            fast_set_attitude_target(self.mav, int(time_boot_ms), self.config.target_system,
+                                     self.config.target_component, ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                                     _IDENTITY_Q, roll_rate_rad_s, pitch_rate_rad_s, yaw_rate_rad_s, thrust)
+        else:
+            self.mav.set_attitude_target_send(
+                int(time_boot_ms),
+                self.config.target_system,
+                self.config.target_component,
+                ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                _IDENTITY_Q,
+                roll_rate_rad_s,
+                pitch_rate_rad_s,
+                yaw_rate_rad_s,
+                thrust,
+            )
         self.counters.sent += 1
 
     def send_level_setpoint(self, time_boot_ms: int, yaw_rad: float, thrust: float) -> None:
