@@ -364,6 +364,15 @@ class Progress:
 def _init_worker() -> None:
     from companion.lab.spawn import preload
 
+    # A session of its own, as the demo gives each of its children: with the kernel's autogroup scheduling
+    # (sched_autogroup_enabled, the default of most desktop and cloud kernels) CPU time is shared fairly between
+    # sessions, so K workers in the campaign's one session would get one session's share between them. The
+    # terminal's Ctrl-C then reaches only the campaign, which stops its workers (SIGTERM: each flight ends
+    # with the companion's safe stop).
+    try:
+        os.setsid()
+    except OSError:
+        pass
     preload()
 
 
@@ -758,6 +767,11 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         print(f"companion campaign: {exc}", file=sys.stderr)
         return ExitCode.FAILURE
+    except KeyboardInterrupt:
+        _, done = read_results(args.out / RESULTS_FILE)
+        print(f"\ncompanion campaign: interrupted; {len(done)} finished runs are in {args.out / RESULTS_FILE}: "
+              f"the same command with --resume flies the rest", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     c = s["min_clearance_m"]
     fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
     print(f"{s['runs']} of {s['runs_requested']} runs (margin {s['margin']:g}, seed {s['seed']}, {s['engine']['engine']}): "
