@@ -26,3 +26,87 @@ def _active_process_groups(process_groups):
         yield
     finally:
         ACTIVE.remove(process_groups)
+
+
+class LockstepFlights:
+    """Lockstep flights of scenario (a) that several tests compare (issue 18: run once, shared): seed 3, a 10 s
+    lockstep timeout (on a loaded machine the start-up's pauses must not let the vehicle go on without the
+    companion's answer), each kind flown once per session, on first use:
+
+    - ``cli(1)``, ``cli(2)``: ``companion demo`` as a command (three fresh interpreters: the demo, the vehicle
+      and the companion on UDP), tests/test_defects_19.py's repeatability pair;
+    - ``fork()``: ``run_demo`` with the campaign's forked children (two processes on UDP);
+    - ``inproc()``: ``run_inprocess`` (both sides in this process on the in-memory link).
+
+    Each returns ``(out_dir, result)``: the run's folder and its DemoResult (for ``cli``, a namespace with the
+    same ``summary``, ``companion_exit``, ``vehicle_exit``)."""
+
+    SEED = 3
+
+    def __init__(self, root):
+        self.root = root
+        self.vehicle_cfg = root / "vehicle.yaml"
+        self.vehicle_cfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+        self._done: dict = {}
+
+    def _once(self, key, fly):
+        if key not in self._done:
+            self._done[key] = fly(self.root / str(key))
+        return self._done[key]
+
+    def cli(self, n: int):
+        import json
+        import subprocess
+        import sys
+        from pathlib import Path
+        from types import SimpleNamespace
+
+        repo = Path(__file__).resolve().parents[1]
+
+        def fly(out):
+            r = subprocess.run([sys.executable, "-m", "companion", "demo", "--scenario",
+                                str(repo / "config/scenarios/a.yaml"), "--out", str(out), "--seed", str(self.SEED),
+                                "--vehicle-config", str(self.vehicle_cfg), "--timeout", "600"],
+                               capture_output=True, text=True, timeout=900, cwd=repo)
+            assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+            s = json.loads((out / "summary.json").read_text())
+            return out, SimpleNamespace(summary=s, companion_exit=s["companion_exit_code"], vehicle_exit=0)
+
+        return self._once(f"cli{n}", fly)
+
+    def _options(self, out):
+        from pathlib import Path
+
+        from companion.lab.demo import DemoOptions
+
+        scen = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "a.yaml"
+        return DemoOptions(scenario_path=scen, out_dir=out, seed=self.SEED, vehicle_config=self.vehicle_cfg,
+                           plots=False)
+
+    def fork(self):
+        from companion.config import load_scenario
+        from companion.lab.demo import run_demo
+        from companion.lab.spawn import fork_popen, preload
+
+        def fly(out):
+            preload()
+            opts = self._options(out)
+            opts.spawn = fork_popen
+            return out, run_demo(opts, load_scenario(opts.scenario_path))
+
+        return self._once("fork", fly)
+
+    def inproc(self):
+        from companion.config import load_scenario
+        from companion.lab.inproc import run_inprocess
+
+        def fly(out):
+            opts = self._options(out)
+            return out, run_inprocess(opts, load_scenario(opts.scenario_path))
+
+        return self._once("inproc", fly)
+
+
+@pytest.fixture(scope="session")
+def lockstep_a(tmp_path_factory):
+    return LockstepFlights(tmp_path_factory.mktemp("lockstep_a"))

@@ -342,18 +342,6 @@ def test_a_changing_radius_is_refused_where_it_is_not_modelled(tmp_path):
 # ------------------------------------------------------------------ 3. lockstep flights repeat exactly
 
 
-def _demo(tmp_path: Path, name: str, vehicle_cfg: Path, scenario: str = "a") -> Path:
-    import subprocess
-    import sys
-
-    out = tmp_path / name
-    r = subprocess.run([sys.executable, "-m", "companion", "demo", "--scenario", str(REPO / f"config/scenarios/{scenario}.yaml"),
-                        "--out", str(out), "--seed", "3", "--vehicle-config", str(vehicle_cfg), "--timeout", "600"],
-                       capture_output=True, text=True, timeout=900, cwd=REPO)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return out
-
-
 def _mission_rows(out: Path, duration_s: float) -> tuple[list[str], list[list[str]]]:
     import csv
 
@@ -369,14 +357,13 @@ def _mission_rows(out: Path, duration_s: float) -> tuple[list[str], list[list[st
 
 
 @pytest.mark.timeout(1800)
-def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(tmp_path):
+def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(lockstep_a):
     import json
 
-    # a generous lockstep timeout: on a loaded machine the start-up's pauses must not let the vehicle go on
-    # without the companion's answer (a lockstep timeout is the one thing that breaks the repetition)
-    vcfg = tmp_path / "vehicle.yaml"
-    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
-    runs = [_demo(tmp_path, f"run{i}", vcfg) for i in (1, 2)]
+    # two `companion demo` commands, seed 3, with a generous lockstep timeout: on a loaded machine the
+    # start-up's pauses must not let the vehicle go on without the companion's answer (a lockstep timeout is
+    # the one thing that breaks the repetition); flown once per session (tests/conftest.py, LockstepFlights)
+    runs = [lockstep_a.cli(i)[0] for i in (1, 2)]
     for out in runs:
         s = json.loads((out / "vehicle" / "truth_summary.json").read_text())
         assert s["lockstep_timeouts"] == 0 and s["time_mode"] == "lockstep"

@@ -132,7 +132,7 @@ def test_scenario_c_hover_end_action_keeps_the_cbf_on_after_the_mission(tmp_path
             return [(float(r["t_s"]), float(r["clearance_m"]), r["mode"]) for r in csv.DictReader(fh)]
 
     res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "hover", companion_config=hover_cfg,
-                               timeout_s=200, linger_s=1.0), sc)
+                               timeout_s=200, linger_s=1.0, plots=False), sc)
     assert res.companion_exit == 0 and res.vehicle_exit == 0
     rows = truth_rows(tmp_path / "hover")
     dur = sc.duration_s
@@ -142,7 +142,8 @@ def test_scenario_c_hover_end_action_keeps_the_cbf_on_after_the_mission(tmp_path
     assert res.summary["vehicle"]["collided"] is False
     assert res.summary["min_clearance_after_mission_m"] is not None  # the companion logged its hover steps
     # the contrast, with the default hold: the vehicle holds at the end and the disk comes round into it
-    res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "hold", timeout_s=200, linger_s=9.0), sc)
+    res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "hold", timeout_s=200, linger_s=9.0,
+                               plots=False), sc)
     rows = truth_rows(tmp_path / "hold")
     assert min(c for t, c, _ in rows if t <= dur) > 0.0
     assert min(c for t, c, _ in rows if t > dur) < 0.0
@@ -165,7 +166,7 @@ def test_scenario_c_park_end_action_hands_over_clear_of_the_disks_path(tmp_path)
     park_cfg = tmp_path / "companion_park.yaml"
     park_cfg.write_text(yaml.safe_dump(cfg))
     res = run_demo(DemoOptions(scenario_path=path, out_dir=tmp_path / "park", companion_config=park_cfg,
-                               timeout_s=250, linger_s=9.0), sc)
+                               timeout_s=250, linger_s=9.0, plots=False), sc)
     assert res.companion_exit == 0 and res.vehicle_exit == 0
     comp = json.loads((tmp_path / "park" / "companion" / "summary.json").read_text())
     park = comp["park_point"]

@@ -12,9 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as MAV
 
 from companion.config import load_scenario
-from companion.lab.demo import DemoError, DemoOptions, run_demo
+from companion.lab.demo import DemoError, DemoOptions
 from companion.lab.inproc import memory_pair, run_inprocess, truth_mission_rows
-from companion.lab.spawn import fork_popen, preload
 from companion.mavlink.link import Link, LinkConfig
 from companion.mavlink.transport import DatagramTransport
 
@@ -153,21 +152,17 @@ def test_the_in_process_mode_refuses_what_it_cannot_fly(tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.timeout(600)
-def test_an_in_process_flight_has_the_two_process_flight_s_ground_truth(tmp_path):
+def test_an_in_process_flight_has_the_two_process_flight_s_ground_truth(lockstep_a):
     """Every truth row of the mission, bit for bit, against the two-process lockstep flight (`companion demo`'s
     two processes on UDP, started by forking as the campaign's fork mode does: tests/test_spawn.py shows that
-    flight is the exec'd one) for the same seed. Left out, as in tests/test_spawn.py and issue 19's
+    flight is the exec'd one) for the same seed; both flown once per session (tests/conftest.py,
+    LockstepFlights: seed 3, lockstep timeout 10 s). Left out, as in tests/test_spawn.py and issue 19's
     repeatability test: time_boot_ms (it counts the wall-clock start-up before the first setpoint) and the
     rows after the mission (they end when the vehicle is stopped, at a wall-clock time). The in-process
     vehicle paces its start-up at PRE_STREAM_SPEEDUP times real time, the two-process one in real time: the
     mission must not depend on it."""
     sc = load_scenario(SCENARIO)
-    vcfg = tmp_path / "vehicle.yaml"  # a loaded machine must not let the vehicle go on without an answer
-    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
-    opts = dict(scenario_path=SCENARIO, seed=7, vehicle_config=vcfg, plots=False)
-    preload()
-    two = run_demo(DemoOptions(out_dir=tmp_path / "two", spawn=fork_popen, **opts), sc)
-    one = run_inprocess(DemoOptions(out_dir=tmp_path / "one", **opts), sc)
+    (two_dir, two), (one_dir, one) = lockstep_a.fork(), lockstep_a.inproc()
     for res in (two, one):
         assert res.companion_exit == 0 and res.vehicle_exit == 0
         assert res.summary["vehicle"]["lockstep_timeouts"] == 0
@@ -175,7 +170,7 @@ def test_an_in_process_flight_has_the_two_process_flight_s_ground_truth(tmp_path
     assert one.summary["engine"] == "inproc"
     dg = one.summary["inproc_datagrams"]
     assert dg["companion_sent"] > 3000 and dg["vehicle_sent"] > 3000  # every period went through the pair
-    a, b = truth_mission_rows(tmp_path / "two", sc.duration_s), truth_mission_rows(tmp_path / "one", sc.duration_s)
+    a, b = truth_mission_rows(two_dir, sc.duration_s), truth_mission_rows(one_dir, sc.duration_s)
     assert list(a) == list(b) and len(a["t_s"]) == int(round(sc.duration_s * 1000)) + 1
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.config import load_scenario
-from companion.lab.demo import DemoOptions, _python_cmd, read_csv_columns, run_demo
+from companion.lab.demo import _python_cmd, read_csv_columns
 from companion.lab.spawn import ForkedProcess, entry_of, fork_popen
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,22 +63,19 @@ def test_a_forked_child_can_be_signalled_and_killed(tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.timeout(600)
-def test_a_forked_lockstep_flight_has_the_exec_d_flight_s_ground_truth(tmp_path):
+def test_a_forked_lockstep_flight_has_the_exec_d_flight_s_ground_truth(lockstep_a):
     """Every truth row of the mission, bit for bit. Left out, as in issue 19's repeatability test
     (tests/test_defects_19.py): time_boot_ms, which counts the wall-clock start-up before the first setpoint
     (a fresh interpreter takes longer than a fork), and the rows after the mission, which end when the demo
-    stops the vehicle at a wall-clock time."""
-    scen = ROOT / "config" / "scenarios" / "a.yaml"
-    sc = load_scenario(scen)
-    vcfg = tmp_path / "vehicle.yaml"  # a loaded machine must not let the vehicle go on without an answer
-    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    stops the vehicle at a wall-clock time. The exec'd flight is `companion demo`'s (the first of
+    test_defects_19's pair), the forked one run_demo's with fork_popen: both flown once per session
+    (tests/conftest.py, LockstepFlights: seed 3, lockstep timeout 10 s)."""
+    sc = load_scenario(ROOT / "config" / "scenarios" / "a.yaml")
     mission = []
-    for name, spawn in (("exec", None), ("fork", fork_popen)):
-        res = run_demo(DemoOptions(scenario_path=scen, out_dir=tmp_path / name, seed=1, spawn=spawn,
-                                   vehicle_config=vcfg, plots=False), sc)
+    for out, res in (lockstep_a.cli(1), lockstep_a.fork()):
         assert res.companion_exit == 0 and res.vehicle_exit == 0
         assert res.summary["vehicle"]["lockstep_timeouts"] == 0
-        t = read_csv_columns(tmp_path / name / "vehicle" / "truth.csv")
+        t = read_csv_columns(out / "vehicle" / "truth.csv")
         sel = (t["t_s"] >= 0.0) & (t["t_s"] <= sc.duration_s + 1e-9)
         mission.append({k: v[sel] for k, v in t.items() if k != "time_boot_ms"})
     a, b = mission

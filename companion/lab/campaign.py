@@ -1,12 +1,14 @@
-"""``companion campaign --runs N [--workers K] [--cluster ADDR|local] [--margin M] [--seed S] --out DIR``:
+"""``companion campaign --runs N [--workers K] [--cluster ADDR|local | --scheduler ADDR] [--margin M] [--seed S] --out DIR``:
 fly N randomised loopback flights of scenario (a) under the default mismatch envelope (companion/lab/campaign.py)
 and write DIR/runs.csv, DIR/campaign_summary.json and DIR/plots/ (clearance histogram, clearance vs mismatch,
 counts). A progress bar goes to stderr.
 
-Engines: a local process pool of K workers (default 2; each run is two processes), or Dask distributed with
---cluster (``local`` starts a LocalCluster of K workers; otherwise a scheduler address such as
-tcp://10.0.0.5:8786, whose workers need this project at the same path and DIR on a shared file system;
-needs the optional extra: pip install -e '.[distributed]').
+Engines: a local process pool of K workers (default 2), or Dask distributed with --cluster (``local`` starts a
+LocalCluster of K workers; otherwise a scheduler address such as tcp://10.0.0.5:8786, also given as
+--scheduler, whose workers need this project at the same path and DIR on a shared file system; needs the
+optional extra: pip install -e '.[distributed]'). A run flies in the worker's own process by default
+(--spawn inproc: the vehicle and the companion on an in-memory MAVLink link, companion/lab/inproc.py), or as
+two processes (--spawn fork|exec).
 
 Exit codes: 0 every run flew without a collision, 1 a run collided or failed to fly, 2 usage, 3 configuration.
 
@@ -714,6 +716,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, required=True, help="number of runs (>= 1)")
     p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2: each run is two processes)")
     p.add_argument("--cluster", default=None, help="Dask distributed: 'local' (a LocalCluster) or a scheduler address")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="Dask distributed: a running cluster's scheduler, e.g. tcp://10.0.0.5:8786 (= --cluster ADDR)")
     p.add_argument("--margin", type=float, default=0.0, help="cbf.robust_margin for every run (>= 0, units of ĥ̇)")
     p.add_argument("--seed", type=int, default=1, help="campaign seed: run i draws from default_rng([seed, i])")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -740,6 +744,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1:
         print(f"companion campaign: --runs {args.runs}: must be >= 1", file=sys.stderr)
         return ExitCode.USAGE
+    if args.scheduler is not None:
+        if args.cluster is not None:
+            print(f"companion campaign: --scheduler {args.scheduler} and --cluster {args.cluster}: give one",
+                  file=sys.stderr)
+            return ExitCode.USAGE
+        args.cluster = args.scheduler
     if args.workers < 1:
         print(f"companion campaign: --workers {args.workers}: must be >= 1", file=sys.stderr)
         return ExitCode.USAGE
