@@ -18,6 +18,10 @@ from pymavlink import mavutil
 from companion.mavlink.link import _SO_TIMESTAMPNS, _TIMESPEC, now_ns
 
 
+# the vehicle starts after the echo; on a loaded machine its first datagram can take longer than idle_timeout_s
+FIRST_DATAGRAM_TIMEOUT_S = 60.0
+
+
 def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: float = 0.0) -> list[int]:
     """Answer ``count`` ATTITUDE messages; return arrival->sent latencies in nanoseconds.
 
@@ -44,7 +48,7 @@ def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: floa
                         break
                 if not ready and not select.select([sock], [], [], idle_timeout_s)[0]:
                     break
-            elif not select.select([sock], [], [], idle_timeout_s)[0]:
+            elif not select.select([sock], [], [], idle_timeout_s if lat else FIRST_DATAGRAM_TIMEOUT_S)[0]:
                 break
             while len(lat) < count:
                 try:
