@@ -145,7 +145,13 @@ def test_a_signed_link_on_a_transport_signs_what_it_sends():
 
 def test_the_in_process_mode_refuses_what_it_cannot_fly(tmp_path):
     sc = load_scenario(SCENARIO)
-    for kw in ({"realtime": True}, {"relay_args": ["--loss", "0.1"]}, {"restart_at_s": 1.0}, {"transport": "tcp"}):
+    import yaml
+
+    land = yaml.safe_load((ROOT / "config" / "companion.yaml").read_text())
+    land["session"]["end_action"] = "land"  # the autopilot lands without our stream: the vehicle must pace on
+    (tmp_path / "land.yaml").write_text(yaml.safe_dump(land))
+    for kw in ({"realtime": True}, {"relay_args": ["--loss", "0.1"]}, {"restart_at_s": 1.0}, {"transport": "tcp"},
+               {"companion_config": tmp_path / "land.yaml"}):
         with pytest.raises(DemoError, match="in-process mode"):
             run_inprocess(DemoOptions(scenario_path=SCENARIO, out_dir=tmp_path, **kw), sc)
 

@@ -29,6 +29,7 @@ import collections
 import contextlib
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -47,6 +48,13 @@ VEHICLE_DURATION_MARGIN_S = 30.0
 # clock. The flight does not depend on how long the start-up took in wall time (docs/defects-19.md; the test
 # compares every mission truth row with the two-process flight's, whose start-up runs in real time).
 PRE_STREAM_SPEEDUP = 10.0
+# Once the companion streams, its stream stays live for the pacer until the run ends, and a period waits this
+# long (wall) at most for its setpoint: in one process a wall-clock gap between two setpoints is the scheduler
+# (on a loaded machine the process, or the companion's thread, not run for a while), not a lost stream. The
+# two-process vehicle would then pace on without the companion (a stream is lost after 0.5 s without a
+# setpoint), and the flight would no longer be the lockstep flight. Waiting costs nothing here: the run stops
+# the vehicle as soon as the companion has ended.
+INPROC_LOCKSTEP_TIMEOUT_S = 5.0
 # after the companion ended: how long the vehicle thread may take to stop and write its truth log (wall)
 VEHICLE_STOP_TIMEOUT_S = 60.0
 
@@ -159,7 +167,8 @@ def _vehicle_classes():
         """The bundled vehicle in lockstep on one memory endpoint. What changes in its time loop: a period's
         wait blocks on the memory end instead of select(), and never spins (a spinning thread would hold the
         GIL the companion's thread needs to answer); before the stream is live it is paced at
-        PRE_STREAM_SPEEDUP."""
+        PRE_STREAM_SPEEDUP; once live, the stream is never judged lost by the wall clock
+        (INPROC_LOCKSTEP_TIMEOUT_S)."""
 
         def __init__(self, end: MemoryDatagramEnd, cfg, scenario, out_dir, *, seed: int, duration_s: float) -> None:
             super().__init__(cfg, scenario, [end.describe], out_dir, seed=seed,
@@ -167,6 +176,8 @@ def _vehicle_classes():
             self.endpoints = [MemoryEndpoint(end)]
             self.end = end
             self.pacer.lockstep_spin_s = 0.0
+            self.pacer.stream_loss_s = math.inf
+            self.pacer.lockstep_timeout_s = max(self.pacer.lockstep_timeout_s, INPROC_LOCKSTEP_TIMEOUT_S)
 
         def _poll(self, timeout_s: float) -> None:
             if self.end.wait(timeout_s):
@@ -191,6 +202,12 @@ def _refuse_unsupported(opts: DemoOptions) -> None:
         bad.append("linger_s")
     if opts.port is not None:
         bad.append("port")
+    from companion.config.companion import load_companion_config
+    from companion.resources import config_path
+
+    end_action = load_companion_config(opts.companion_config or config_path("companion.yaml")).session.end_action
+    if end_action == "land":  # the vehicle would wait for setpoints while the autopilot lands (see above)
+        bad.append("session.end_action land")
     if bad:
         raise DemoError(f"the in-process mode flies lockstep flights on a memory link only; not supported: "
                         f"{', '.join(bad)} (use companion.lab.demo.run_demo)")
