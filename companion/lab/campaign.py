@@ -1,12 +1,14 @@
-"""``companion campaign --runs N [--workers K] [--cluster ADDR|local] [--margin M] [--seed S] --out DIR``:
+"""``companion campaign --runs N [--workers K] [--cluster ADDR|local | --scheduler ADDR] [--margin M] [--seed S] --out DIR``:
 fly N randomised loopback flights of scenario (a) under the default mismatch envelope (companion/lab/campaign.py)
 and write DIR/runs.csv, DIR/campaign_summary.json and DIR/plots/ (clearance histogram, clearance vs mismatch,
 counts). A progress bar goes to stderr.
 
-Engines: a local process pool of K workers (default 2; each run is two processes), or Dask distributed with
---cluster (``local`` starts a LocalCluster of K workers; otherwise a scheduler address such as
-tcp://10.0.0.5:8786, whose workers need this project at the same path and DIR on a shared file system;
-needs the optional extra: pip install -e '.[distributed]').
+Engines: a local process pool of K workers (default 2), or Dask distributed with --cluster (``local`` starts a
+LocalCluster of K workers; otherwise a scheduler address such as tcp://10.0.0.5:8786, also given as
+--scheduler, whose workers need this project at the same path and DIR on a shared file system; needs the
+optional extra: pip install -e '.[distributed]'). A run flies in the worker's own process by default
+(--spawn inproc: the vehicle and the companion on an in-memory MAVLink link, companion/lab/inproc.py), or as
+two processes (--spawn fork|exec).
 
 Exit codes: 0 every run flew without a collision, 1 a run collided or failed to fly, 2 usage, 3 configuration.
 
@@ -100,9 +102,10 @@ class RunSpec:
     params: dict[str, Any]
     keep_files: bool = False
     timeout_s: float = 180.0
-    # "fork": the worker forks its already-imported interpreter for each side of the run
-    # (companion/lab/spawn.py); "exec": a fresh interpreter for each, as `companion demo` does
-    spawn: str = "fork"
+    # "inproc": both sides in the worker's own process on an in-memory link (companion/lab/inproc.py; the same
+    # ground truth as the two-process flight); "fork": the worker forks its already-imported interpreter for
+    # each side of the run (companion/lab/spawn.py); "exec": a fresh interpreter for each, as `companion demo` does
+    spawn: str = "inproc"
 
 
 def _u(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
@@ -230,6 +233,8 @@ def controller_dict(base: dict, margin: float) -> dict:
     return d
 
 
+SPAWN_MODES = ("inproc", "fork", "exec")
+
 # what a run's row holds besides its parameters (same order in runs.csv)
 RESULT_KEYS = ["ok", "error", "min_clearance_m", "collided", "infeasible_steps", "fallback_steps",
                "unverified_steps", "failsafes", "final_error_m", "max_error_m", "exit_reason", "wall_time_s",
@@ -263,7 +268,7 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
         scen_path, veh_path, ctl_path = _write_run_configs(out, p, spec.margin)
         scenario = load_scenario(scen_path)
         spawn = None
-        if spec.spawn == "fork":
+        if spec.spawn in ("fork", "inproc"):
             from companion.lab.spawn import fork_popen, preload
 
             preload()  # once per worker process: later calls find every module imported
@@ -274,7 +279,13 @@ def fly_run(spec: RunSpec) -> dict[str, Any]:
                            # a watchdog abort (exit 7: the safe stop) is an outcome of the run, counted as such
                            allow_companion_failure=True)
         res = None
-        for attempt in range(2):  # a port taken between picking it and binding it: one retry on a new port
+        if spec.spawn == "inproc":
+            from companion.lab.inproc import run_inprocess
+
+            res = run_inprocess(opts, scenario)
+            if res.interrupted is not None:  # SIGINT/SIGTERM reached this worker: the campaign is stopping
+                raise SystemExit(128 + int(res.interrupted))
+        for attempt in range(2 if res is None else 0):  # a port taken between picking and binding it: one retry
             try:
                 res = run_demo(opts, scenario)
                 break
@@ -376,6 +387,15 @@ class Progress:
 def _init_worker() -> None:
     from companion.lab.spawn import preload
 
+    # A session of its own, as the demo gives each of its children: with the kernel's autogroup scheduling
+    # (sched_autogroup_enabled, the default of most desktop and cloud kernels) CPU time is shared fairly between
+    # sessions, so K workers in the campaign's one session would get one session's share between them. The
+    # terminal's Ctrl-C then reaches only the campaign, which stops its workers (SIGTERM: each flight ends
+    # with the companion's safe stop).
+    try:
+        os.setsid()
+    except OSError:
+        pass
     preload()
 
 
@@ -504,7 +524,7 @@ def _check_resumable(path: Path, header: dict | None, want: dict) -> None:
 def run_campaign(out_dir: Path, runs: int, *, seed: int = 1, margin: float = 0.0, workers: int = 2,
                  cluster: str | None = None, env: Envelope = DEFAULT_ENVELOPE, keep_files: bool = False,
                  progress_stream: TextIO | None = None, timeout_s: float = 180.0,
-                 time_budget_s: float | None = None, resume: bool = False, spawn: str = "fork") -> dict:
+                 time_budget_s: float | None = None, resume: bool = False, spawn: str = "inproc") -> dict:
     """Fly ``runs`` randomised runs; write DIR/runs.csv, DIR/campaign_summary.json and DIR/plots/*.png.
 
     Every finished run is appended to DIR/runs.jsonl as it comes in (its first line names the campaign's
@@ -585,8 +605,8 @@ def _check_campaign_args(runs: int, workers: int, margin: float, spawn: str) -> 
         raise ValueError(f"workers = {workers}: must be >= 1")
     if not (math.isfinite(margin) and margin >= 0.0):
         raise ValueError(f"margin = {margin}: must be finite and >= 0")
-    if spawn not in ("fork", "exec"):
-        raise ValueError(f"spawn = {spawn!r}: must be 'fork' or 'exec'")
+    if spawn not in SPAWN_MODES:
+        raise ValueError(f"spawn = {spawn!r}: must be one of {', '.join(SPAWN_MODES)}")
 
 
 def _open_results(results: Path, old_header: dict | None, header: dict):
@@ -610,6 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, required=True, help="number of runs (>= 1)")
     p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2: each run is two processes)")
     p.add_argument("--cluster", default=None, help="Dask distributed: 'local' (a LocalCluster) or a scheduler address")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="Dask distributed: a running cluster's scheduler, e.g. tcp://10.0.0.5:8786 (= --cluster ADDR)")
     p.add_argument("--margin", type=float, default=0.0, help="cbf.robust_margin for every run (>= 0, units of ĥ̇)")
     p.add_argument("--seed", type=int, default=1, help="campaign seed: run i draws from default_rng([seed, i])")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -619,9 +641,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start no run after this many seconds; the table holds the runs that finished")
     p.add_argument("--resume", action="store_true",
                    help="continue the campaign whose DIR/runs.jsonl is there: fly only the runs it lacks")
-    p.add_argument("--spawn", choices=("fork", "exec"), default="fork",
-                   help="start each run's two processes by forking the worker (default: imports paid once "
-                        "per worker) or as fresh interpreters (exec)")
+    p.add_argument("--spawn", choices=SPAWN_MODES, default="inproc",
+                   help="how a run flies: inproc (default: the vehicle and the companion in the worker's own "
+                        "process on an in-memory MAVLink link, the same ground truth as two processes), fork "
+                        "(two processes forked from the worker: imports paid once per worker) or exec (two fresh "
+                        "interpreters, as companion demo)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -634,6 +658,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1:
         print(f"companion campaign: --runs {args.runs}: must be >= 1", file=sys.stderr)
         return ExitCode.USAGE
+    if args.scheduler is not None:
+        if args.cluster is not None:
+            print(f"companion campaign: --scheduler {args.scheduler} and --cluster {args.cluster}: give one",
+                  file=sys.stderr)
+            return ExitCode.USAGE
+        args.cluster = args.scheduler
     if args.workers < 1:
         print(f"companion campaign: --workers {args.workers}: must be >= 1", file=sys.stderr)
         return ExitCode.USAGE
@@ -661,6 +691,11 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         print(f"companion campaign: {exc}", file=sys.stderr)
         return ExitCode.FAILURE
+    except KeyboardInterrupt:
+        _, done = read_results(args.out / RESULTS_FILE)
+        print(f"\ncompanion campaign: interrupted; {len(done)} finished runs are in {args.out / RESULTS_FILE}: "
+              f"the same command with --resume flies the rest", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     c = s["min_clearance_m"]
     fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
     print(f"{s['runs']} of {s['runs_requested']} runs (margin {s['margin']:g}, seed {s['seed']}, {s['engine']['engine']}): "
