@@ -104,14 +104,14 @@ def main(argv: list[str] | None = None, *, transport=None) -> int:
     args = _parser().parse_args(argv)
     handler = _log_to_console_and_out(args.out, args.verbose)
     try:
-        return _main(args)
+        return _main(args, transport)
     finally:
         if handler is not None:
             logging.getLogger().removeHandler(handler)
             handler.close()
 
 
-def _main(args: argparse.Namespace) -> int:
+def _main(args: argparse.Namespace, transport=None) -> int:
     from companion.config.companion import load_companion_config
     from companion.config.controller import load_controller_config
     from companion.config.errors import ConfigError
@@ -148,7 +148,7 @@ def _main(args: argparse.Namespace) -> int:
     realtime = _realtime_request(args, cfg.realtime)
     if realtime is None:
         return int(ExitCode.USAGE)
-    return _fly(args, scenario, cfg, ccfg, ctrl, realtime)
+    return _fly(args, scenario, cfg, ccfg, ctrl, realtime, transport)
 
 
 def _configs_disagree(args: argparse.Namespace, cfg, ccfg, scenario) -> str | None:
@@ -173,7 +173,7 @@ def _configs_disagree(args: argparse.Namespace, cfg, ccfg, scenario) -> str | No
     return None
 
 
-def _fly(args: argparse.Namespace, scenario, cfg, ccfg, ctrl, realtime: RealtimeRequest) -> int:
+def _fly(args: argparse.Namespace, scenario, cfg, ccfg, ctrl, realtime: RealtimeRequest, transport=None) -> int:
     """The flight, with SIGINT / SIGTERM turned into a requested stop (a clean hold, logs written); the exit code."""
     from companion.runtime.flight import FlightRunner
 

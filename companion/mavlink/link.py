@@ -487,13 +487,14 @@ class Link:
         what is received is logged where it is read (_poll_datagrams: each datagram as it arrived, before any
         screening; _poll_stream: each decoded frame)."""
         self.tlog = tlog
-        raw_write = self.conn.write
+        out = self.mav.file  # where pymavlink's mav.send writes: the connection itself, or a transport's file
+        raw_write = out.write
 
         def write(buf) -> None:
             raw_write(buf)
             tlog.write(bytes(buf))
 
-        self.conn.write = write  # the instance's attribute: pymavlink's mav.send calls conn.write(buf)
+        out.write = write  # the instance's attribute: pymavlink's mav.send calls mav.file.write(buf)
 
     def _open_transport(self) -> None:
         """A link on a DatagramTransport: pymavlink's encoder and decoder as on UDP, the bytes through the
