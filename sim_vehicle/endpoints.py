@@ -11,13 +11,21 @@ import socket
 import time
 from typing import Any, Callable
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_vehicle.protocol import VEHICLE_COMPID, VEHICLE_SYSID
 from sim_vehicle.tlog import TlogWriter
 
 log = logging.getLogger("sim_vehicle")
+
+def _mavutil():
+    """pymavlink's mavutil, imported when a link opens, not when this module is imported: mavutil's import sets
+    MAVLINK_DIALECT in the process environment (pymavlink/mavutil.py, 'if not 'MAVLINK_DIALECT' in os.environ'),
+    process-global state that importing the bundled vehicle must not change (tests/test_import_side_effects.py)."""
+    from pymavlink import mavutil
+
+    return mavutil
+
 
 
 class Batch:
@@ -57,9 +65,9 @@ class Endpoint:
                 self.conn = UdpInConnection(self.url[len(prefix):])
                 self._udpin = self._datagrams = True
                 return
-        self.conn = mavutil.mavlink_connection(self.url, source_system=VEHICLE_SYSID,
+        self.conn = _mavutil().mavlink_connection(self.url, source_system=VEHICLE_SYSID,
                                                source_component=VEHICLE_COMPID)
-        self._datagrams = isinstance(self.conn, mavutil.mavudp)
+        self._datagrams = isinstance(self.conn, _mavutil().mavudp)
 
     def remember_peer(self, addr: Any) -> None:
         if addr is not None and self._udpin:

@@ -13,13 +13,21 @@ import select
 import socket
 import time
 
-from pymavlink import mavutil
 
 from companion.mavlink.link import _SO_TIMESTAMPNS, _TIMESPEC, now_ns
 
 
 # the vehicle starts after the echo; on a loaded machine its first datagram can take longer than idle_timeout_s
 FIRST_DATAGRAM_TIMEOUT_S = 60.0
+
+def _mavutil():
+    """pymavlink's mavutil, imported when a link opens, not when this module is imported: mavutil's import sets
+    MAVLINK_DIALECT in the process environment (pymavlink/mavutil.py, 'if not 'MAVLINK_DIALECT' in os.environ'),
+    process-global state that importing the lab must not change (tests/test_import_side_effects.py)."""
+    from pymavlink import mavutil
+
+    return mavutil
+
 
 
 def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: float = 0.0) -> list[int]:
@@ -32,7 +40,7 @@ def run_echo(connect: str, count: int, idle_timeout_s: float = 5.0, spin_s: floa
     the same clock as the companion's ``latency_us_*`` (``companion.mavlink.link``).
     """
     os.environ["MAVLINK20"] = "1"  # pymavlink's switch to MAVLink 2, as the companion's Link.open() sets it
-    conn = mavutil.mavlink_connection(connect, source_system=1, source_component=191, dialect="common")
+    conn = _mavutil().mavlink_connection(connect, source_system=1, source_component=191, dialect="common")
     mav = conn.mav
     sock = conn.port
     sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)

@@ -30,8 +30,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as MAV
+from pymavlink.generator.mavcrc import x25crc
 
 from companion.mavlink.frames import (
     Plane,
@@ -79,6 +79,15 @@ MSG_ID_EKF_STATUS_REPORT = 193
 EKF_STATUS_REPORT_CRC_EXTRA = 71
 _EKF_STATUS_REPORT = struct.Struct("<fffffHf")  # velocity, pos_horiz, pos_vert, compass, terrain, flags, airspeed
 
+def _mavutil():
+    """pymavlink's mavutil, imported when a link opens, not when this module is imported: mavutil's import sets
+    MAVLINK_DIALECT in the process environment (pymavlink/mavutil.py, 'if not 'MAVLINK_DIALECT' in os.environ'),
+    process-global state that importing the product must not change (tests/test_import_side_effects.py)."""
+    from pymavlink import mavutil
+
+    return mavutil
+
+
 
 def decode_ekf_status_report(frame: bytes) -> tuple[float, float, int] | None:
     """(pos_horiz_variance, pos_vert_variance, flags) of one MAVLink 2 EKF_STATUS_REPORT frame, or None when it
@@ -89,7 +98,7 @@ def decode_ekf_status_report(frame: bytes) -> tuple[float, float, int] | None:
     if len(frame) < 12 + n or (frame[7] | frame[8] << 8 | frame[9] << 16) != MSG_ID_EKF_STATUS_REPORT \
             or n > _EKF_STATUS_REPORT.size:
         return None
-    crc = mavutil.x25crc(bytes(frame[1:10 + n]))
+    crc = x25crc(bytes(frame[1:10 + n]))
     crc.accumulate(bytes([EKF_STATUS_REPORT_CRC_EXTRA]))
     if crc.crc != (frame[10 + n] | frame[11 + n] << 8):
         return None
@@ -444,7 +453,7 @@ class Link:
             if self.config.tlog_path is not None:
                 self._attach_tlog(TlogWriter(self.config.tlog_path))
             return
-        self.conn = mavutil.mavlink_connection(
+        self.conn = _mavutil().mavlink_connection(
             self.config.connect,
             source_system=self.config.source_system,
             source_component=self.config.source_component,
@@ -471,7 +480,7 @@ class Link:
             # timestamp would shut the vehicle's genuine stream out; ours (companion/mavlink/signing.py)
             # checks the signature first, as the reference C library does.
             self.mav.check_signature = self._check_signature
-        self._udp = isinstance(self.conn, mavutil.mavudp) and hasattr(self.mav, "buf_len")
+        self._udp = isinstance(self.conn, _mavutil().mavudp) and hasattr(self.mav, "buf_len")
         if self._udp:
             self.receive_buffer_bytes = self._grow_receive_buffer(self.conn.port)
         self._kernel_ts = False
@@ -501,7 +510,7 @@ class Link:
         transport (no kernel timestamps: a datagram's arrival is when it reached the transport)."""
         cfg = self.config
         self.mav = MAV.MAVLink(TransportFile(self.transport), srcSystem=cfg.source_system,
-                               srcComponent=cfg.source_component, use_native=mavutil.default_native)
+                               srcComponent=cfg.source_component, use_native=_mavutil().default_native)
         self.mav.robust_parsing = True  # as pymavlink's connections set it
         self.conn = TransportConnection(self.transport, self.mav)
         self._udp = True
@@ -512,7 +521,7 @@ class Link:
         if key is not None:
             self._checker = SignatureChecker(key, self.mav.signing)
             # pymavlink's own setup (the signing fields and the initial timestamp), on this connection
-            mavutil.mavfile.setup_signing(self.conn, key, sign_outgoing=True,
+            _mavutil().mavfile.setup_signing(self.conn, key, sign_outgoing=True,
                                           allow_unsigned_callback=self._allow_unsigned, link_id=cfg.signing_link_id)
             self.mav.check_signature = self._check_signature
 
