@@ -3,6 +3,10 @@
     sim-vehicle --scenario PATH --connect URL [--realtime | --speedup N | --lockstep [--speedup N]]
                 --out DIR [--seed N] [--duration S] [--config PATH] [--gcs URL]
                 [--dynamics planar|3d] [--autopilot px4|ardupilot] [--inject KEY[=VALUE] ...]
+                [--rt-priority N]
+
+``--rt-priority N`` runs the vehicle under SCHED_FIFO at priority N (1..99), as an autopilot with a CPU of its
+own (sim_vehicle/realtime.py); when the OS refuses, one line says so and it runs at normal priority.
 
 ``--connect tcpin:127.0.0.1:5760`` serves TCP like ArduPilot SITL (one client at a time).
 
@@ -25,6 +29,7 @@ from pathlib import Path
 from sim_vehicle.resources import config_path
 from sim_vehicle.config import DYNAMICS, PROFILES, load_scenario_world, load_vehicle_config, with_overrides
 from sim_vehicle.errors import VehicleConfigError
+from sim_vehicle.realtime import apply_rt_priority, rt_priority_arg
 from sim_vehicle.server import Injections, TimeMode, VehicleServer
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_CONFIG = 0, 1, 2, 3
@@ -134,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="change one key of --config (or of the defaults; validated like the file; repeatable), "
                         "e.g. mismatch.mass_scale=1.2")
     p.add_argument("--inject", action="append", default=[], metavar="KEY[=VALUE]", help="fault injection")
+    p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1..99), as an autopilot with its own CPU; when the OS "
+                        "refuses, one line says so and the vehicle runs at normal priority")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -161,8 +169,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim-vehicle: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     time_mode = TimeMode(lockstep=args.lockstep, speedup=args.speedup or 1.0)
+    # before any thread is started (the pre-mission timer): threads inherit the policy
+    scheduling = (apply_rt_priority(args.rt_priority, "sim-vehicle", logging.getLogger("sim_vehicle"))
+                  if args.rt_priority is not None else None)
     server = VehicleServer(cfg, scenario, [args.connect, *args.gcs], Path(args.out), seed=args.seed,
                            time_mode=time_mode, duration_s=args.duration, inject=inject)
+    if scheduling is not None:
+        server.scheduling = scheduling
 
     def _on_signal(signum: int, _frame: object) -> None:
         server.request_stop(signal.Signals(signum).name)

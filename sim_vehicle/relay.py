@@ -2,6 +2,7 @@
 
     python -m sim_vehicle.relay --listen PORT_A --forward PORT_B [--loss 0.05] [--delay-ms 20]
         [--jitter-ms 5] [--dup 0.01] [--reorder 0.01] [--blackout START_S:LEN_S] [--seed N] [--stats PATH]
+        [--rt-priority N]
 
 Topology (both directions are relayed and impaired, each with its own seeded generator):
 
@@ -51,6 +52,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from sim_vehicle.realtime import rt_priority_arg, apply_rt_priority
 
 log = logging.getLogger("sim_vehicle.relay")
 
@@ -382,6 +385,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="deterministic fault: drop the datagrams with the vehicle's first N OFFBOARD heartbeats")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: never)")
+    p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1..99): the relay stands in for the network, which no "
+                        "busy process can starve (sim_vehicle/realtime.py)")
     p.add_argument("--stats", type=Path, default=None, help="write the counters here as JSON on exit")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -406,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.drop_offboard_heartbeats < 0:
         log.error("relay: --drop-offboard-heartbeats %d: must be >= 0", args.drop_offboard_heartbeats)
         return 2
+    scheduling = apply_rt_priority(args.rt_priority, "relay", log) if args.rt_priority is not None else None
     relay = Relay(args.listen, args.forward, cfg, args.seed, blackout, args.blackout_from,
                   args.drop_offboard_heartbeats)
     try:
@@ -420,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
         stats = relay.close()
+        if scheduling is not None:
+            stats["scheduling"] = scheduling
         log.info("relay counters: %s", json.dumps(stats))
         if args.stats:
             args.stats.parent.mkdir(parents=True, exist_ok=True)

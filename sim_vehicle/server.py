@@ -109,6 +109,8 @@ class VehicleServer:
         self._wall_mission0: float | None = None
         self._wall_end: float | None = None
         self._closed = False
+        # how this process is scheduled (sim-vehicle --rt-priority, sim_vehicle/realtime.py); in the summary
+        self.scheduling: dict[str, Any] = {"policy": "normal", "priority": 0, "refused": None}
 
     # ----------------------------------------------------------------------------------- the parts' state
     # The in-process tests set these on the server (tests/test_sim_*.py); each lives in one part.
@@ -333,6 +335,7 @@ class VehicleServer:
             "exit_reason": self.exit_reason,
             "dynamics": self.cfg.dynamics,
             "autopilot": self.cfg.autopilot.profile,
+            "scheduling": dict(self.scheduling),
             **({"max_abs_lateral_m": integ.max_abs_lateral_m, "max_abs_roll_rad": integ.max_abs_roll_rad,
                 "max_abs_heading_error_rad": integ.max_abs_heading_error_rad} if self.dynamics_3d else {}),
             # MAVLink 2 signing (security.*): inbound frames refused by class, all 0 without a key

@@ -241,6 +241,7 @@ class EkfCounters:
     consecutive_gated: int = 0
     time_jumps: int = 0
     lagged_position_updates: int = 0  # position samples older than the filter's time, shifted and fused
+    reacquisitions: int = 0  # re-initialisations from a full set of measurements (reacquire)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -302,6 +303,21 @@ class PlanarEKF:
         self.t_s = float(t_s)
         self._prepared = None
         self._gains_pos, self._gains_att = None, ()
+
+    def reacquire(self, t_s: float, X: np.ndarray) -> None:
+        """Re-initialise at ``t_s`` from a full set of measurements ``X`` (x, y, θ, ẋ, ẏ, θ̇: every state is
+        measured, position and velocity by LOCAL_POSITION_NED, angle and rate by ATTITUDE), with the measurement
+        noise as covariance: what the filter's posterior is when its prior carries no information. The caller's
+        answer to a prediction that no longer matches the measurements (a loop that missed part of the flight:
+        the gate would refuse every sample from then on). Unlike :meth:`initialise`, a clock fault stays (a
+        vehicle time that jumped is not repaired by new samples), and the recorded inputs stay."""
+        cfg, fault = self.cfg, self._fault
+        R = np.diag([cfg.position_sigma_m**2] * 2 + [cfg.angle_sigma_rad**2] + [cfg.velocity_sigma_m_s**2] * 2
+                    + [cfg.angle_rate_sigma_rad_s**2])
+        self.initialise(t_s, X, R)
+        self._fault = fault
+        self.counters.reacquisitions += 1
+        self.counters.consecutive_gated = 0
 
     def set_held(self, held: bool) -> None:
         """Held: the state is constant (the vehicle is frozen before mission start); False: it moves."""

@@ -4,7 +4,7 @@ ground-truth minimum clearance, collisions, failsafes engaged and infeasible ste
 
 Levels: none, loss=P, delay=MS, jitter=MS, blackout=S, restart, mixed, cpu=N, flood=RATE (see
 companion/lab/impair.py). --repeat K flies each level K times; --rt-priority N flies the companion under
-SCHED_FIFO priority N.
+SCHED_FIFO priority N, and the bundled vehicle and the relay with it (an autopilot has its own CPU).
 Exit codes: 0 every run met the goal, 1 a run collided against the goal or failed, 2 usage, 3 configuration.
 
 The link-impairment campaign: the demo pair flown through the impairment relay, one run per level.
@@ -326,23 +326,39 @@ def _loop_figures(s: dict, run_dir: Path) -> dict:
     }
 
 
+def vehicle_rt_args(rt_priority: int | None) -> list[str]:
+    """``--rt-priority N`` for the bundled vehicle and the relay whenever the companion flies with it, else none.
+
+    The vehicle stands in for an autopilot, which has a CPU of its own (a flight controller) or runs its modules
+    at real-time priority (PX4): at normal priority on a loaded machine it is the *vehicle* that stalls (no
+    telemetry, no pacing for half a second), and the companion's watchdog then aborts for a reason that is not
+    the companion's (docs/realtime.md, 2026-12-18 08:12). The relay stands in for the network (a kernel path
+    no busy process can starve). Both get the companion's priority; each sleeps in ``select`` between its
+    periods or datagrams, so the CPU-load level's busy loops and the flooder, at normal priority, still run.
+    Without ``--rt-priority`` all run at normal priority, the companion's starvation included."""
+    return ["--rt-priority", str(rt_priority)] if rt_priority else []
+
+
 def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: Path,
               companion_config: Path | None = None) -> dict:
     """One run; ``companion_config`` None: :func:`campaign_companion_config`."""
     if companion_config is None:
         companion_config = campaign_companion_config(opts)
     at_s = opts.at_s if opts.at_s is not None else DEFAULT_EVENT_S.get(scenario.name, 2.0)
-    relay_args = list(level.relay_args) + ["--seed", str(opts.seed)]
+    relay_args = list(level.relay_args) + ["--seed", str(opts.seed)] + vehicle_rt_args(opts.rt_priority)
     if level.blackout_s is not None:
         relay_args += ["--blackout", f"{at_s:g}:{level.blackout_s:g}"]
     dopts_linger = opts.linger_s if opts.linger_s is not None else (
         LINGER_MOVING_S if scenario.moving_obstacles else LINGER_S)
     port = free_udp_port()
+    rt = ["--rt-priority", str(opts.rt_priority)] if opts.rt_priority else []
     dopts = DemoOptions(
         scenario_path=opts.scenario_path,
         out_dir=run_dir,
         port=port,
-        extra_companion_args=[] if opts.rt_priority is None else ["--rt-priority", str(opts.rt_priority)],
+        # with the companion under SCHED_FIFO the vehicle and the relay are too (vehicle_rt_args)
+        extra_companion_args=list(rt),
+        extra_vehicle_args=vehicle_rt_args(opts.rt_priority),
         realtime=True,
         seed=opts.seed,
         timeout_s=opts.timeout_s,
@@ -419,6 +435,9 @@ def _result_row(s: dict, level: Level, scenario: Scenario, run_dir: Path) -> dic
             "took_over_armed_vehicle": s.get("took_over_armed_vehicle"),
             "wall_time_s": s.get("wall_time_s"),
             "truth_until_s": veh.get("duration_s"),
+            "vehicle_realtime_factor": veh.get("realtime_factor"),
+            "vehicle_scheduling": veh.get("scheduling"),
+            "relay_scheduling": rel.get("scheduling"),
             "goal_met": goal,
             "nominal": level.nominal,
             **_loop_figures(s, run_dir),
@@ -592,7 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds the vehicle flies on after the companion ends (default 4, 16 with a moving obstacle)")
     p.add_argument("--repeat", type=int, default=1, help="fly each level this many times (default 1)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
-                   help="fly the companion with --rt-priority N (SCHED_FIFO; default: normal scheduling)")
+                   help="fly the companion with --rt-priority N (SCHED_FIFO; default: normal scheduling); the vehicle "
+                        "and the relay then run at the same priority (an autopilot has its own CPU)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 

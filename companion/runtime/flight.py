@@ -309,6 +309,9 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.skipped_stale = 0  # ATTITUDE periods read but not answered (a newer one was in the same poll)
         self.skipped_samples = 0  # vehicle samples read but not fused (a newer one of the same kind was there)
         self.catch_ups = 0  # gaps the estimator predicted over in one step
+        self._gated_runs = [0, 0]  # position, attitude updates refused by the gate in a row (loop._maybe_reacquire)
+        self._caught_up = False  # a catch-up in the poll being handled
+        self._last_att: AttitudeSample | None = None  # the newest ATTITUDE fused (reacquisition)
         self._ekf_ns = 0
         self._handler_ns = 0
         self.latencies_us: list[float] = []  # kernel receive timestamp of the ATTITUDE -> sendto returned

@@ -31,6 +31,7 @@ import numpy as np
 from companion.control.barrier import ObstacleState
 from companion.control.controller import StartupError, StepStatus
 from companion.control.outofplane import tilt_compensation
+from companion.estimation.ekf import UpdateResult
 from companion.estimation.tracker import StaleTrackError
 from companion.exit_codes import ExitCode
 from companion.mavlink.link import MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, now_ns
@@ -39,6 +40,14 @@ from companion.mavlink.telemetry import AttitudeSample, PositionSample
 log = logging.getLogger(__name__)
 
 CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one step (catch_up_to)
+# Reacquisition (_maybe_reacquire): the estimate is re-initialised from the newest position + ATTITUDE pair
+# when an update is refused by the gate right after a catch-up or at mission start, or this many times in a
+# row. A loop that missed part of the flight (starved of CPU while the vehicle flew on the setpoint it had;
+# issue 13: 184 ms before mission start, the vehicle 0.17 m and 1.8 m/s from the held estimate) predicts
+# over the gap with inputs the vehicle did not fly, the gate then refuses every sample (its innovation grows
+# faster than the covariance) and the divergence watchdog aborts. Every state is measured (the autopilot's
+# own estimate, which its hold would fly on too), so the measurement is then the better estimate.
+REACQUIRE_AFTER_GATED = 3
 # A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
 # request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
 # draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
@@ -161,6 +170,7 @@ class PeriodLoop:
         if self.ekf is None:
             return  # the estimator is built when the vehicle is heard: nothing is answered before
         self._handler_ns = now_ns()
+        self._caught_up = False
         if pending is None:
             if positions:
                 self.skipped_samples += len(positions) - 1
@@ -173,6 +183,8 @@ class PeriodLoop:
             self.skipped_samples += len(before) - 1
             self._fuse_position(before[-1])
         ekf_ns = self._fuse_attitude(pending[0])
+        self._maybe_reacquire()
+        self._caught_up = False
         if self.streaming and self.abort is None and self.link.can_send:
             self._answer(pending[0], pending[1], ekf_ns, pending[2])
         if after:
@@ -185,6 +197,36 @@ class PeriodLoop:
         if ekf.initialised and t_s - ekf.t_s > CATCH_UP_AFTER_PERIODS * self.cfg.period_s:
             ekf.catch_up_to(t_s)
             self.catch_ups += 1
+            self._caught_up = True
+
+    def _count_gated(self, stream: int, res: UpdateResult) -> None:
+        if res is UpdateResult.GATED:
+            self._gated_runs[stream] += 1
+        elif res is UpdateResult.ACCEPTED:
+            self._gated_runs[stream] = 0
+
+    def _maybe_reacquire(self, at_start: bool = False) -> None:
+        """Re-initialise the estimate from the newest position and ATTITUDE (REACQUIRE_AFTER_GATED) when the
+        gate refused the newest update after a catch-up, at mission start (``at_start``: the estimate was held
+        while the vehicle may have flown), or REACQUIRE_AFTER_GATED times in a row. Never while the estimate
+        is held (before the mission), never from a position more than two periods from the ATTITUDE."""
+        att, pos, ekf = self._last_att, self._last_pos, self.ekf
+        if att is None or pos is None or not ekf.initialised or ekf.held or max(self._gated_runs) == 0:
+            return
+        if not (at_start or self._caught_up or max(self._gated_runs) >= REACQUIRE_AFTER_GATED):
+            return
+        dt_s = (att.time_boot_ms - pos.time_boot_ms) / 1000.0
+        if abs(dt_s) > 2.0 * self.cfg.period_s:
+            return
+        why = "at mission start" if at_start else ("after a catch-up" if self._caught_up else
+                                                   f"{max(self._gated_runs)} updates gated in a row")
+        ekf.reacquire(self._vt(att.time_boot_ms), [pos.x_m + pos.vx_m_s * dt_s, pos.y_m + pos.vy_m_s * dt_s,
+                                                   att.theta_rad, pos.vx_m_s, pos.vy_m_s, att.theta_rate_rad_s])
+        self._gated_runs = [0, 0]
+        n = ekf.counters.reacquisitions
+        if n <= 5 or n % 100 == 0:
+            log.warning("estimate reacquired from the measurements at time_boot_ms %d (%s; %d so far)",
+                        att.time_boot_ms, why, n)
 
     def _fuse_position(self, sample: PositionSample) -> None:
         self._last_pos = sample
@@ -194,7 +236,7 @@ class PeriodLoop:
         t0 = time.perf_counter_ns()
         t_s = self._vt(sample.time_boot_ms)
         self._catch_up(t_s)
-        self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s)
+        self._count_gated(0, self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s))
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def _fuse_attitude(self, sample: AttitudeSample) -> int:
@@ -230,7 +272,8 @@ class PeriodLoop:
         else:
             t0 = time.perf_counter_ns()
             self._catch_up(t_s)
-            self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s)
+            self._count_gated(1, self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s))
+            self._last_att = sample
             ekf_ns = time.perf_counter_ns() - t0 + self._ekf_ns
             self._ekf_ns = 0
         return ekf_ns
@@ -296,6 +339,7 @@ class PeriodLoop:
         self.mission_t0_ms = t_ms
         self.link.hold_after_last_attitude = False
         self.ekf.set_held(False)
+        self._maybe_reacquire(at_start=True)  # a held estimate the vehicle flew away from (a starved loop)
         self.ctrl.reset()
         try:
             obstacles = self._obstacle_states(0.0, self._vt(t_ms))
