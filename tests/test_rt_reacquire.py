@@ -119,3 +119,59 @@ def test_reacquire_keeps_a_clock_fault_and_uses_the_measurement_noise():
         [cfg.position_sigma_m**2] * 2 + [cfg.angle_sigma_rad**2] + [cfg.velocity_sigma_m_s**2] * 2
         + [cfg.angle_rate_sigma_rad_s**2])
     assert list(ekf.x) == pytest.approx([1, 2, 0.1, 0.3, 0.4, 0.5]) and ekf.counters.reacquisitions == 1
+
+
+class _BudgetLink:
+    """A link whose poll reads at most ``budget`` queued arrivals (callables) and says when more wait."""
+
+    def __init__(self, inner, budget=256):
+        self.inner, self.budget, self.queue, self.backlog, self.polls = inner, budget, [], False, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def poll(self, timeout_s):
+        self.polls += 1
+        batch, self.queue = self.queue[:self.budget], self.queue[self.budget:]
+        for arrive in batch:
+            arrive()
+        self.backlog = bool(self.queue)
+        return len(batch)
+
+
+def _starved_behind_junk(tmp_path, fresh: bool):
+    """A started flight whose loop was starved 0.6 s while 1000 junk datagrams (and, if ``fresh``, the
+    vehicle's newest period) queued up; then one _pump."""
+    from companion.runtime.loop import FlightAbort
+
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start(r, sc, clock)
+    T = _steady(r, sc, clock, T, 5)
+    blink = _BudgetLink(link)
+    r.link = blink
+    r.watchdogs.arm()
+    r.session.vehicle.heartbeat_wall_s = clock()
+    clock.t += 0.6  # the loop got no CPU for 0.6 s; meanwhile a flood filled the socket
+    blink.queue = [lambda: None] * 1000
+    if fresh:  # and the vehicle's telemetry of just now waits behind the junk
+        x0 = sc.initial_state
+        blink.queue.append(lambda: r.on_position(PositionSample(T + 148, x0.x_m, x0.y_m, 0.0, 0.0), clock()))
+        blink.queue.append(lambda: r.on_attitude(AttitudeSample(T + 148, x0.theta_rad, 0.0), clock(), 0))
+    n = len(link.setpoints)
+    try:
+        r._pump(0.0)
+    except FlightAbort:
+        pass
+    return r, link, n, blink
+
+
+def test_a_starved_loop_reads_through_a_junk_backlog_before_judging_the_telemetry_stale(tmp_path):
+    r, link, n, blink = _starved_behind_junk(tmp_path, fresh=True)
+    assert r.abort is None and r.backlog_drains == 1 and blink.polls >= 4 and not blink.backlog
+    assert [s[0] for s in link.setpoints[n:]] == [r._last_answered_ms]  # the fresh period, answered once
+
+
+def test_a_silent_vehicle_behind_a_junk_backlog_is_still_judged_stale(tmp_path):
+    r, link, n, blink = _starved_behind_junk(tmp_path, fresh=False)
+    assert r.abort is not None and "telemetry stale: no ATTITUDE" in r.abort[1]
+    assert len(link.setpoints) == n

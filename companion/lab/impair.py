@@ -322,6 +322,8 @@ def _loop_figures(s: dict, run_dir: Path) -> dict:
         "answered_gap_ms_max": _answered_gap_ms(run_dir),
         "latency_us_p99": s.get("latency_us_p99"),
         "skipped_stale_periods": s.get("skipped_stale_periods"),
+        "estimator_reacquisitions": (s.get("estimator") or {}).get("reacquisitions"),
+        "backlog_drains": s.get("backlog_drains"),
         "realtime": s.get("realtime"),
     }
 

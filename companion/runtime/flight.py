@@ -311,6 +311,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.catch_ups = 0  # gaps the estimator predicted over in one step
         self._gated_runs = [0, 0]  # position, attitude updates refused by the gate in a row (loop._maybe_reacquire)
         self._caught_up = False  # a catch-up in the poll being handled
+        self.backlog_drains = 0  # polls that read on through a backlog (loop._drain_if_behind)
         self._last_att: AttitudeSample | None = None  # the newest ATTITUDE fused (reacquisition)
         self._ekf_ns = 0
         self._handler_ns = 0

@@ -48,6 +48,13 @@ CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one 
 # faster than the covariance) and the divergence watchdog aborts. Every state is measured (the autopilot's
 # own estimate, which its hold would fly on too), so the measurement is then the better estimate.
 REACQUIRE_AFTER_GATED = 3
+# Catching up on a backlog (_drain_if_behind): when a poll stopped at its reading budget with more waiting and
+# the newest ATTITUDE read is older than DRAIN_WHEN_BEHIND_S (wall), the loop reads on, without answering the
+# stale periods in between, for at most DRAIN_CAP_S, then answers the newest it found. A loop starved of CPU
+# under a junk flood (issue 13) otherwise woke to a socket of junk, read one budget of it, found no ATTITUDE
+# in it and judged the telemetry stale while fresh telemetry waited behind the junk.
+DRAIN_WHEN_BEHIND_S = 0.1
+DRAIN_CAP_S = 0.05
 # A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
 # request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
 # draws its pre-mission noise from then on as a function of its seed and vehicle time alone, however long the
@@ -87,6 +94,7 @@ class PeriodLoop:
         self._in_poll = True
         try:
             self.link.poll(timeout_s)
+            self._drain_if_behind()
             if self.mission_t0_ms is None and not self._ending:
                 # rt's bounds kept, small's guarantee kept: more bounded polls (each within the link's read budget)
                 # until an ATTITUDE is in, at most PRE_MISSION_PUMP_MAX_POLLS / PRE_MISSION_PUMP_CAP_S (wall), the
@@ -114,6 +122,22 @@ class PeriodLoop:
             raise FlightAbort(*self.abort)
         if self.stop_requested():
             raise StopRequested()
+
+    def _drain_if_behind(self) -> None:
+        """Inside a poll: read on (DRAIN_WHEN_BEHIND_S, DRAIN_CAP_S) while the link has a backlog and the newest
+        ATTITUDE read is old; the poll then answers the newest period read. Bounded in wall time, and each
+        read is the link's bounded poll, so a flood the loop cannot outread still leaves the watchdogs their
+        turn after DRAIN_CAP_S."""
+        seen = self.watchdogs.attitude.last_wall_s
+        if not getattr(self.link, "backlog", False) or seen is None:
+            return
+        now = self.clock()
+        if now - seen < DRAIN_WHEN_BEHIND_S:
+            return
+        self.backlog_drains += 1
+        t_end = now + DRAIN_CAP_S
+        while self.link.backlog and self.clock() < t_end:
+            self.link.poll(0.0)
 
     def _set_abort(self, code: ExitCode, reason: str) -> None:
         if self.abort is None:
