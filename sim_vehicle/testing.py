@@ -58,6 +58,7 @@ class ClientResult:
     acks: dict[int, int] = field(default_factory=dict)  # command -> last result
     wall_s: float = 0.0
     heartbeats: int = 0
+    datagrams_seen: int = 0
     statustexts: list[str] = field(default_factory=list)
     last_mode: int | None = None
     samples: list = field(default_factory=list)
@@ -74,6 +75,7 @@ def run_trivial_client(
     stop_after_attitudes: int | None = None,
     silence_timeout_s: float = 2.0,
     max_wall_s: float = 120.0,
+    start_timeout_s: float = 60.0,
     stop_answering_after_ms: int | None = None,
     spin_s: float = 0.002,
     extra_fn: Callable[[object, object], list[object]] | None = None,
@@ -84,7 +86,9 @@ def run_trivial_client(
 
     Arms when it first sees an ATTITUDE with time_boot_ms ≥ arm_at_ms and asks for OFFBOARD (DO_SET_MODE)
     at ≥ offboard_at_ms, each sent just before the setpoint answering that ATTITUDE, so a run is a function
-    of vehicle time only. Returns after ``silence_timeout_s`` without any datagram, after
+    of vehicle time only. Waits up to ``start_timeout_s`` for the vehicle's first datagram (readiness: a
+    vehicle started just before takes seconds to import on a loaded machine), then returns after
+    ``silence_timeout_s`` without any datagram, after
     ``stop_after_attitudes``, or after ``max_wall_s``. It busy-polls for ``spin_s`` before blocking (a
     blocked wake-up costs ~80 us here, more than the work). ``extra_fn(attitude, encoder)`` may return
     further messages to send just before the answer (fault tests); ``record`` keeps every received vehicle
@@ -105,10 +109,13 @@ def run_trivial_client(
     t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < max_wall_s:
-            data = _recv(sock, spin_s, silence_timeout_s)
+            wait_s = silence_timeout_s if res.datagrams_seen else min(start_timeout_s, max(
+                0.0, max_wall_s - (time.monotonic() - t0)))
+            data = _recv(sock, spin_s, wait_s)
             if data is None:
                 break
             data, peer = data
+            res.datagrams_seen += 1
             msgs = _parse_datagram(data, parser)
             out: list[bytes] = []
             for m in msgs:
