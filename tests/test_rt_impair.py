@@ -105,3 +105,19 @@ def test_the_answered_gap_is_read_from_the_step_log(tmp_path):
     (tmp_path / "companion" / "steps.csv").write_text("t_s,time_boot_ms\n0,1000\n0.004,1004\n0.02,1020\n0.024,1024\n")
     assert _answered_gap_ms(tmp_path) == 16.0
     assert _answered_gap_ms(tmp_path / "missing") is None
+
+
+def test_the_aggregate_tells_a_hit_while_the_companion_flew_from_one_in_the_hold_after_it():
+    flew_into = _row(collided=True, first_collision_t_s=3.0, left_offboard_t_s=None, goal_met=False,
+                     setpoint_rate_fraction=0.5, setpoint_gap_ms_max=40.0)
+    hit_in_hold = _row(collided=True, first_collision_t_s=30.0, left_offboard_t_s=25.0, goal_met=False,
+                       setpoint_rate_fraction=0.9, setpoint_gap_ms_max=20.0, estimator_reacquisitions=2,
+                       backlog_drains=1)
+    clean = _row(setpoint_rate_fraction=1.0, setpoint_gap_ms_max=10.0)
+    a = aggregate([flew_into, hit_in_hold, clean])[0]
+    assert a["collisions"] == 2 and a["collisions_companion"] == 1
+    assert a["setpoint_rate_fraction_min"] == 0.5 and a["setpoint_rate_fraction_median"] == 0.9
+    assert a["setpoint_gap_ms_median"] == 20.0 and a["setpoint_gap_ms_max"] == 40.0
+    assert a["estimator_reacquisitions"] == 2 and a["backlog_drains"] == 1
+    line = format_aggregate([a]).splitlines()[2]
+    assert "| 1 / 2 |" in line and "| 50.0 % / 90.0 % |" in line and "| 20.0 / 40.0 |" in line and "| 2 / 1 |" in line

@@ -553,9 +553,18 @@ def aggregate(rows: list[dict]) -> list[dict]:
             "watchdog_aborts": sum(bool(r.get("companion_watchdog")) for r in ok),
             "nonzero_exits": sum(r.get("companion_exit_code") not in (0, None) for r in ok),
             "collisions": sum(bool(r.get("collided")) for r in ok),
+            # hit while the companion flew: before the vehicle left OFFBOARD (not in the autopilot's hold after it)
+            "collisions_companion": sum(r.get("first_collision_t_s") is not None and (
+                r.get("left_offboard_t_s") is None or r["first_collision_t_s"] < r["left_offboard_t_s"]) for r in ok),
             "goal_met": sum(bool(r.get("goal_met")) for r in rs),
             "setpoint_rate_fraction_min": rate[0] if rate else None,
+            "setpoint_rate_fraction_median": rate[len(rate) // 2] if rate else None,
             "setpoint_gap_ms_max": gap[-1] if gap else None,
+            "setpoint_gap_ms_median": gap[len(gap) // 2] if gap else None,
+            "estimator_reacquisitions": sum(int(r.get("estimator_reacquisitions") or 0) for r in ok),
+            "backlog_drains": sum(int(r.get("backlog_drains") or 0) for r in ok),
+            "flood_rate_hz_min": min((float(r["flood"]["rate_hz"]) for r in ok if r.get("flood")), default=None),
+            "vehicle_scheduling": sorted({(r.get("vehicle_scheduling") or {}).get("policy", "?") for r in ok}),
             "latency_ms_p99_median": p99[len(p99) // 2] / 1000.0 if p99 else None,
             "latency_ms_p99_max": p99[-1] / 1000.0 if p99 else None,
             "min_clearance_companion_m": clr[0] if clr else None,
@@ -564,18 +573,24 @@ def aggregate(rows: list[dict]) -> list[dict]:
 
 
 def format_aggregate(agg: list[dict]) -> str:
-    head = ("| scenario | level | rt priority | runs | watchdog aborts | collisions | goal met | setpoint rate, worst run "
-            "| longest setpoint gap (ms) | p99 latency (ms): median / worst run | min clearance, truth (m) |")
-    lines = [head, "|" + "---|" * 11]
+    head = ("| scenario | level | rt priority | runs | watchdog aborts | collisions: companion flying / any | goal met "
+            "| setpoint rate: worst / median run | longest setpoint gap (ms): median / worst run "
+            "| p99 latency (ms): median / worst run | min clearance, truth (m) | reacquisitions / backlog drains |")
+    lines = [head, "|" + "---|" * 12]
+
+    def pct(v):
+        return _f(None if v is None else 100 * v, '{:.1f}')
+
     for a in agg:
-        frac = a["setpoint_rate_fraction_min"]
         failed = f" ({a['failed_runs']} failed)" if a["failed_runs"] else ""
         lines.append(
             f"| ({a['scenario']}) | {a['level']} | {a['rt_priority'] or 'off'} | {a['runs']}{failed} "
-            f"| {a['watchdog_aborts']} | {a['collisions']} | {a['goal_met']}/{a['runs']} "
-            f"| {_f(None if frac is None else 100 * frac, '{:.1f}')} % | {_f(a['setpoint_gap_ms_max'], '{:.1f}')} "
+            f"| {a['watchdog_aborts']} | {a.get('collisions_companion', 0)} / {a['collisions']} | {a['goal_met']}/{a['runs']} "
+            f"| {pct(a['setpoint_rate_fraction_min'])} % / {pct(a.get('setpoint_rate_fraction_median'))} % "
+            f"| {_f(a.get('setpoint_gap_ms_median'), '{:.1f}')} / {_f(a['setpoint_gap_ms_max'], '{:.1f}')} "
             f"| {_f(a['latency_ms_p99_median'], '{:.2f}')} / {_f(a['latency_ms_p99_max'], '{:.2f}')} "
-            f"| {_f(a['min_clearance_companion_m'])} |"
+            f"| {_f(a['min_clearance_companion_m'])} "
+            f"| {a.get('estimator_reacquisitions', 0)} / {a.get('backlog_drains', 0)} |"
         )
     return "\n".join(lines)
 
