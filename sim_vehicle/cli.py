@@ -41,6 +41,7 @@ INJECT_KEYS = {
     "mute_position": "send no LOCAL_POSITION_NED for the vehicle",
     "mute_attitude": "send no ATTITUDE / ATTITUDE_QUATERNION",
     "silence_after_s": "=S: send nothing at all after S seconds of wall time",
+    "silence_after_mission_s": "=S: send nothing at all after S seconds of wall time from mission start",
 }
 
 
@@ -62,13 +63,13 @@ def parse_injections(items: list[str]) -> Injections:
         key = key.strip()
         if key not in INJECT_KEYS:
             raise ValueError(f"--inject {item!r}: unknown fault (allowed: {', '.join(INJECT_KEYS)})")
-        if key == "silence_after_s":
+        if key in ("silence_after_s", "silence_after_mission_s"):
             try:
                 s = float(value)
             except ValueError:
-                raise ValueError(f"--inject {item!r}: silence_after_s needs a number of seconds >= 0") from None
+                raise ValueError(f"--inject {item!r}: {key} needs a number of seconds >= 0") from None
             if not math.isfinite(s) or s < 0:
-                raise ValueError(f"--inject {item!r}: silence_after_s needs a number of seconds >= 0")
+                raise ValueError(f"--inject {item!r}: {key} needs a number of seconds >= 0")
             kw[key] = s
         else:
             if value not in ("", "1", "true", "yes"):

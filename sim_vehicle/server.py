@@ -59,6 +59,7 @@ class Injections:
     mute_position: bool = False
     mute_attitude: bool = False
     silence_after_s: float | None = None
+    silence_after_mission_s: float | None = None  # wall time from mission start (independent of start-up time)
 
 
 class VehicleServer:
@@ -295,6 +296,9 @@ class VehicleServer:
         parts.clear()
         s = self.inject.silence_after_s
         if s is not None and self.wall() - self._wall0 >= s:
+            return
+        sm, m0 = self.inject.silence_after_mission_s, self._wall_mission0
+        if sm is not None and m0 is not None and self.wall() - m0 >= sm:
             return
         for ep in self.endpoints:
             ep.write(data)

@@ -67,3 +67,27 @@ def wait_for_text(path, text: str, timeout_s: float, proc: subprocess.Popen | No
                 return False
         time.sleep(0.02)
     return False
+
+
+def udp_port_bound(port: int, host_hex: str = "0100007F") -> bool:
+    """Whether a UDP socket is bound to 127.0.0.1:``port`` (Linux: /proc/net/udp; no bind of our own, which
+    could race the process that is about to bind it)."""
+    want = f"{host_hex}:{port:04X}"
+    try:
+        with open("/proc/net/udp") as fh:
+            return any(ln.split()[1] == want for ln in fh.readlines()[1:] if len(ln.split()) > 1)
+    except OSError:
+        return False
+
+
+def wait_for_udp_port(port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
+    """Readiness, not a sleep: poll until ``port`` is bound on 127.0.0.1 (False after ``timeout_s`` or when
+    ``proc`` has exited)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if udp_port_bound(port):
+            return True
+        if proc is not None and proc.poll() is not None:
+            return False
+        time.sleep(0.02)
+    return False

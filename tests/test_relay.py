@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from procgroups import wait_for_udp_port
 from sim_vehicle.relay import Blackout, Impairment, ImpairmentConfig, vehicle_offboard_heartbeat
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,7 +163,9 @@ def test_relay_process_both_directions_loss_and_blackout(tmp_path):
         cwd=ROOT,
     )
     try:
-        time.sleep(0.5)
+        # readiness, not a sleep: the relay takes seconds to start on a loaded machine, and a heartbeat sent
+        # before it listens is lost (the blackout clock then never starts)
+        assert wait_for_udp_port(a, 60.0, proc), "the relay never bound its --listen port"
         vehicle.sendto(_heartbeat_v2(6 << 16), ("127.0.0.1", a))  # starts the blackout clock
         got_up, got_down, reply_to = [], [], None
         t0 = time.monotonic()

@@ -153,11 +153,12 @@ def test_no_vehicle_exits_no_heartbeat(tmp_path):
     assert f"no HEARTBEAT from vehicle 1/1 on udpin:127.0.0.1:{r.port} within 1 s" in r.log()
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_vehicle_going_silent_in_flight_trips_the_telemetry_watchdog(tmp_path):
-    # Real time, so that the silence (after 3 s of the vehicle's wall time) falls inside the 12 s mission.
-    r = Run(tmp_path, vehicle=("--realtime", "--inject", "silence_after_s=3"))
-    r.wait_log("mission start", 20)
+    # Real time, so that the silence (1 s of wall time after mission start, whatever the start-up took on a
+    # loaded machine) falls inside the 12 s mission.
+    r = Run(tmp_path, vehicle=("--realtime", "--inject", "silence_after_mission_s=1"))
+    r.wait_log("mission start", 60)
     rc = r.finish()
     out = r.log()
     assert rc == ExitCode.WATCHDOG, out
@@ -169,12 +170,12 @@ def test_vehicle_going_silent_in_flight_trips_the_telemetry_watchdog(tmp_path):
     assert s["exit_code"] == ExitCode.WATCHDOG
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_lost_heartbeat_trips_its_own_watchdog(tmp_path):
     # Telemetry staleness set beyond the heartbeat limit: the lost heartbeat is what the companion reports.
     cfg = _config(tmp_path, watchdog={"telemetry_stale_s": 10.0, "heartbeat_lost_s": 1.5})
-    r = Run(tmp_path, vehicle=("--realtime", "--inject", "silence_after_s=3"), config=cfg)
-    r.wait_log("mission start", 20)
+    r = Run(tmp_path, vehicle=("--realtime", "--inject", "silence_after_mission_s=1"), config=cfg)
+    r.wait_log("mission start", 60)
     rc = r.finish()
     assert rc == ExitCode.WATCHDOG, r.log()
     assert "watchdog: vehicle heartbeat lost for" in r.log()

@@ -92,7 +92,12 @@ def test_impair_runs_vehicle_and_relay_at_the_companions_priority(tmp_path, monk
                                       min_rate_fraction=None)
         row = impair.run_level(opts, sc, impair.parse_level("cpu=1"), tmp_path / f"rt{rt}" / "run")
         assert row["goal_met"] is False and row["rt_priority"] == rt
-    off, on = seen
+    opts = impair.CampaignOptions(scenario_path=path, out_dir=tmp_path / "v", rt_priority=None, vehicle_rt_priority=40,
+                                  min_rate_fraction=None)
+    assert impair.run_level(opts, sc, impair.parse_level("none"), tmp_path / "v" / "run")["vehicle_rt_priority"] == 40
+    off, on, vehicle_only = seen
+    assert "--rt-priority" not in vehicle_only.extra_companion_args
+    assert vehicle_only.extra_vehicle_args == ["--rt-priority", "40"] and "40" in vehicle_only.relay_args
     assert "--rt-priority" not in off.extra_companion_args + off.extra_vehicle_args + off.relay_args
     for args in (on.extra_companion_args, on.extra_vehicle_args, on.relay_args):
         i = args.index("--rt-priority")

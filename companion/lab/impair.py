@@ -158,6 +158,8 @@ class CampaignOptions:
     linger_s: float | None = None  # None: LINGER_S, or LINGER_MOVING_S with a moving obstacle
     repeat: int = 1  # fly each level this many times
     rt_priority: int | None = None  # companion fly --rt-priority N
+    # the bundled vehicle's and the relay's --rt-priority; None: the companion's (vehicle_rt_args)
+    vehicle_rt_priority: int | None = None
 
 
 def campaign_companion_config(opts: CampaignOptions) -> Path | None:
@@ -328,6 +330,10 @@ def _loop_figures(s: dict, run_dir: Path) -> dict:
     }
 
 
+def _vehicle_priority(opts: CampaignOptions) -> int | None:
+    return opts.vehicle_rt_priority if opts.vehicle_rt_priority is not None else opts.rt_priority
+
+
 def vehicle_rt_args(rt_priority: int | None) -> list[str]:
     """``--rt-priority N`` for the bundled vehicle and the relay whenever the companion flies with it, else none.
 
@@ -337,7 +343,9 @@ def vehicle_rt_args(rt_priority: int | None) -> list[str]:
     the companion's (docs/realtime.md, 2026-12-18 08:12). The relay stands in for the network (a kernel path
     no busy process can starve). Both get the companion's priority; each sleeps in ``select`` between its
     periods or datagrams, so the CPU-load level's busy loops and the flooder, at normal priority, still run.
-    Without ``--rt-priority`` all run at normal priority, the companion's starvation included."""
+    Without ``--rt-priority`` all run at normal priority, the companion's starvation included;
+    ``--vehicle-rt-priority N`` gives the vehicle and the relay a priority of their own (0: normal), e.g. to
+    measure a companion at normal priority beside an autopilot that is never starved."""
     return ["--rt-priority", str(rt_priority)] if rt_priority else []
 
 
@@ -347,7 +355,7 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
     if companion_config is None:
         companion_config = campaign_companion_config(opts)
     at_s = opts.at_s if opts.at_s is not None else DEFAULT_EVENT_S.get(scenario.name, 2.0)
-    relay_args = list(level.relay_args) + ["--seed", str(opts.seed)] + vehicle_rt_args(opts.rt_priority)
+    relay_args = list(level.relay_args) + ["--seed", str(opts.seed)] + vehicle_rt_args(_vehicle_priority(opts))
     if level.blackout_s is not None:
         relay_args += ["--blackout", f"{at_s:g}:{level.blackout_s:g}"]
     dopts_linger = opts.linger_s if opts.linger_s is not None else (
@@ -360,7 +368,7 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
         port=port,
         # with the companion under SCHED_FIFO the vehicle and the relay are too (vehicle_rt_args)
         extra_companion_args=list(rt),
-        extra_vehicle_args=vehicle_rt_args(opts.rt_priority),
+        extra_vehicle_args=vehicle_rt_args(_vehicle_priority(opts)),
         realtime=True,
         seed=opts.seed,
         timeout_s=opts.timeout_s,
@@ -373,7 +381,8 @@ def run_level(opts: CampaignOptions, scenario: Scenario, level: Level, run_dir: 
     row: dict = {"scenario": scenario.name, "level": level.name, "nominal": level.nominal, "event_at_s": at_s,
                  "relay_args": relay_args, "out_dir": str(run_dir), "companion_config": str(companion_config),
                  "min_rate_fraction": opts.min_rate_fraction, "linger_s": dopts_linger, "cpu": level.cpu,
-                 "flood_hz": level.flood_hz, "rt_priority": opts.rt_priority}
+                 "flood_hz": level.flood_hz, "rt_priority": opts.rt_priority,
+                 "vehicle_rt_priority": _vehicle_priority(opts)}
     try:
         with BesideTheFlight(level, port, run_dir) as beside:
             res = run_demo(dopts, scenario)
@@ -538,9 +547,9 @@ def aggregate(rows: list[dict]) -> list[dict]:
     ground-truth clearance while the companion flew: the worst run)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["scenario"], r["level"], r.get("rt_priority")), []).append(r)
+        groups.setdefault((r["scenario"], r["level"], r.get("rt_priority"), r.get("vehicle_rt_priority")), []).append(r)
     out = []
-    for (sc, lev, rt), rs in groups.items():
+    for (sc, lev, rt, vrt), rs in groups.items():
         ok = [r for r in rs if "error" not in r]
 
         def vals(key: str) -> list[float]:
@@ -549,7 +558,7 @@ def aggregate(rows: list[dict]) -> list[dict]:
         rate, gap, p99, clr = (vals("setpoint_rate_fraction"), vals("setpoint_gap_ms_max"), vals("latency_us_p99"),
                                vals("min_clearance_companion_m"))
         out.append({
-            "scenario": sc, "level": lev, "rt_priority": rt, "runs": len(rs), "failed_runs": len(rs) - len(ok),
+            "scenario": sc, "level": lev, "rt_priority": rt, "vehicle_rt_priority": vrt, "runs": len(rs), "failed_runs": len(rs) - len(ok),
             "watchdog_aborts": sum(bool(r.get("companion_watchdog")) for r in ok),
             "nonzero_exits": sum(r.get("companion_exit_code") not in (0, None) for r in ok),
             "collisions": sum(bool(r.get("collided")) for r in ok),
@@ -573,7 +582,7 @@ def aggregate(rows: list[dict]) -> list[dict]:
 
 
 def format_aggregate(agg: list[dict]) -> str:
-    head = ("| scenario | level | rt priority | runs | watchdog aborts | collisions: companion flying / any | goal met "
+    head = ("| scenario | level | rt priority: companion / vehicle + relay | runs | watchdog aborts | collisions: companion flying / any | goal met "
             "| setpoint rate: worst / median run | longest setpoint gap (ms): median / worst run "
             "| p99 latency (ms): median / worst run | min clearance, truth (m) | reacquisitions / backlog drains |")
     lines = [head, "|" + "---|" * 12]
@@ -584,7 +593,8 @@ def format_aggregate(agg: list[dict]) -> str:
     for a in agg:
         failed = f" ({a['failed_runs']} failed)" if a["failed_runs"] else ""
         lines.append(
-            f"| ({a['scenario']}) | {a['level']} | {a['rt_priority'] or 'off'} | {a['runs']}{failed} "
+            f"| ({a['scenario']}) | {a['level']} | {a['rt_priority'] or 'off'} / {a.get('vehicle_rt_priority') or 'off'} "
+            f"| {a['runs']}{failed} "
             f"| {a['watchdog_aborts']} | {a.get('collisions_companion', 0)} / {a['collisions']} | {a['goal_met']}/{a['runs']} "
             f"| {pct(a['setpoint_rate_fraction_min'])} % / {pct(a.get('setpoint_rate_fraction_median'))} % "
             f"| {_f(a.get('setpoint_gap_ms_median'), '{:.1f}')} / {_f(a['setpoint_gap_ms_max'], '{:.1f}')} "
@@ -630,6 +640,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="fly the companion with --rt-priority N (SCHED_FIFO; default: normal scheduling); the vehicle "
                         "and the relay then run at the same priority (an autopilot has its own CPU)")
+    p.add_argument("--vehicle-rt-priority", type=int, default=None, metavar="N",
+                   help="the bundled vehicle's and the relay's --rt-priority (default: the companion's; 0: normal)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -659,6 +671,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
         print(f"companion impair: --rt-priority {args.rt_priority}: must be in [0, 99]", file=sys.stderr)
         return ExitCode.USAGE
+    if args.vehicle_rt_priority is not None and not 0 <= args.vehicle_rt_priority <= 99:
+        print(f"companion impair: --vehicle-rt-priority {args.vehicle_rt_priority}: must be in [0, 99]", file=sys.stderr)
+        return ExitCode.USAGE
     mrf = args.min_rate_fraction if args.min_rate_fraction > 0.0 else None
     rows: list[dict] = []
     try:
@@ -670,7 +685,8 @@ def main(argv: list[str] | None = None) -> int:
                 return ExitCode.CONFIG
             opts = CampaignOptions(scenario_path=path, out_dir=args.out, levels=levels, seed=args.seed, at_s=args.at,
                                    companion_config=args.config, min_rate_fraction=mrf, linger_s=args.linger,
-                                   repeat=args.repeat, rt_priority=args.rt_priority)
+                                   repeat=args.repeat, rt_priority=args.rt_priority,
+                                   vehicle_rt_priority=args.vehicle_rt_priority)
             rows += run_campaign(opts, scenario)
     except KeyboardInterrupt:
         print("companion impair: interrupted", file=sys.stderr)
