@@ -91,3 +91,98 @@ def wait_for_udp_port(port: int, timeout_s: float, proc: subprocess.Popen | None
             return False
         time.sleep(0.02)
     return False
+
+
+# ---- no process left behind: every test's descendants are checked after its teardown (tests/conftest.py)
+
+PR_SET_CHILD_SUBREAPER = 36
+
+
+def become_subreaper() -> bool:
+    """Make this (pytest) process the subreaper of its descendants (Linux prctl): a grandchild whose parent
+    died (a vehicle whose demo was killed) is then re-parented here instead of to init, so that the check
+    below still sees it. False where that is not available."""
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _proc_table() -> dict[int, tuple[int, str]]:
+    """pid -> (ppid, state) of every process (Linux /proc)."""
+    out: dict[int, tuple[int, str]] = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat", "rb") as fh:
+                rest = fh.read().rsplit(b")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        out[int(name)] = (int(rest[1]), rest[0].decode())
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+    except OSError:
+        return "?"
+
+
+def live_descendants(root: int | None = None) -> dict[int, str]:
+    """The running (not zombie) descendants of ``root`` (default: this process): pid -> command line."""
+    root = os.getpid() if root is None else root
+    table = _proc_table()
+    kids: dict[int, list[int]] = {}
+    for pid, (ppid, _) in table.items():
+        kids.setdefault(ppid, []).append(pid)
+    out, todo = {}, list(kids.get(root, []))
+    while todo:
+        pid = todo.pop()
+        if table[pid][1] != "Z":
+            out[pid] = _cmdline(pid)
+        todo += kids.get(pid, [])
+    return out
+
+
+def reap_zombie_children() -> None:
+    """Reap this process's zombie children (orphans re-parented to the subreaper have no Popen to do it)."""
+    me = os.getpid()
+    for pid, (ppid, state) in _proc_table().items():
+        if ppid == me and state == "Z":
+            try:
+                os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                pass
+
+
+def leftover_processes(before: set[int], grace_s: float = 10.0) -> dict[int, str]:
+    """Descendants started since ``before`` that are still running ``grace_s`` after the test's teardown
+    (a vehicle may take a few seconds to write its truth on SIGTERM); those are killed (SIGKILL, with their
+    group) and returned, so that the test can be failed for leaving them."""
+    deadline = time.monotonic() + grace_s
+    reap_zombie_children()
+    left = {p: c for p, c in live_descendants().items() if p not in before}
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)
+        reap_zombie_children()
+        left = {p: c for p, c in live_descendants().items() if p not in before}
+    own_group = os.getpgid(0)
+    for pid in left:
+        try:
+            group = os.getpgid(pid)
+            if group != own_group:  # a group of its own: it and whatever it started (never pytest's own group)
+                os.killpg(group, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError, OSError):
+            pass
+    if left:
+        time.sleep(0.2)
+        reap_zombie_children()
+    return left
