@@ -246,8 +246,9 @@ def run_demo(opts: DemoOptions, scenario: Scenario) -> DemoResult:
         "--realtime" if opts.realtime else "--lockstep",
         "--out", str(vdir),
         "--seed", str(opts.seed),
-        # the vehicle stops itself a little after the mission if the companion never ends it
-        "--duration", f"{scenario.duration_s + 30.0 + (opts.restart_at_s or 0.0):.3f}",
+        # the vehicle stops itself a little after the mission if the companion never ends it: 30 s for the end
+        # action (a park or hover of up to 30 s), and the linger after the companion ended
+        "--duration", f"{scenario.duration_s + 30.0 + opts.linger_s + (opts.restart_at_s or 0.0):.3f}",
     ]
     if opts.vehicle_config:
         vehicle_cmd += ["--config", str(opts.vehicle_config)]
