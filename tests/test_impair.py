@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -165,11 +166,14 @@ def test_mission_start_survives_a_lost_offboard_heartbeat(tmp_path):
 @pytest.mark.integration
 @pytest.mark.timeout(90)
 def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
-    # direct link (no relay hop): the restart alone is under test
+    # direct link (no relay hop): the restart alone is under test. The vehicle holds 30 s before it lands (3 s
+    # by default): the new companion takes back a vehicle in its hold however long its start-up takes on a
+    # loaded machine (6 s at load 9, when the vehicle was already landing and the goal was missed by 0.28 m)
     sc = load_scenario(SCEN_A)
     out = tmp_path / "restart"
     res = run_demo(DemoOptions(scenario_path=SCEN_A, out_dir=out, realtime=True, seed=4, timeout_s=80,
-                               restart_at_s=2.0, linger_s=1.0), sc)
+                               restart_at_s=2.0, linger_s=1.0,
+                               extra_vehicle_args=["--set", "autopilot.failsafe_hold_s=30"]), sc)
     s = res.summary
     assert res.restart is not None and res.restart["killed_after_mission_start_s"] >= 2.0
     assert s["took_over_armed_vehicle"] is True and s["exit_code"] == 0
@@ -182,7 +186,11 @@ def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
     first_hold = modes.index("HOLD")
     assert float(rows[first_hold]["t_s"]) > 2.0  # the kill, not something earlier, ended the first OFFBOARD
     assert "OFFBOARD" in modes[first_hold:]  # the new companion took the vehicle back
-    assert s["final_error_m"] < 0.05  # and flew it to the goal
+    # and flew it to the goal: the truth when its mission ended (the summary's final_error_m is taken at the
+    # first mission's t = 12 s, which falls early in the new companion's mission when its start-up is slow)
+    last = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
+    goal = (sc.reference.x_m, sc.reference.y_m)
+    assert math.hypot(float(rows[last]["x_m"]) - goal[0], float(rows[last]["y_m"]) - goal[1]) < 0.05
 
 
 def test_cli_rejects_a_bad_level_and_a_bad_event_time(capsys):
@@ -202,7 +210,9 @@ def test_a_20_ms_delay_each_way_is_measured_and_compensated(tmp_path):
     flies each step on the state predicted 10 periods ahead, and completes (a) safely. Before the compensation
     the first manoeuvre went infeasible at t ≈ 0.8 s and the watchdog held (README, impairment table)."""
     sc = load_scenario(SCEN_A)
-    opts = CampaignOptions(scenario_path=SCEN_A, out_dir=tmp_path, seed=3, timeout_s=100)
+    # the relay (the network's stand-in) and the vehicle under SCHED_FIFO where the OS allows it (one line and
+    # normal priority where not): on a loaded machine a starved relay adds its own delay to the 20 ms measured
+    opts = CampaignOptions(scenario_path=SCEN_A, out_dir=tmp_path, seed=3, timeout_s=100, vehicle_rt_priority=10)
     row = run_level(opts, sc, parse_level("delay=20"), tmp_path / "d20")
     assert "error" not in row, row
     truth = json.loads((tmp_path / "d20" / "vehicle" / "truth_summary.json").read_text())

@@ -180,21 +180,27 @@ def test_a_signal_mid_mission_writes_the_summary_and_flushes_the_log(tmp_path, s
     assert s["collided"] is False and s["seed"] == 1 and s["realtime_factor"] > 0  # the default seed (= the demo's)
 
 
-def _listen(port, seconds, send=None):
-    """Collect every message on udp port for `seconds` (wall); `send(enc, peer)` returns bytes to reply once."""
+def _listen(port, seconds, send=None, start_timeout_s=45.0):
+    """Collect every message on udp port for `seconds` (wall) from the vehicle's first datagram (readiness: a
+    vehicle started just before takes seconds to start on a loaded machine; at most `start_timeout_s`);
+    `send(enc, peer)` returns bytes to reply once."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.2)
     p = mavlink2.MAVLink(None)
     enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     msgs, sent = [], False
-    t_end = time.monotonic() + seconds
+    t_end = time.monotonic() + start_timeout_s
+    first = True
     try:
         while time.monotonic() < t_end:
             try:
                 data, peer = sock.recvfrom(65535)
             except socket.timeout:
                 continue
+            if first:
+                first = False
+                t_end = time.monotonic() + seconds
             got = p.parse_buffer(data) or []
             msgs += [(time.monotonic(), m) for m in got]
             if send is not None and not sent:
