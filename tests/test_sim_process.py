@@ -250,7 +250,9 @@ def test_paced_mode_never_runs_ahead_of_the_wall_clock(tmp_path):
     assert len(att) > 50
     (t0, ms0), (t1, ms1) = att[0], att[-1]
     vehicle_s, wall_s = (ms1 - ms0) / 1000.0, t1 - t0
-    assert vehicle_s <= 5.0 * wall_s + 0.1  # paced: at most the speed-up factor
+    # paced: at most the speed-up factor, but for what the pacer catches up in a burst after being late (at most
+    # 0.2 s of wall time, sim_vehicle/clock.py): on a loaded machine the first datagram can come late
+    assert vehicle_s <= 5.0 * (wall_s + 0.2) + 0.1
     steps = [b[1] - a[1] for a, b in zip(att, att[1:])]
     # 250 Hz vehicle time: every step is a whole number of 4 ms periods. A listener starved of CPU on a
     # loaded machine can lose datagrams (a gap of several periods), so gaps may be rare, never frequent.
