@@ -10,7 +10,6 @@ import math
 import pytest
 
 from companion.mavlink.telemetry import AttitudeSample, PositionSample
-from companion.runtime.loop import REACQUIRE_AFTER_GATED
 from test_fly_loop import _period, _runner, _start
 from test_rt_loop import _poll
 
@@ -81,28 +80,39 @@ def test_a_gap_the_prediction_got_wrong_is_reacquired_after_the_catch_up(tmp_pat
     assert r.ekf.covariance_diagonal()[0] == pytest.approx(r.ekf.cfg.position_sigma_m**2)
 
 
-def test_a_lone_outlier_is_refused_and_a_persistent_disagreement_reacquired(tmp_path):
+def test_outliers_in_steady_flight_are_refused_never_reacquired(tmp_path):
+    """No lapse of the loop explains them: they stay refused, for the gate's own watchdog
+    (test_fly_loop.test_consecutive_gated_measurements_abort)."""
     r, link, sc, clock = _runner(tmp_path, "a")
     T = _start(r, sc, clock)
     T = _steady(r, sc, clock, T, 20)
     x0 = sc.initial_state
     far = (x0.x_m + 2.0, x0.y_m, x0.theta_rad, 0.0, 0.0, 0.0)
     gated0 = r.ekf.counters.gated_position
-
-    def outlier(t_ms):  # the position far away, the ATTITUDE as it was
-        r.on_position(PositionSample(t_ms, far[0], far[1], 0.0, 0.0), clock())
-        r.on_attitude(AttitudeSample(t_ms, x0.theta_rad, 0.0), clock(), 0)
-
-    clock.t += 0.004
-    _poll(r, [lambda: outlier(T)])
-    assert r.ekf.counters.gated_position == gated0 + 1 and r.ekf.counters.reacquisitions == 0
-    assert abs(r.ekf.x[0] - x0.x_m) < 0.05  # not flown on
-    T = _steady(r, sc, clock, T + 4, 3)
-    for k in range(REACQUIRE_AFTER_GATED):
+    for k in range(10):
         clock.t += 0.004
-        _poll(r, [lambda k=k: outlier(T + 4 * k)])
-    assert r.ekf.counters.reacquisitions == 1 and r.ekf.x[0] == pytest.approx(far[0])
-    assert r.abort is None
+        _poll(r, [lambda k=k: (r.on_position(PositionSample(T + 4 * k, far[0], far[1], 0.0, 0.0), clock()),
+                               r.on_attitude(AttitudeSample(T + 4 * k, x0.theta_rad, 0.0), clock(), 0))])
+    assert r.ekf.counters.gated_position == gated0 + 10 and r.ekf.counters.reacquisitions == 0
+    assert abs(r.ekf.x[0] - x0.x_m) < 0.05  # not flown on
+
+
+def test_a_jump_the_vehicle_could_not_have_flown_in_the_gap_is_not_reacquired(tmp_path):
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start(r, sc, clock)
+    T = _steady(r, sc, clock, T, 20)
+    x0 = sc.initial_state
+    # 5 m in 200 ms: more than a_max gap^2 = (40 N / 1 kg + g) 0.04 s^2 = 2 m
+    teleported = (x0.x_m + 5.0, x0.y_m, x0.theta_rad, 0.0, 0.0, 0.0)
+    _poll(r, [lambda: _period(r, sc, T + 200, state=teleported, clock=clock)])
+    assert r.catch_ups >= 1 and r.ekf.counters.reacquisitions == 0 and r.reacquire_refused == 1
+    assert abs(r.ekf.x[0] - x0.x_m) < 0.5
+    # and the gate's watchdog then ends it, as for any persistent outlier
+    k = 1
+    while r.abort is None and k < 200:
+        _poll(r, [lambda k=k: _period(r, sc, T + 200 + 4 * k, state=teleported, clock=clock)])
+        k += 1
+    assert r.abort is not None and ("in a row" in r.abort[1] or "diverged" in r.abort[1])
 
 
 def test_reacquire_keeps_a_clock_fault_and_uses_the_measurement_noise():

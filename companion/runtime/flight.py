@@ -310,6 +310,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.skipped_samples = 0  # vehicle samples read but not fused (a newer one of the same kind was there)
         self.catch_ups = 0  # gaps the estimator predicted over in one step
         self._gated_runs = [0, 0]  # position, attitude updates refused by the gate in a row (loop._maybe_reacquire)
+        self._last_accepted_ms: list[int | None] = [None, None]  # position, attitude: the last update accepted
+        self.reacquire_refused = 0  # reacquisitions refused: a jump the vehicle could not have flown
         self._caught_up = False  # a catch-up in the poll being handled
         self.backlog_drains = 0  # polls that read on through a backlog (loop._drain_if_behind)
         self._last_att: AttitudeSample | None = None  # the newest ATTITUDE fused (reacquisition)

@@ -41,13 +41,18 @@ log = logging.getLogger(__name__)
 
 CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one step (catch_up_to)
 # Reacquisition (_maybe_reacquire): the estimate is re-initialised from the newest position + ATTITUDE pair
-# when an update is refused by the gate right after a catch-up or at mission start, or this many times in a
-# row. A loop that missed part of the flight (starved of CPU while the vehicle flew on the setpoint it had;
-# issue 13: 184 ms before mission start, the vehicle 0.17 m and 1.8 m/s from the held estimate) predicts
-# over the gap with inputs the vehicle did not fly, the gate then refuses every sample (its innovation grows
-# faster than the covariance) and the divergence watchdog aborts. Every state is measured (the autopilot's
-# own estimate, which its hold would fly on too), so the measurement is then the better estimate.
-REACQUIRE_AFTER_GATED = 3
+# when the gate refuses an update right after a lapse of the loop: a catch-up over a gap, or the mission start
+# (the estimate was held while the vehicle may already have flown). A loop that missed part of the flight
+# (starved of CPU while the vehicle flew on the setpoint it had; issue 13: 184 ms before mission start, the
+# vehicle 0.17 m and 1.8 m/s from the held estimate) predicts over the gap with inputs the vehicle did not fly,
+# the gate then refuses every sample (its innovation grows faster than the covariance) and the divergence
+# watchdog aborts. Every state is measured (the autopilot's own estimate, which its hold would fly on too),
+# so the measurement is then the better estimate, but only if the vehicle could have flown there in the gap:
+# a position (velocity) further from the estimate than a_max gap^2 (2 a_max gap), a_max the thrust map's
+# full thrust over the mass plus g, plus REACQUIRE_MARGIN_M (_M_S), is a fault, not a lapse: it is left to the
+# gate and its watchdog (max_consecutive_gated), as is any disagreement in steady flight.
+REACQUIRE_MARGIN_M = 0.1
+REACQUIRE_MARGIN_M_S = 0.2
 # Catching up on a backlog (_drain_if_behind): when a poll stopped at its reading budget with more waiting and
 # the newest ATTITUDE read is older than DRAIN_WHEN_BEHIND_S (wall), the loop reads on, without answering the
 # stale periods in between, for at most DRAIN_CAP_S, then answers the newest it found. A loop starved of CPU
@@ -223,34 +228,49 @@ class PeriodLoop:
             self.catch_ups += 1
             self._caught_up = True
 
-    def _count_gated(self, stream: int, res: UpdateResult) -> None:
+    def _count_gated(self, stream: int, res: UpdateResult, t_ms: int) -> None:
         if res is UpdateResult.GATED:
             self._gated_runs[stream] += 1
         elif res is UpdateResult.ACCEPTED:
             self._gated_runs[stream] = 0
+            self._last_accepted_ms[stream] = t_ms
 
     def _maybe_reacquire(self, at_start: bool = False) -> None:
-        """Re-initialise the estimate from the newest position and ATTITUDE (REACQUIRE_AFTER_GATED) when the
-        gate refused the newest update after a catch-up, at mission start (``at_start``: the estimate was held
-        while the vehicle may have flown), or REACQUIRE_AFTER_GATED times in a row. Never while the estimate
-        is held (before the mission), never from a position more than two periods from the ATTITUDE."""
+        """Re-initialise the estimate from the newest position and ATTITUDE when the gate refused the newest
+        update right after a catch-up or at mission start (``at_start``), and the measurement is one the vehicle
+        could have reached in the gap since the last accepted update (see REACQUIRE_MARGIN_M). Never while the
+        estimate is held (before the mission), never from a position more than two periods from the ATTITUDE."""
         att, pos, ekf = self._last_att, self._last_pos, self.ekf
         if att is None or pos is None or not ekf.initialised or ekf.held or max(self._gated_runs) == 0:
             return
-        if not (at_start or self._caught_up or max(self._gated_runs) >= REACQUIRE_AFTER_GATED):
+        # the gap: since the last update the gate accepted of a stream it now refuses
+        since = [t for t, n in zip(self._last_accepted_ms, self._gated_runs) if n > 0]
+        if not (at_start or self._caught_up) or None in since:
             return
         dt_s = (att.time_boot_ms - pos.time_boot_ms) / 1000.0
-        if abs(dt_s) > 2.0 * self.cfg.period_s:
+        gap_s = (att.time_boot_ms - min(since)) / 1000.0
+        if abs(dt_s) > 2.0 * self.cfg.period_s or gap_s <= 0.0:
             return
-        why = "at mission start" if at_start else ("after a catch-up" if self._caught_up else
-                                                   f"{max(self._gated_runs)} updates gated in a row")
+        x = ekf.x
+        a_max = self.actuator.thrust.force_n(1.0) / self.model.mass_kg + self.model.gravity_m_s2
+        dp = math.hypot(pos.x_m - x[0], pos.y_m - x[1])
+        dv = math.hypot(pos.vx_m_s - x[3], pos.vy_m_s - x[4])
+        if dp > a_max * gap_s**2 + REACQUIRE_MARGIN_M or dv > 2.0 * a_max * gap_s + REACQUIRE_MARGIN_M_S:
+            self.reacquire_refused += 1
+            if self.reacquire_refused <= 5:
+                log.warning("not reacquired at time_boot_ms %d: %.2f m / %.2f m/s from the estimate after a %.3f s "
+                            "gap is more than the vehicle can fly (a_max %.1f m/s^2)", att.time_boot_ms, dp, dv,
+                            gap_s, a_max)
+            return
+        why = "at mission start" if at_start else "after a catch-up"
         ekf.reacquire(self._vt(att.time_boot_ms), [pos.x_m + pos.vx_m_s * dt_s, pos.y_m + pos.vy_m_s * dt_s,
                                                    att.theta_rad, pos.vx_m_s, pos.vy_m_s, att.theta_rate_rad_s])
         self._gated_runs = [0, 0]
+        self._last_accepted_ms = [att.time_boot_ms, att.time_boot_ms]
         n = ekf.counters.reacquisitions
         if n <= 5 or n % 100 == 0:
-            log.warning("estimate reacquired from the measurements at time_boot_ms %d (%s; %d so far)",
-                        att.time_boot_ms, why, n)
+            log.warning("estimate reacquired from the measurements at time_boot_ms %d (%s over %.3f s; %d so far)",
+                        att.time_boot_ms, why, gap_s, n)
 
     def _fuse_position(self, sample: PositionSample) -> None:
         self._last_pos = sample
@@ -260,7 +280,8 @@ class PeriodLoop:
         t0 = time.perf_counter_ns()
         t_s = self._vt(sample.time_boot_ms)
         self._catch_up(t_s)
-        self._count_gated(0, self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s))
+        self._count_gated(0, self.ekf.update_position(t_s, sample.x_m, sample.y_m, sample.vx_m_s, sample.vy_m_s),
+                          sample.time_boot_ms)
         self._ekf_ns = time.perf_counter_ns() - t0
 
     def _fuse_attitude(self, sample: AttitudeSample) -> int:
@@ -296,7 +317,8 @@ class PeriodLoop:
         else:
             t0 = time.perf_counter_ns()
             self._catch_up(t_s)
-            self._count_gated(1, self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s))
+            self._count_gated(1, self.ekf.update_attitude(t_s, sample.theta_rad, sample.theta_rate_rad_s),
+                              sample.time_boot_ms)
             self._last_att = sample
             ekf_ns = time.perf_counter_ns() - t0 + self._ekf_ns
             self._ekf_ns = 0

@@ -111,6 +111,7 @@ def _timing(r: "FlightRunner") -> dict:
         "skipped_stale_samples": r.skipped_samples,
         "estimator_catch_ups": r.catch_ups,
         "backlog_drains": r.backlog_drains,
+        "reacquisitions_refused": r.reacquire_refused,
         "answer_interval_periods": {str(k): v for k, v in r.actuator.intervals.items()},
         "late_step_threshold_us": r.cfg.watchdog.late_step_fraction * r.cfg.period_s * 1e6,
         "watchdog_checks": r.watchdogs.checks,
