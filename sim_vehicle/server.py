@@ -60,6 +60,7 @@ class Injections:
     mute_position: bool = False
     mute_attitude: bool = False
     silence_after_s: float | None = None
+    silence_after_mission_s: float | None = None  # wall time from mission start (independent of start-up time)
 
 
 def tlog_name(endpoint_name: str) -> str:
@@ -116,6 +117,8 @@ class VehicleServer:
         self._wall_mission0: float | None = None
         self._wall_end: float | None = None
         self._closed = False
+        # how this process is scheduled (sim-vehicle --rt-priority, sim_vehicle/realtime.py); in the summary
+        self.scheduling: dict[str, Any] = {"policy": "normal", "priority": 0, "refused": None}
 
     # ----------------------------------------------------------------------------------- the parts' state
     # The in-process tests set these on the server (tests/test_sim_*.py); each lives in one part.
@@ -303,6 +306,9 @@ class VehicleServer:
         s = self.inject.silence_after_s
         if s is not None and self.wall() - self._wall0 >= s:
             return
+        sm, m0 = self.inject.silence_after_mission_s, self._wall_mission0
+        if sm is not None and m0 is not None and self.wall() - m0 >= sm:
+            return
         for ep in self.endpoints:
             ep.write(data)
 
@@ -342,6 +348,7 @@ class VehicleServer:
             "exit_reason": self.exit_reason,
             "dynamics": self.cfg.dynamics,
             "autopilot": self.cfg.autopilot.profile,
+            "scheduling": dict(self.scheduling),
             **({"max_abs_lateral_m": integ.max_abs_lateral_m, "max_abs_roll_rad": integ.max_abs_roll_rad,
                 "max_abs_heading_error_rad": integ.max_abs_heading_error_rad} if self.dynamics_3d else {}),
             # MAVLink 2 signing (security.*): inbound frames refused by class, all 0 without a key

@@ -180,21 +180,27 @@ def test_a_signal_mid_mission_writes_the_summary_and_flushes_the_log(tmp_path, s
     assert s["collided"] is False and s["seed"] == 1 and s["realtime_factor"] > 0  # the default seed (= the demo's)
 
 
-def _listen(port, seconds, send=None):
-    """Collect every message on udp port for `seconds` (wall); `send(enc, peer)` returns bytes to reply once."""
+def _listen(port, seconds, send=None, start_timeout_s=45.0):
+    """Collect every message on udp port for `seconds` (wall) from the vehicle's first datagram (readiness: a
+    vehicle started just before takes seconds to start on a loaded machine; at most `start_timeout_s`);
+    `send(enc, peer)` returns bytes to reply once."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.2)
     p = mavlink2.MAVLink(None)
     enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     msgs, sent = [], False
-    t_end = time.monotonic() + seconds
+    t_end = time.monotonic() + start_timeout_s
+    first = True
     try:
         while time.monotonic() < t_end:
             try:
                 data, peer = sock.recvfrom(65535)
             except socket.timeout:
                 continue
+            if first:
+                first = False
+                t_end = time.monotonic() + seconds
             got = p.parse_buffer(data) or []
             msgs += [(time.monotonic(), m) for m in got]
             if send is not None and not sent:
@@ -244,7 +250,9 @@ def test_paced_mode_never_runs_ahead_of_the_wall_clock(tmp_path):
     assert len(att) > 50
     (t0, ms0), (t1, ms1) = att[0], att[-1]
     vehicle_s, wall_s = (ms1 - ms0) / 1000.0, t1 - t0
-    assert vehicle_s <= 5.0 * wall_s + 0.1  # paced: at most the speed-up factor
+    # paced: at most the speed-up factor, but for what the pacer catches up in a burst after being late (at most
+    # 0.2 s of wall time, sim_vehicle/clock.py): on a loaded machine the first datagram can come late
+    assert vehicle_s <= 5.0 * (wall_s + 0.2) + 0.1
     steps = [b[1] - a[1] for a, b in zip(att, att[1:])]
     # 250 Hz vehicle time: every step is a whole number of 4 ms periods. A listener starved of CPU on a
     # loaded machine can lose datagrams (a gap of several periods), so gaps may be rare, never frequent.
