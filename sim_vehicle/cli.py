@@ -146,7 +146,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
                    help="run under SCHED_FIFO at priority N (1..99), as an autopilot with its own CPU; when the OS "
                         "refuses, one line says so and the vehicle runs at normal priority")
->>>>>>> s4rt
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
