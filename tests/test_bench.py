@@ -82,3 +82,14 @@ def test_latency_table_has_a_row_per_mode_and_path():
     assert "busy-polling (link.spin_s = 0.005): companion, filterpy update path | failed |" in text
     assert text.count("bare pymavlink echo (floor) | 200.0 | 400.0 |") == 3
     assert "lockstep, busy-polling" in text and "| 250 Hz | 1 / 100 |" in text
+
+
+def test_cli_out_writes_summary_json_and_the_table(tmp_path, capsys):
+    """One reporting style: --out DIR holds DIR/summary.json (the figures) and DIR/table.md (what was printed)."""
+    out = tmp_path / "bench"
+    assert bench_cli.main(["--quick", "--skip", "qp", "--skip", "loop", "--skip", "sim", "--out", str(out)]) == 0
+    data = json.loads((out / "summary.json").read_text())
+    assert "controller_step_us" in data and "ekf_step_us" in data
+    printed = capsys.readouterr().out
+    table = (out / "table.md").read_text().strip()
+    assert table and table in printed and "EKF step" in table

@@ -17,6 +17,8 @@ import pytest
 from companion.estimation import ekf as ekf_mod
 from companion.estimation.ekf import EkfConfig, PlanarEKF, UpdateResult
 from companion.model.angles import wrap_angle_rad
+from companion.model.dynamics import f as model_f
+from companion.model.params import ModelParams
 
 M_KG, J_KG_M2, G = 1.0, 0.25, 9.81
 SIG = np.array([0.01, 0.01, 0.005, 0.02, 0.02, 0.02])  # x, y, θ, ẋ, ẏ, θ̇ (the bundled vehicle's noise)
@@ -35,7 +37,8 @@ def _close(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> float:
 
 
 def _truth_step(X: np.ndarray, F: float, M: float, dt: float) -> np.ndarray:
-    f = lambda s: ekf_mod.planar_derivative(s, F, M, M_KG, J_KG_M2, G)  # noqa: E731
+    params = ModelParams(mass_kg=M_KG, inertia_kg_m2=J_KG_M2, gravity_m_s2=G)
+    f = lambda s: model_f(s, np.array([F, M]), params)  # noqa: E731  (the model's Ẋ, the one the EKF predicts with)
     k1 = f(X)
     k2 = f(X + 0.5 * dt * k1)
     k3 = f(X + 0.5 * dt * k2)

@@ -114,12 +114,6 @@ class UpdateResult(Enum):
     INVALID = "invalid"
 
 
-def planar_derivative(X: np.ndarray, F_n: float, M_nm: float, m: float, J: float, g: float) -> np.ndarray:
-    """Ẋ of the model (:func:`companion.model.dynamics.f_tuple`) as an array, the figures given one by one.
-    Not used by the filter: kept for tests/test_ekf_fast.py's truth, which is to stay as it is."""
-    return np.array(f_tuple(X.tolist(), F_n, M_nm, ModelParams(mass_kg=m, inertia_kg_m2=J, gravity_m_s2=g)))
-
-
 def _transition_jacobian(theta_rad: float, F_n: float, model: ModelParams, dt: float) -> np.ndarray:
     """Φ = I + A dt + (A dt)²/2 for the model's A = ∂f/∂X (:func:`companion.model.dynamics.jacobian`), written
     out on floats: A's only state-dependent entries are a32 = ∂ẍ/∂θ and a42 = ∂ÿ/∂θ (``tilt_partials``), so A²

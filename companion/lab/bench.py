@@ -1,4 +1,4 @@
-"""``companion bench [--json PATH]``: speed and scale, measured side by side; prints a table.
+"""``companion bench [--out DIR] [--json PATH]``: speed and scale, measured side by side; prints a table.
 
 ``companion bench``: speed and scale, measured side by side in one run (medians, p99, ratios).
 
@@ -690,6 +690,8 @@ def _table_sim(L: list[str], r: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="companion bench", description=__doc__)
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="write DIR/summary.json (every figure of the table) and DIR/table.md, as every command does")
     p.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     p.add_argument("--skip", action="append", default=[], choices=sorted(SECTIONS), help="skip a section")
     p.add_argument("--quick", action="store_true", help="fewer samples (for a smoke run, not for the README)")
@@ -697,7 +699,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     results = run(skip=args.skip, quick=args.quick)
-    print(format_table(results))
+    table = format_table(results)
+    print(table)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "summary.json").write_text(json.dumps(results, indent=2) + "\n")
+        (args.out / "table.md").write_text(table + "\n")
+        print(f"\nsummary: {args.out / 'summary.json'}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2))
