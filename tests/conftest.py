@@ -11,6 +11,13 @@ from procgroups import ACTIVE, ProcessGroups, become_subreaper, leftover_process
 
 SUBREAPER = become_subreaper()  # orphaned grandchildren come back to pytest, so the check below sees them
 
+# multiprocessing's resource tracker is pytest's own helper process: Python starts it with the first process
+# pool (the campaign's tests) and it lives exactly as long as this interpreter. Started here, before any test,
+# so that the leftover check below counts it as pytest's, not as the first pool test's.
+from multiprocessing import resource_tracker as _resource_tracker  # noqa: E402
+
+_resource_tracker.ensure_running()
+
 
 @pytest.fixture
 def process_groups():
