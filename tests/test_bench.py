@@ -90,6 +90,8 @@ def test_cli_out_writes_summary_json_and_the_table(tmp_path, capsys):
     assert bench_cli.main(["--quick", "--skip", "qp", "--skip", "loop", "--skip", "sim", "--out", str(out)]) == 0
     data = json.loads((out / "summary.json").read_text())
     assert "controller_step_us" in data and "ekf_step_us" in data
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
     table = (out / "table.md").read_text().strip()
-    assert table and table in printed and "EKF step" in table
+    assert table and table in captured.out and "EKF step" in table
+    # a progress line per section on stderr, as each starts and ends (controller and ekf here)
+    assert "[1/2] controller ..." in captured.err and "[2/2] ekf done in" in captured.err

@@ -510,12 +510,14 @@ def machine_info() -> dict:
     return info
 
 
-def run(skip=(), quick: bool = False) -> dict:
+def run(skip=(), quick: bool = False, progress=None) -> dict:
+    """Every section not in ``skip``; ``progress(text)`` (if given) hears one line as each section starts and ends."""
     results: dict = {"machine": machine_info(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    for name, fn in SECTIONS.items():
-        if name in skip:
-            continue
+    todo = [n for n in SECTIONS if n not in skip]
+    for i, (name, fn) in enumerate((n, SECTIONS[n]) for n in todo):
         log.info("bench: %s", name)
+        if progress is not None:
+            progress(f"companion bench: [{i + 1}/{len(todo)}] {name} ...")
         t0 = time.monotonic()
         if quick and name == "controller":
             r = fn(n_states=300)
@@ -529,6 +531,8 @@ def run(skip=(), quick: bool = False) -> dict:
             r = fn()
         r[f"{name}_bench_s"] = time.monotonic() - t0
         results.update(r)
+        if progress is not None:
+            progress(f"companion bench: [{i + 1}/{len(todo)}] {name} done in {r[f'{name}_bench_s']:.1f} s")
     return results
 
 
@@ -698,7 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
-    results = run(skip=args.skip, quick=args.quick)
+    results = run(skip=args.skip, quick=args.quick, progress=lambda text: print(text, file=sys.stderr, flush=True))
     table = format_table(results)
     print(table)
     if args.out:
