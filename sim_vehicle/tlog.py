@@ -7,7 +7,8 @@ reads the two lowest bits of the timestamp as a link number: they are cleared (l
 Cheap on the hot path: one buffered file, no flush per frame; :meth:`TlogWriter.close` flushes it (the link closes
 it at exit, also after SIGINT/SIGTERM; a SIGKILL loses at most the last buffer). Frames are cut from a datagram by
 their headers; bytes that are no frame (junk on the wire) are kept as one record, which readers report as bad data
-and skip. (companion/mavlink/tlog.py is the companion's copy: the two packages share no code.)
+and skip. (companion/mavlink/tlog.py and sim_vehicle/tlog.py are one file twice, since the two packages share no
+code; tests/test_tlog.py keeps them byte-identical.)
 """
 
 from __future__ import annotations

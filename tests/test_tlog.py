@@ -165,3 +165,12 @@ def test_no_tlog_writes_none(tmp_path, process_groups):
     assert (out / "companion" / "summary.json").is_file() and (out / "vehicle" / "truth.csv").is_file()
     assert not list(out.rglob("*.tlog"))
     assert (out / "companion" / "console.log").is_file() and (out / "vehicle" / "console.log").is_file()
+
+
+def test_the_two_tlog_writers_are_one_file():
+    # sim_vehicle never imports companion (nor the product sim_vehicle), so the writer exists twice; they must
+    # not drift apart
+    root = Path(__file__).resolve().parents[1]
+    a = (root / "companion" / "mavlink" / "tlog.py").read_bytes()
+    b = (root / "sim_vehicle" / "tlog.py").read_bytes()
+    assert a == b, "copy companion/mavlink/tlog.py over sim_vehicle/tlog.py"

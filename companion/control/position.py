@@ -42,6 +42,17 @@ class PositionResult(NamedTuple):
 # Long (about 90 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
 # it reads top to bottom as math.md writes it (V, the CLF row, f*, θ_c, the tilt clip, θ̇_c), and helpers
 # would cost a call and a tuple each on the controller's hot path.
+def _tilt_guard(tx: float, ty: float, theta_c: float, lim: float) -> tuple[float, float, float, bool]:
+    """(T_x, T_y, θ_c, clipped) for the thrust vector T with θ_c = atan2(T_x, T_y): never ask the vehicle to
+    invert or tilt past ``lim``; hold the requested direction's side at the limit and keep |T| (a shorter T
+    would fall faster)."""
+    if theta_c > lim or theta_c < -lim or ty <= 0.0:
+        mag = math.hypot(tx, ty)
+        theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
+        return mag * math.sin(theta_c), mag * math.cos(theta_c), theta_c, True
+    return tx, ty, theta_c, False
+
+
 def solve_position_qp(
     px: float, py: float, vx: float, vy: float, sin_th: float, cos_th: float,
     ref: RefSample, gains: PositionGains, model: ModelParams, accel_m_s2: tuple[float, float] | None = None,
@@ -120,18 +131,9 @@ def solve_position_qp(
             dfy += dlam * wy + lam * dwy
         t2 = tx * tx + ty * ty
         theta_c_rate = (ty * dfx - tx * dfy) / t2 if t2 > 0.0 else 0.0  # T = 0 only with T_y ≤ 0: clipped below
-    clipped = False
-    lim = gains.max_tilt_rad
-    if theta_c > lim or theta_c < -lim or ty <= 0.0:
-        # Never ask the vehicle to invert: hold the requested direction's side at the tilt limit and keep
-        # the vertical component that keeps the magnitude of T (a shorter T would fall faster).
-        clipped = True
-        mag = math.hypot(tx, ty)
-        theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
-        tx = mag * math.sin(theta_c)
-        ty = mag * math.cos(theta_c)
-        if accel_m_s2 is not None:
-            theta_c_rate = 0.0  # held at the limit
+    tx, ty, theta_c, clipped = _tilt_guard(tx, ty, theta_c, gains.max_tilt_rad)
+    if clipped and accel_m_s2 is not None:
+        theta_c_rate = 0.0  # held at the limit
     f_c = tx * sin_th + ty * cos_th
     if f_c < 0.0:
         f_c = 0.0
@@ -209,15 +211,7 @@ def thrust_command(
     """(T after the tilt guard, F_c, θ_c, clipped) for the net force f: as :func:`solve_position_qp` does."""
     tx = fx
     ty = fy + model.mass_kg * model.gravity_m_s2
-    theta_c = math.atan2(tx, ty)
-    clipped = False
-    lim = gains.max_tilt_rad
-    if theta_c > lim or theta_c < -lim or ty <= 0.0:
-        clipped = True
-        mag = math.hypot(tx, ty)
-        theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
-        tx = mag * math.sin(theta_c)
-        ty = mag * math.cos(theta_c)
+    tx, ty, theta_c, clipped = _tilt_guard(tx, ty, math.atan2(tx, ty), gains.max_tilt_rad)
     f_c = tx * sin_th + ty * cos_th
     if f_c < 0.0:
         f_c = 0.0
