@@ -207,6 +207,19 @@ def test_sigint_before_the_vehicle_is_heard_exits_130(tmp_path):
     assert "stop requested (SIGINT/SIGTERM): vehicle never heard: nothing to hold, streaming stopped" in r.log()
 
 
+@pytest.mark.timeout(60)
+def test_sigterm_after_the_flight_ended_keeps_the_flights_exit_code(tmp_path):
+    # The race the fuzz test met in CI: the flight ends by itself (here: no vehicle, exit 4), and a SIGTERM lands
+    # while the process prints its summary and shuts down. It must exit with the flight's code, not die of the
+    # signal (-15) with its handlers already gone.
+    cfg = _config(tmp_path, session={"heartbeat_timeout_s": 0.5})
+    r = Run(tmp_path, vehicle=None, config=cfg)
+    assert wait_for_text(r.clog, "(exit 4 NO_HEARTBEAT)", READY_TIMEOUT_S, r.companion), r.log()
+    r.companion.send_signal(signal.SIGTERM)
+    rc = r.finish()
+    assert rc == ExitCode.NO_HEARTBEAT, (rc, r.log())  # 4
+
+
 @pytest.mark.timeout(90)
 def test_end_action_land_holds_then_lands_and_waits_for_disarm(tmp_path):
     cfg = _config(tmp_path, session={"end_action": "land", "land_timeout_s": 60.0})

@@ -197,8 +197,13 @@ def _fly(args: argparse.Namespace, scenario, cfg, ccfg, ctrl, realtime: Realtime
         )
         result = runner.run()
     finally:
+        # in-process callers (a lockstep worker flying many runs) get their handlers back. The companion process
+        # has nothing left to stop once the flight has ended (hold done, logs written): a SIGINT / SIGTERM that
+        # lands while it prints and shuts down is ignored, so that it exits with the flight's own code instead
+        # of dying of the signal. SIG_IGN, not a Python handler: the interpreter's finalisation resets Python
+        # handlers to SIG_DFL, but leaves an ignored signal ignored.
         for s, h in old.items():
-            signal.signal(s, h)
+            signal.signal(s, h if transport is not None else signal.SIG_IGN)
     s = result.summary
     code = int(result.code)
     if stop["signal"] is not None and code == ExitCode.OK:

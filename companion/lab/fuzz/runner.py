@@ -224,7 +224,7 @@ def _check_companion_run(rep: dict, s: SendReport, cdir: Path, vdir: Path) -> di
     rep["companion_wrote_summary"] = sp.exists()
     link = summary.get("link", {})
     rep["link"] = link
-    rep["companion_exit_message"] = summary.get("exit_message", summary.get("message"))
+    rep["companion_exit_message"] = summary.get("exit_reason")
     thrusts, bad_rows, n_rows = steps_setpoints(cdir / "steps.csv") if (cdir / "steps.csv").exists() else ([], 0, 0)
     rep["steps"] = {"rows": n_rows, "nonfinite_setpoint_rows": bad_rows}
     f_max, m_max = vehicle_limits()
