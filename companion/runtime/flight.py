@@ -337,6 +337,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.thrust_clips = 0
         self.setpoints_sent = 0
         self.max_setpoint_gap_ms = 0.0  # wall clock, mission only
+        self.max_setpoint_gap_at_ms: int | None = None  # time_boot_ms of the setpoint that ended it
         self._last_setpoint_wall_s: float | None = None
         self.exit_reason = ""
 

@@ -380,7 +380,10 @@ class PeriodLoop:
         self.setpoints_sent += 1
         now = self.clock()
         if self._last_setpoint_wall_s is not None and self.mission_t0_ms is not None:
-            self.max_setpoint_gap_ms = max(self.max_setpoint_gap_ms, 1000.0 * (now - self._last_setpoint_wall_s))
+            gap_ms = 1000.0 * (now - self._last_setpoint_wall_s)
+            if gap_ms > self.max_setpoint_gap_ms:
+                self.max_setpoint_gap_ms = gap_ms
+                self.max_setpoint_gap_at_ms = t_ms  # the period whose setpoint ended the longest gap
         self._last_setpoint_wall_s = now
         if self.first_setpoint_ms is None:
             self.first_setpoint_ms = t_ms

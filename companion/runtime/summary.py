@@ -103,6 +103,8 @@ def _timing(r: "FlightRunner") -> dict:
         "control_rate_hz": r.cfg.rate_hz,
         "setpoints_sent": r.setpoints_sent,
         "setpoint_gap_ms_max": r.max_setpoint_gap_ms,
+        "setpoint_gap_max_at_t_s": (None if r.max_setpoint_gap_at_ms is None or r.mission_t0_ms is None
+                                    else (r.max_setpoint_gap_at_ms - r.mission_t0_ms) / 1000.0),
         "latency_us_median": percentile(r.latencies_us, 0.5),
         "latency_us_p99": percentile(r.latencies_us, 0.99),
         "latency_us_max": max(r.latencies_us) if r.latencies_us else None,
