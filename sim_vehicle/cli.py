@@ -29,7 +29,7 @@ from pathlib import Path
 from sim_vehicle.resources import config_path
 from sim_vehicle.config import DYNAMICS, PROFILES, load_scenario_world, load_vehicle_config, with_overrides
 from sim_vehicle.errors import VehicleConfigError
-from sim_vehicle.realtime import apply_rt_priority, rt_priority_arg
+from sim_vehicle.realtime import apply_rt_priority, freeze_heap, rt_priority_arg
 from sim_vehicle.server import Injections, TimeMode, VehicleServer
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_CONFIG = 0, 1, 2, 3
@@ -224,6 +224,7 @@ def _run(args: argparse.Namespace, inject: Injections) -> int:
     code = EXIT_OK
     try:
         timer = _bound_pre_mission(server, args.duration) if args.duration is not None else None
+        freeze_heap()
         server.run()
         if timer is not None:
             timer.cancel()

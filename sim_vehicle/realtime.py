@@ -16,6 +16,7 @@ RLIMIT_RTPRIO below N) one line on stderr says so and the process runs on at nor
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 
@@ -49,3 +50,15 @@ def rt_priority_arg(text: str) -> int:
     if not PRIORITY_MIN <= v <= PRIORITY_MAX:
         raise argparse.ArgumentTypeError(f"{v} must be in [{PRIORITY_MIN}, {PRIORITY_MAX}]")
     return v
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every object allocated so far (modules, configuration, the world, the server)
+    out of the cyclic collector's reach (``gc.freeze``), just before the process starts serving. Without it a
+    full collection walks all of them (about 45k objects here: 15-40 ms of CPU, more on a loaded machine) at
+    whatever moment the allocation count says, and a real-time vehicle or relay sends nothing meanwhile: the
+    companion then sees a burst of late periods and answers only the newest (docs/realtime.md). What is
+    allocated while serving is still collected as usual, and cheaply. (The companion does the same at
+    start-up: companion/runtime/lifecycle.py.)"""
+    gc.collect()
+    gc.freeze()

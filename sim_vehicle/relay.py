@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_vehicle.realtime import rt_priority_arg, apply_rt_priority
+from sim_vehicle.realtime import rt_priority_arg, apply_rt_priority, freeze_heap
 
 log = logging.getLogger("sim_vehicle.relay")
 
@@ -422,6 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     old = {s: signal.signal(s, lambda *_: relay.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        freeze_heap()
         relay.run(args.duration)
     finally:
         for s, h in old.items():
