@@ -128,7 +128,8 @@ watchdog:
   heartbeat_lost_s: 10.0             # [s] (0.0, 60.0]: wall time without a vehicle heartbeat (1 Hz); 3 s aborted a
                                      #   (c) flight at 20 % datagram loss
   max_consecutive_infeasible: 10     # [1, 100000]: infeasible or fallback steps in a row
-  max_consecutive_gated: 50          # [1, 100000]: measurements rejected in a row by the gate
+  max_consecutive_gated: 50          # [1, 100000]: samples of one kind (position or attitude) rejected in a row by
+                                     #   the gate
   max_position_sigma_m: 0.5          # [m] (0.0, 100.0]: estimator divergence bound (1 sigma)
   max_angle_sigma_rad: 0.3           # [rad] (0.0, 10.0]: estimator divergence bound (1 sigma)
   late_step_fraction: 1.0            # (0.0, 100.0]: a step is late when its latency exceeds this fraction of the

@@ -358,3 +358,23 @@ def test_health_checks_position_and_angle_sigma_bounds():
     assert not ok and "position 1-sigma 0.3 m" in why
     ok, why = ekf.healthy(0.31, 0.09)  # theta: 0.1 rad
     assert not ok and "angle 1-sigma 0.1 rad" in why
+
+
+def test_each_measurement_kind_counts_its_own_gated_run():
+    """A gated ATTITUDE neither ends nor extends the position's run of gated samples, and vice versa."""
+    ekf = PlanarEKF(_cfg())
+    ekf.initialise(0.0, np.zeros(6), np.eye(6) * 1e-4)
+    c = ekf.counters
+    for k in range(1, 6):  # attitude 1 rad off (gated), position on the estimate (accepted)
+        assert ekf.update_position(0.01 * k, 0.0, 0.0, 0.0, 0.0) is UpdateResult.ACCEPTED
+        assert ekf.update_attitude(0.01 * k, 1.0, 0.0) is UpdateResult.GATED
+    assert (c.consecutive_gated_attitude, c.consecutive_gated_position) == (5, 0)
+    for k in range(6, 9):  # now position 5 m off (gated) and attitude on the estimate (accepted)
+        assert ekf.update_position(0.01 * k, 5.0, 0.0, 0.0, 0.0) is UpdateResult.GATED
+        assert ekf.update_attitude(0.01 * k, 0.0, 0.0) is UpdateResult.ACCEPTED
+    assert (c.consecutive_gated_attitude, c.consecutive_gated_position) == (0, 3)
+    assert ekf.update_attitude(0.09, 1.0, 0.0) is UpdateResult.GATED  # both runs at once
+    assert (c.consecutive_gated_attitude, c.consecutive_gated_position) == (1, 3)
+    ekf.reacquire(0.1, np.zeros(6))  # a re-initialisation from measurements ends both
+    assert (c.consecutive_gated_attitude, c.consecutive_gated_position) == (0, 0)
+    assert (c.gated_attitude, c.gated_position) == (6, 3)

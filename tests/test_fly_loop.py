@@ -441,3 +441,43 @@ def test_in_one_poll_only_the_newest_attitude_is_answered_and_mission_zero_keeps
     assert r.mission_t0_ms is None and link.setpoints[-1][0] == T + 36
     _period(r, sc, T + 4 * 10, clock=clock)
     assert r.mission_t0_ms == T + 40
+
+
+def _gated_kind_flight(tmp_path, pos_off_m, att_off_rad, periods=200):
+    """Position and ATTITUDE offset from the true (hovering) state by their own amounts; returns (runner,
+    periods flown until the abort, or None)."""
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start(r, sc, clock)
+    _period(r, sc, T, clock=clock)
+    x0 = sc.initial_state
+    for k in range(1, periods):
+        clock.t += 0.004
+        w = clock()
+        r.on_position(PositionSample(T + 4 * k, x0.x_m + pos_off_m, x0.y_m, 0.0, 0.0), w)
+        r.on_attitude(AttitudeSample(T + 4 * k, x0.theta_rad + att_off_rad, 0.0), w, 0)
+        if r.abort is not None:
+            return r, k
+    return r, None
+
+
+def test_gated_attitude_is_not_hidden_by_accepted_positions(tmp_path):
+    """Every ATTITUDE gated while every position is accepted: the attitude's own run reaches the watchdog's
+    limit (a counter shared by both kinds was reset by each accepted position and never got past 1)."""
+    r, k = _gated_kind_flight(tmp_path, 0.0, 1.0)
+    limit = r.cfg.watchdog.max_consecutive_gated
+    assert r.abort is not None and f"rejected {limit} attitude measurements in a row" in r.abort[1], r.abort
+    assert k == limit
+    c = r.ekf.counters
+    assert c.consecutive_gated_attitude == limit and c.consecutive_gated_position == 0
+    assert c.gated_position == 0 and c.gated_attitude == limit
+
+
+def test_gated_runs_of_the_two_kinds_do_not_add_up(tmp_path):
+    """Both kinds gated every period: each kind's run counts its own samples, so the watchdog fires after
+    max_consecutive_gated periods, not after half as many (a shared counter counted both kinds in one run)."""
+    r, k = _gated_kind_flight(tmp_path, 5.0, 1.0)
+    limit = r.cfg.watchdog.max_consecutive_gated
+    assert r.abort is not None and f"rejected {limit} position measurements in a row" in r.abort[1], r.abort
+    assert k == limit
+    c = r.ekf.counters
+    assert c.consecutive_gated_position == limit and c.consecutive_gated_attitude == limit

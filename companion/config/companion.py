@@ -231,7 +231,8 @@ class WatchdogSettings:
                                     doc="wall time without a vehicle heartbeat (1 Hz); 3 s aborted a (c) flight at "
                                         "20 % datagram loss")
     max_consecutive_infeasible: int = param(ge=1, le=100000, doc="infeasible or fallback steps in a row")
-    max_consecutive_gated: int = param(ge=1, le=100000, doc="measurements rejected in a row by the gate")
+    max_consecutive_gated: int = param(ge=1, le=100000,
+                                       doc="samples of one kind (position or attitude) rejected in a row by the gate")
     max_position_sigma_m: float = param(gt=0.0, le=100.0, unit="m", doc="estimator divergence bound (1 sigma)")
     max_angle_sigma_rad: float = param(gt=0.0, le=10.0, unit="rad", doc="estimator divergence bound (1 sigma)")
     late_step_fraction: float = param(gt=0.0, le=100.0,

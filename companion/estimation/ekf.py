@@ -17,7 +17,8 @@ are the model's :class:`~companion.model.ModelParams` (``EkfConfig.model``).
   of the same type at the same time is a duplicate: both are counted and dropped (the filter never runs
   backwards). Samples of different types at the same time are fused without a prediction in between.
 - Innovation gating: the squared Mahalanobis distance of the innovation against a χ² threshold per type;
-  outliers are counted and rejected, and consecutive rejections are reported (a divergence symptom).
+  outliers are counted and rejected, and consecutive rejections are reported per type (a divergence
+  symptom; a sample of the other type does not end a run).
 - Precomputed updates (latency): the gains do not depend on the measurement. :meth:`PlanarEKF.prepare`,
   run in idle time after a setpoint went out, predicts to the next period and computes for that prior
   everything of the position and attitude updates that does not depend on z: innovation covariances, their
@@ -249,7 +250,10 @@ class EkfCounters:
     gated_attitude: int = 0
     out_of_order: int = 0
     duplicates: int = 0
-    consecutive_gated: int = 0
+    # samples of one kind refused by the gate in a row, each kind on its own (a sample of the other kind,
+    # accepted or gated, neither ends nor extends the run): the divergence watchdog's input
+    consecutive_gated_position: int = 0
+    consecutive_gated_attitude: int = 0
     time_jumps: int = 0
     lagged_position_updates: int = 0  # position samples older than the filter's time, shifted and fused
     reacquisitions: int = 0  # re-initialisations from a full set of measurements (reacquire)
@@ -329,7 +333,8 @@ class PlanarEKF:
         self.initialise(t_s, X, R)
         self._fault = fault
         self.counters.reacquisitions += 1
-        self.counters.consecutive_gated = 0
+        self.counters.consecutive_gated_position = 0
+        self.counters.consecutive_gated_attitude = 0
 
     def set_held(self, held: bool) -> None:
         """Held: the state is constant (the vehicle is frozen before mission start); False: it moves."""
@@ -541,26 +546,26 @@ class PlanarEKF:
                 d2 += yi * (row[0] * y0 + row[1] * y1 + row[2] * y2 + row[3] * y3)
             if not d2 <= self.cfg.gate_chi2_position:
                 self.counters.gated_position += 1
-                self.counters.consecutive_gated += 1
+                self.counters.consecutive_gated_position += 1
                 return UpdateResult.GATED
             self._gains_pos = None  # used once: its posterior array now belongs to the filter
             xn = [xi + (k[0] * y0 + k[1] * y1 + k[2] * y2 + k[3] * y3) for xi, k in zip(xs, g.K_rows)]
             self._adopt(g, (x_m, y_m, vx_m_s, vy_m_s), y, xn)
             self.counters.position_updates += 1
-            self.counters.consecutive_gated = 0
+            self.counters.consecutive_gated_position = 0
             return UpdateResult.ACCEPTED
         else:
             z = np.array([x_m, y_m, vx_m_s, vy_m_s], dtype=float)
             d2 = self._gate_position(z)
             if not d2 <= self.cfg.gate_chi2_position:
                 self.counters.gated_position += 1
-                self.counters.consecutive_gated += 1
+                self.counters.consecutive_gated_position += 1
                 return UpdateResult.GATED
             kf.update(z, _hj_pos, _hx_pos, R=self._R_pos)
             self.update_paths["filterpy"] += 1
         kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.position_updates += 1
-        self.counters.consecutive_gated = 0
+        self.counters.consecutive_gated_position = 0
         return UpdateResult.ACCEPTED
 
     def _update_lagged_position(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> UpdateResult:
@@ -591,14 +596,14 @@ class PlanarEKF:
         d2 = float(y @ np.linalg.inv(kf.P[_POS_IDX][:, _POS_IDX] + R) @ y)
         if not d2 <= cfg.gate_chi2_position:
             self.counters.gated_position += 1
-            self.counters.consecutive_gated += 1
+            self.counters.consecutive_gated_position += 1
             return UpdateResult.GATED
         kf.update(z, _hj_pos, _hx_pos, R=R)
         self.update_paths["filterpy"] += 1
         kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.position_updates += 1
         self.counters.lagged_position_updates += 1
-        self.counters.consecutive_gated = 0
+        self.counters.consecutive_gated_position = 0
         return UpdateResult.ACCEPTED
 
     def _adopt(self, g: _Gains, z: tuple, y: tuple, xn: list[float]) -> None:
@@ -647,7 +652,7 @@ class PlanarEKF:
             d2 = self._gate_attitude(theta_rad, theta_rate_rad_s)
         if not d2 <= self.cfg.gate_chi2_attitude:
             self.counters.gated_attitude += 1
-            self.counters.consecutive_gated += 1
+            self.counters.consecutive_gated_attitude += 1
             return UpdateResult.GATED
         if g is not None:
             # filterpy's residual z − H x with the angle wrapped (_residual_att), and x + K y, in floats
@@ -655,7 +660,7 @@ class PlanarEKF:
             xn = [xi + (k[0] * y0 + k[1] * y1) for xi, k in zip(xs, g.K_rows)]
             self._adopt(g, (theta_rad, theta_rate_rad_s), (y0, y1), xn)
             self.counters.attitude_updates += 1
-            self.counters.consecutive_gated = 0
+            self.counters.consecutive_gated_attitude = 0
             return UpdateResult.ACCEPTED
         else:
             z = np.array([theta_rad, theta_rate_rad_s], dtype=float)
@@ -663,7 +668,7 @@ class PlanarEKF:
             self.update_paths["filterpy"] += 1
         kf.x[ITH] = wrap_angle_rad(float(kf.x[ITH]))
         self.counters.attitude_updates += 1
-        self.counters.consecutive_gated = 0
+        self.counters.consecutive_gated_attitude = 0
         return UpdateResult.ACCEPTED
 
     # -- health ------------------------------------------------------------------------------------------

@@ -423,12 +423,15 @@ class PeriodLoop:
         if not ok:
             self._set_abort(ExitCode.WATCHDOG, f"estimator diverged at t = {t:.3f} s: {why}")
             return False
-        if self.ekf.counters.consecutive_gated >= wd.max_consecutive_gated:
-            self._set_abort(
-                ExitCode.WATCHDOG,
-                f"estimator rejected {self.ekf.counters.consecutive_gated} measurements in a row (t = {t:.3f} s)",
-            )
-            return False
+        c = self.ekf.counters
+        for kind, run in (("position", c.consecutive_gated_position), ("attitude", c.consecutive_gated_attitude)):
+            if run >= wd.max_consecutive_gated:
+                self._set_abort(
+                    ExitCode.WATCHDOG,
+                    f"estimator rejected {run} {kind} measurements in a row (t = {t:.3f} s, limit "
+                    f"watchdog.max_consecutive_gated {wd.max_consecutive_gated})",
+                )
+                return False
         return True
 
     def _compensated_state(self, x_est: np.ndarray, t_vehicle_s: float, compensate: bool) -> tuple[np.ndarray, float]:
