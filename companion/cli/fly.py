@@ -218,6 +218,7 @@ def _fly(args: argparse.Namespace, scenario, cfg, ccfg, ctrl, realtime: Realtime
             ("settle time, 5 cm (estimate)", s.get("settle_time_s"), "s"),
             ("infeasible steps", s.get("infeasible_steps"), ""),
             ("fallback steps", s.get("fallback_steps"), ""),
+            ("position barrier steps", s.get("position_barrier_steps"), ""),
             ("latency median / p99", f"{fmt_value(s.get('latency_us_median'))} / "
                                      f"{fmt_value(s.get('latency_us_p99'))}", "us"),
             ("late steps", s.get("late_steps"), ""),

@@ -79,6 +79,7 @@ class StepResult(NamedTuple):
     qp_iterations: int
     qp_raw_status: str
     stall: int = 0  # 1 while a stall of the position level is being handled (control.escape)
+    position_barrier: int = 0  # 1 when the position level's barrier changed f* (cbf.position_barrier; math.md)
 
 
 class SequentialController:
@@ -290,6 +291,7 @@ class SequentialController:
         return StepResult(
             F, M, status, fallback, h_vals, g_vals, residual, worst, slack, theta_c, theta_rate_c,
             pos.thrust_cmd_n, pos.tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status, int(esc.stalled),
+            int(pos.barrier_filtered),
         )
 
     def _position_level(self, t_s: float, px: float, py: float, vx: float, vy: float, st: float, ct: float,

@@ -557,7 +557,7 @@ class PeriodLoop:
         row += [self.ctrl_us[-1], self.ekf_us[-1], queue_us, send_us, latency_us, int(late)]
         scale = self.actuator.thrust.scale_n
         row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, scale,
-                self.actuator.hover_thrust_of(scale), comp_s, res.stall]
+                self.actuator.hover_thrust_of(scale), comp_s, res.stall, res.position_barrier]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
 
     def _step_watchdogs(self, t: float, res) -> None:

@@ -46,6 +46,7 @@ def step_columns(obstacle_ids: Sequence[str]) -> list[str]:
     # the dead time the step was computed across (0: none measured, or lockstep)
     cols += ["compensated_delay_s"]
     cols += ["stall"]  # 1 while the controller handles a stall of the position level (control/escape.py)
+    cols += ["position_barrier"]  # 1 when the position level's barrier changed its force (cbf.position_barrier)
     return cols
 
 

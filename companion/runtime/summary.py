@@ -55,6 +55,8 @@ def _mission(r: "FlightRunner") -> dict:
         "unverified_steps": int(sum(s == StepStatus.UNVERIFIED.value for s in status)),
         "fallback_steps": int(fallback.sum()) if n else 0,
         "stall_events": r.ctrl.escape.stall_events, "stall_steps": r.ctrl.escape.stall_steps,
+        # mission steps in which the position level's barrier changed f* (cbf.position_barrier; math.md)
+        "position_barrier_steps": int(sl.column("position_barrier")[sel].sum()) if n else 0,
         "max_cbf_residual": float(sl.column("max_cbf_residual")[sel].max()) if n else 0.0,
         "final_error_m": float(err[-1]) if n else None,
         "settle_time_s": (settle_time_s(t[sel], err, SETTLE_RADIUS_M) if (is_sp and n) else None),
