@@ -420,6 +420,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         log.error("relay: cannot bind 127.0.0.1:%d: %s", args.listen, exc)
         return 1
+    # the readiness line companion demo waits for before it starts the vehicle (whatever the log level)
+    print(f"relay: listening on 127.0.0.1:{args.listen}, forwarding to 127.0.0.1:{args.forward}", file=sys.stderr,
+          flush=True)
     old = {s: signal.signal(s, lambda *_: relay.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         relay.run(args.duration)

@@ -63,6 +63,10 @@ def child_cause(rc: int | None) -> int:
     return int(ExitCode.PROCESS)
 
 
+COMPANION_READY = b"waiting for HEARTBEAT"  # companion fly's "link open" stage: its link is open (bound)
+RELAY_READY = b"relay: listening"  # sim_vehicle.relay, once its sockets are bound
+
+
 @dataclass
 class DemoOptions:
     scenario_path: Path
@@ -104,6 +108,9 @@ class DemoOptions:
     # ``handover_timeout_s`` for it to end, and only then stops the vehicle (which writes its truth log).
     stop_signal: Callable[[], int | None] | None = None
     handover_timeout_s: float = 30.0
+    # Start-up readiness: the vehicle starts once the companion has printed COMPANION_READY (its udpin port is
+    # bound) and the relay RELAY_READY; a child not ready within this many wall seconds is an error (exit 8).
+    ready_timeout_s: float = 60.0
 
 
 @dataclass
@@ -379,23 +386,48 @@ def _start(opts: DemoOptions, plan: _Plan, vfh, cfh, rfh, t_start: float) -> _Fl
         log.info("starting relay: %s", " ".join(plan.relay_cmd[1:]))
         relay = _spawn(plan.relay_cmd, rfh, plan.env, REPO_ROOT, opts.spawn)
         procs.append(relay)
-    # let the companion bind its udpin port first, so that no early vehicle packet is refused
-    time.sleep(0.3)
-    if companion.poll() is not None:
+    # Over UDP the vehicle sends first, to the companion's udpin port (through the relay's): start it only once
+    # that port is bound, so that no early vehicle datagram is lost. Over TCP the vehicle serves and the
+    # companion connects (pymavlink retries): the companion cannot be ready before the vehicle is started.
+    deadline = min(time.monotonic() + opts.ready_timeout_s, t_start + opts.timeout_s)
+    try:
+        if opts.transport == "udp":
+            _wait_ready("companion", companion, plan.clog, COMPANION_READY, deadline, opts)
         if relay is not None:
-            _stop(relay, 5.0)
-        raise DemoError(
-            f"companion exited at start with code {companion.returncode}; its log ({plan.clog}):\n{_tail(plan.clog)}",
-            child_cause(companion.returncode),
-        )
-    if relay is not None and relay.poll() is not None:
-        _stop(companion, 5.0)
-        raise DemoError(f"relay exited at start with code {relay.returncode}; its log ({plan.rlog}):\n"
-                        f"{_tail(plan.rlog)}")
+            _wait_ready("relay", relay, plan.rlog, RELAY_READY, deadline, opts)
+    except BaseException:
+        for p_ in procs:
+            _stop(p_, 5.0)
+        raise
     log.info("starting vehicle: %s", " ".join(plan.vehicle_cmd[3:]))
     vehicle = _spawn(plan.vehicle_cmd, vfh, plan.env, REPO_ROOT, opts.spawn)
     procs.append(vehicle)
     return _Flight(companion, vehicle, relay, procs, cfh, t_start, plan.cdir)
+
+
+def _wait_ready(name: str, proc: Any, log_path: Path, text: bytes, deadline: float, opts: DemoOptions) -> None:
+    """Readiness, not a sleep: until ``text`` is in ``log_path`` (the child's own output). DemoError when the
+    child ends first (with its own cause), at ``deadline`` (monotonic), or when a stop signal reached the demo."""
+    while True:
+        try:
+            if text in log_path.read_bytes():
+                return
+        except OSError:
+            pass
+        rc = proc.poll()
+        if rc is not None:
+            raise DemoError(f"{name} exited at start with code {rc} before it was ready (no {text.decode()!r} in "
+                            f"its log); its log ({log_path}):\n{_tail(log_path)}",
+                            child_cause(rc) if name == "companion" else ExitCode.PROCESS)
+        sig = opts.stop_signal() if opts.stop_signal is not None else None
+        if sig is not None:
+            raise DemoError(f"{signal.Signals(sig).name} while waiting for the {name} to start; nothing flew",
+                            128 + int(sig))
+        if time.monotonic() >= deadline:
+            raise DemoError(f"the {name} was not ready within {opts.ready_timeout_s:g} s of its start (no "
+                            f"{text.decode()!r} in its log; ready_timeout_s {opts.ready_timeout_s:g} s, demo "
+                            f"timeout {opts.timeout_s:g} s); its log ({log_path}):\n{_tail(log_path)}")
+        time.sleep(0.02)
 
 
 def _watch(opts: DemoOptions, scenario: Scenario, plan: _Plan, fl: _Flight, say: Callable[[str], None]) -> None:
@@ -710,6 +742,7 @@ ROWS = [
     ("control steps", "steps", ""),
     ("infeasible steps", "infeasible_steps", ""),
     ("fallback steps", "fallback_steps", ""),
+    ("position barrier steps", "position_barrier_steps", ""),
     ("max CBF residual", "max_cbf_residual", ""),
     ("thrust range", None, "N"),
     ("max |moment|", "max_abs_moment_nm", "N m"),
