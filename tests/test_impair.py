@@ -186,8 +186,8 @@ def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
     first_hold = modes.index("HOLD")
     assert float(rows[first_hold]["t_s"]) > 2.0  # the kill, not something earlier, ended the first OFFBOARD
     assert "OFFBOARD" in modes[first_hold:]  # the new companion took the vehicle back
-    # and flew it to the goal: the truth when its mission ended (the summary's final_error_m is taken at the
-    # first mission's t = 12 s, which falls early in the new companion's mission when its start-up is slow)
+    # and flew it to the goal: the truth when its mission ended (the summary's final_error_m is that too, on the
+    # new companion's mission clock: tests/test_demo_restart_metrics.py)
     last = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
     goal = (sc.reference.x_m, sc.reference.y_m)
     assert math.hypot(float(rows[last]["x_m"]) - goal[0], float(rows[last]["y_m"]) - goal[1]) < 0.05

@@ -574,10 +574,22 @@ def _merge(opts: DemoOptions, scenario: Scenario, comp_summary: dict, truth_summ
     # no tracking figures or plots when the mission never started (a companion that refused to fly)
     flew = bool((truth["t_s"] >= 0.0).any())
     if flew:
-        summary.update(truth_metrics(scenario, truth, reference))
+        summary.update(truth_metrics(scenario, _mission_clock(truth, restart, comp_summary, summary), reference))
     plots = _plots(scenario, truth, out / "plots", comp_summary, steps_csv) if (flew and opts.plots) else []
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     return summary, plots
+
+
+def _mission_clock(truth: dict, restart: dict | None, comp_summary: dict, summary: dict) -> dict:
+    """The truth on the clock of the mission that was flown to its end. The vehicle's ``t_s`` counts from its
+    first OFFBOARD entry; after a restart the new companion flies a mission of its own from its own t = 0
+    (``mission_start_time_boot_ms`` of its summary, comp_summary here), and the tracking figures (final error,
+    settle time, ...) are that mission's: the truth re-timed to it (``summary["truth_metrics_mission"]``)."""
+    t0_ms = comp_summary.get("mission_start_time_boot_ms")
+    if restart is None or t0_ms is None:
+        return truth
+    summary["truth_metrics_mission"] = {"companion": "restarted", "mission_start_time_boot_ms": int(t0_ms)}
+    return {**truth, "t_s": (truth["time_boot_ms"] - float(t0_ms)) / 1000.0}
 
 
 def _interrupted_result(opts: DemoOptions, scenario: Scenario, sig: int, c_rc: int | None, v_rc: int | None,

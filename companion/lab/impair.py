@@ -33,7 +33,9 @@ Event time: the blackout starts, and the restart happens, at mission time ``at_s
 just before the closest approach to an obstacle, where an outage hurts most). The relay times its
 blackout from the vehicle's first OFFBOARD heartbeat (one telemetry period before mission t = 0); the
 demo times the restart from the companion's "mission start" log line; both on the wall clock, which is
-mission time in real-time mode.
+mission time in real-time mode. The tracking figures (``final_error_m``, ``settle_time_s``, from the truth)
+are those of the mission flown to its end: after a restart, the new companion's, on its own clock (its t = 0
+is its own OFFBOARD entry; ``companion.lab.demo._mission_clock``).
 
 "Failsafes engaged" counts two mechanisms (docs: companion/runtime/flight.py, sim_vehicle/autopilot.py):
 the vehicle's offboard-loss failsafe (no setpoint for ``offboard_loss_timeout_s`` = 0.5 s: HOLD, then
