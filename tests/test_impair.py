@@ -168,7 +168,8 @@ def test_mission_start_survives_a_lost_offboard_heartbeat(tmp_path):
 def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
     # direct link (no relay hop): the restart alone is under test. The vehicle holds 30 s before it lands (3 s
     # by default): the new companion takes back a vehicle in its hold however long its start-up takes on a
-    # loaded machine (6 s at load 9, when the vehicle was already landing and the goal was missed by 0.28 m)
+    # loaded machine (6 s at load 9, when the vehicle was already landing: docs/robustness.md, the take-over
+    # from AUTO.LAND, reaches the goal; the 0.28 m "miss" then was the final error read on the old clock)
     sc = load_scenario(SCEN_A)
     out = tmp_path / "restart"
     res = run_demo(DemoOptions(scenario_path=SCEN_A, out_dir=out, realtime=True, seed=4, timeout_s=80,
