@@ -107,3 +107,30 @@ def test_a_companion_that_never_gets_ready_times_out_and_is_stopped(tmp_path):
     assert "companion was not ready within 1.5 s" in str(err) and "waiting for HEARTBEAT" in str(err)
     assert [name for name, _ in spawned.started] == ["companion"]
     assert spawned.alive_after_start == [False]  # the demo stopped it
+
+
+@pytest.mark.timeout(120)
+def test_a_forked_companion_logs_its_readiness_line_whatever_the_parent_s_logging(tmp_path, monkeypatch):
+    """The campaign's fork mode: the parent's root logger (here pytest's capture handlers, at WARNING) is not the
+    child's; a forked ``companion fly`` logs its start-up stages to its own output as the exec'd one does, so
+    that demo's readiness wait sees "waiting for HEARTBEAT" (it did not: the child's INFO lines were dropped)."""
+    import logging
+
+    from companion.lab.spawn import ForkedProcess, fork_popen
+
+    monkeypatch.setattr(logging.getLogger(), "level", logging.WARNING)
+    port = demo.free_udp_port()
+    log = tmp_path / "companion.log"
+    cmd = demo._python_cmd("companion.cli") + ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", str(SCEN),
+                                               "--out", str(tmp_path / "c"), "--no-tlog",
+                                               "--set", "session.heartbeat_timeout_s=1"]
+    with open(log, "wb") as fh:
+        p = fork_popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        assert isinstance(p, ForkedProcess)
+        try:
+            assert p.wait(timeout=100) == demo.ExitCode.NO_HEARTBEAT
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+    assert demo.COMPANION_READY in log.read_bytes(), log.read_text()[-2000:]

@@ -22,6 +22,7 @@ cluster where that matters.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 import re
 import signal
@@ -106,6 +107,13 @@ class ForkedProcess:
                 # the parent's sys.stdout may be a wrapper that is not fd 1 (a test runner's capture, say)
                 sys.stdout = open(1, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
                 sys.stderr = open(2, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
+                # a fresh interpreter's logging, as the exec'd command has: the parent's handlers write to its
+                # own streams (a test runner's capture, a campaign's log) and its root level may hide the
+                # child's INFO lines (its start-up stages, one of which companion demo waits for)
+                root = logging.getLogger()
+                for h in list(root.handlers):
+                    root.removeHandler(h)
+                root.setLevel(logging.WARNING)
                 if env is not None:
                     os.environ.clear()
                     os.environ.update(env)
