@@ -168,7 +168,8 @@ def test_mission_start_survives_a_lost_offboard_heartbeat(tmp_path):
 def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
     # direct link (no relay hop): the restart alone is under test. The vehicle holds 30 s before it lands (3 s
     # by default): the new companion takes back a vehicle in its hold however long its start-up takes on a
-    # loaded machine (6 s at load 9, when the vehicle was already landing and the goal was missed by 0.28 m)
+    # loaded machine (6 s at load 9, when the vehicle was already landing: docs/robustness.md, the take-over
+    # from AUTO.LAND, reaches the goal; the 0.28 m "miss" then was the final error read on the old clock)
     sc = load_scenario(SCEN_A)
     out = tmp_path / "restart"
     res = run_demo(DemoOptions(scenario_path=SCEN_A, out_dir=out, realtime=True, seed=4, timeout_s=80,
@@ -186,8 +187,8 @@ def test_companion_killed_mid_flight_is_replaced_without_disarming(tmp_path):
     first_hold = modes.index("HOLD")
     assert float(rows[first_hold]["t_s"]) > 2.0  # the kill, not something earlier, ended the first OFFBOARD
     assert "OFFBOARD" in modes[first_hold:]  # the new companion took the vehicle back
-    # and flew it to the goal: the truth when its mission ended (the summary's final_error_m is taken at the
-    # first mission's t = 12 s, which falls early in the new companion's mission when its start-up is slow)
+    # and flew it to the goal: the truth when its mission ended (the summary's final_error_m is that too, on the
+    # new companion's mission clock: tests/test_demo_restart_metrics.py)
     last = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
     goal = (sc.reference.x_m, sc.reference.y_m)
     assert math.hypot(float(rows[last]["x_m"]) - goal[0], float(rows[last]["y_m"]) - goal[1]) < 0.05

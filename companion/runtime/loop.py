@@ -426,12 +426,15 @@ class PeriodLoop:
         if not ok:
             self._set_abort(ExitCode.WATCHDOG, f"estimator diverged at t = {t:.3f} s: {why}")
             return False
-        if self.ekf.counters.consecutive_gated >= wd.max_consecutive_gated:
-            self._set_abort(
-                ExitCode.WATCHDOG,
-                f"estimator rejected {self.ekf.counters.consecutive_gated} measurements in a row (t = {t:.3f} s)",
-            )
-            return False
+        c = self.ekf.counters
+        for kind, run in (("position", c.consecutive_gated_position), ("attitude", c.consecutive_gated_attitude)):
+            if run >= wd.max_consecutive_gated:
+                self._set_abort(
+                    ExitCode.WATCHDOG,
+                    f"estimator rejected {run} {kind} measurements in a row (t = {t:.3f} s, limit "
+                    f"watchdog.max_consecutive_gated {wd.max_consecutive_gated})",
+                )
+                return False
         return True
 
     def _compensated_state(self, x_est: np.ndarray, t_vehicle_s: float, compensate: bool) -> tuple[np.ndarray, float]:
@@ -557,7 +560,7 @@ class PeriodLoop:
         row += [self.ctrl_us[-1], self.ekf_us[-1], queue_us, send_us, latency_us, int(late)]
         scale = self.actuator.thrust.scale_n
         row += [pos.lateral_m if pos is not None else 0.0, sample.roll_rad, sample.yaw_error_rad, scale,
-                self.actuator.hover_thrust_of(scale), comp_s, res.stall]
+                self.actuator.hover_thrust_of(scale), comp_s, res.stall, res.position_barrier]
         self.steplog.add(tuple(row))  # a tuple of numbers: untracked by the cyclic collector
 
     def _step_watchdogs(self, t: float, res) -> None:
