@@ -19,6 +19,10 @@ control:
 rate_loop:
   tau_s: 0.02                        # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
                                      #   - q))
+  max_rate_step_rad_s: null          # [rad/s] (0.0, 100.0] | null: |q_sp - q| is kept within this, and the QP's M_max
+                                     #   within the moment of that step (null: no bound)
+  min_thrust_share: 0.0              # [0.0, 1.0): rotors make the moment: the position level keeps F_c >= share |T|
+                                     #   however far the vehicle is off theta_c (0: F_c = max(T.q, 0), the paper)
 thrust_map:                          # F = scale * c(u), c(u) = (1 - k) u + k u^2, u the normalised thrust sent
   kind: max_thrust                   # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
                                      #   c(hover_thrust)
@@ -36,6 +40,8 @@ hover_estimator:                     # optional section; a scalar Kalman filter 
                                      #   rejected
   motor_tau_s: 0.0                   # [s] [0.0, 1.0]: the motors' first-order lag behind the command; the thrust
                                      #   flown is c(u) s filtered with it (0: none)
+  drag_n_per_m_s: 0.0                # [N s/m] [0.0, 100.0]: the vehicle's linear drag D = -k v: its vertical impulse
+                                     #   is added back before the scale is inferred (0: none)
 autopilot:                           # optional section
   profile: auto                      # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
                                      #   must match
@@ -59,6 +65,8 @@ latency_compensation:                # optional section: act on the state the se
                                      #   inputs in flight
   timesync_rate_hz: 5.0              # [Hz] [0.1, 100.0]: TIMESYNC requests sent beside setpoints
   window: 9                          # [1, 1000]: D is the median of this many recent round trips
+  autopilot_delay_s: 0.0             # [s] [0.0, 0.5]: the autopilot's own dead time from setpoint to moment, added to
+                                     #   the measured round trip (0: none, the bundled vehicle)
 plane:                               # optional section: where the paper's plane lies in NED
   heading_rad: 0.0                   # [rad] [-3.141592653589793, 3.141592653589793]: the plane's +x axis is (cos h,
                                      #   sin h) in (north, east)

@@ -9,17 +9,28 @@ control:
                                      #   vehicle, checked against what it streams
 rate_loop:                           # PX4's rate loop + SIH's 50 ms motor lag, fitted to recorded flights (docs/sitl-px4.md):
                                      # 32 ms dead time + 20 ms + 40 ms lags; 0.05 s rang at 2 Hz (pitch +-0.5 rad)
+                                     # min_thrust_share: SIH's mixer makes the pitch moment from rotor thrust
+                                     # differences, |M| <= 0.2 m min(F, 20 N - F) (sih.cpp:323): no thrust, no moment
+                                     # to turn back (docs/sitl-px4.md, finding 5). max_rate_step_rad_s is not set:
+                                     # with PX4's dead time modelled (latency_compensation) a bound only cost
+                                     # authority (docs/sitl-px4.md, session 5)
   tau_s: 0.1                         # [s] [0.0001, 1.0]: the vehicle's pitch-rate loop time constant (M = J/tau (q_sp
                                      #   - q))
+  min_thrust_share: 0.5              # [0.0, 1.0): rotors make the moment: the position level keeps F_c >= share |T|
+                                     #   however far the vehicle is off theta_c (0: F_c = max(T.q, 0), the paper)
 thrust_map:
   kind: hover                        # max_thrust | hover: max_thrust: scale = max_thrust_n; hover: scale = m g /
                                      #   c(hover_thrust)
   hover_thrust: 0.49                 # (0.0, 1.0): (kind hover) normalised thrust that holds hover (PX4 MPC_THR_HOVER)
   estimate_hover: true               # true | false: correct the scale in flight from the vertical acceleration
                                      #   (hover_estimator)
-hover_estimator:
+hover_estimator:                     # drag_n_per_m_s: SIH's linear drag, SIH_KDV 1 N/(m/s) (sih_params.c:215,
+                                     # sih.cpp:325); without it a 2 m/s climb read as a low thrust scale (17 of 20 N)
+                                     # that held the vehicle 0.3 m high for seconds (docs/sitl-px4.md, session 5)
   motor_tau_s: 0.05                  # [s] [0.0, 1.0]: the motors' first-order lag behind the command; the thrust
                                      #   flown is c(u) s filtered with it (0: none)
+  drag_n_per_m_s: 1.0                # [N s/m] [0.0, 100.0]: the vehicle's linear drag D = -k v: its vertical impulse
+                                     #   is added back before the scale is inferred (0: none)
 autopilot:
   profile: px4                       # auto | px4 | ardupilot: detected from the HEARTBEAT (auto); a configured one
                                      #   must match
@@ -48,3 +59,8 @@ estimator:                           # LOCAL_POSITION_NED / ATTITUDE are PX4's o
   accuracy_margin_sigma: 2.0         # [0.0, 5.0]: every barrier widened by this many sigma of the autopilot's own
                                      #   position accuracy (PX4 ESTIMATOR_STATUS; ArduPilot: EKF_STATUS_REPORT's
                                      #   innovation test ratios in metres, margin.py); 0 = off
+latency_compensation:                # PX4's own dead time from setpoint to moment: 32 ms fitted from recorded flights
+                                     # (the companion's setpoint against PX4's reported rate, docs/sitl-px4.md
+                                     # finding 2); TIMESYNC measures only the link (~1 ms on loopback)
+  autopilot_delay_s: 0.03            # [s] [0.0, 0.5]: the autopilot's own dead time from setpoint to moment, added to
+                                     #   the measured round trip (0: none, the bundled vehicle)

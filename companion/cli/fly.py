@@ -134,6 +134,11 @@ def _main(args: argparse.Namespace, transport=None) -> int:
             "control rate %g Hz from %s (control.rate_hz); %s's control.rate_hz = %g is for companion simulate only",
             cfg.rate_hz, args.config, args.controller_config, ccfg.rate_hz)
     ccfg = dataclasses.replace(ccfg, rate_hz=cfg.rate_hz)
+    # thrust kept for moment authority (the companion file's rate_loop.min_thrust_share: a property of how the
+    # vehicle makes its moment, so it lives beside the rate-loop model, not in the shared controller file)
+    if cfg.min_thrust_share != ccfg.position.min_thrust_share:
+        ccfg = dataclasses.replace(ccfg, position=dataclasses.replace(ccfg.position,
+                                                                      min_thrust_share=cfg.min_thrust_share))
     problem = _configs_disagree(args, cfg, ccfg, scenario)
     if problem:
         print(f"companion fly: configuration error: {problem}", file=sys.stderr)

@@ -82,6 +82,9 @@ class HoverEstimatorSettings:
     motor_tau_s: float = param(0.0, ge=0.0, le=1.0, unit="s",
                                doc="the motors' first-order lag behind the command; the thrust flown is c(u) s "
                                    "filtered with it (0: none)")
+    drag_n_per_m_s: float = param(0.0, ge=0.0, le=100.0, unit="N s/m",
+                                  doc="the vehicle's linear drag D = -k v: its vertical impulse is added back "
+                                      "before the scale is inferred (0: none)")
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,9 @@ class LatencyCompensationSettings:
                                doc="D is capped here; the state is predicted D ahead with the inputs in flight")
     timesync_rate_hz: float = param(5.0, ge=0.1, le=100.0, unit="Hz", doc="TIMESYNC requests sent beside setpoints")
     window: int = param(9, ge=1, le=1000, doc="D is the median of this many recent round trips")
+    autopilot_delay_s: float = param(0.0, ge=0.0, le=0.5, unit="s",
+                                     doc="the autopilot's own dead time from setpoint to moment, added to the "
+                                         "measured round trip (0: none, the bundled vehicle)")
 
 
 @dataclass(frozen=True)
@@ -282,6 +288,13 @@ class CompanionConfig:
                                                       doc="a scalar Kalman filter on the thrust scale")
     latency: LatencyCompensationSettings = section(LatencyCompensationSettings, key="latency_compensation")
     realtime: RealtimeSettings = section(RealtimeSettings, doc="the control loop's scheduling (docs/realtime.md)")
+    max_rate_step_rad_s: float | None = param(
+        None, gt=0.0, le=100.0, unit="rad/s", key="rate_loop.max_rate_step_rad_s",
+        doc="|q_sp - q| is kept within this, and the QP's M_max within the moment of that step (null: no bound)")
+    min_thrust_share: float = param(
+        0.0, ge=0.0, lt=1.0, key="rate_loop.min_thrust_share",
+        doc="rotors make the moment: the position level keeps F_c >= share |T| however far the vehicle is off "
+            "theta_c (0: F_c = max(T.q, 0), the paper)")
     source: str = internal("")
 
     @property

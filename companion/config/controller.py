@@ -56,6 +56,7 @@ declare(
                     doc="feedforward: 1/2 (f - m a_d)'Q(f - m a_d) (tracks b, c to ~1 cm); min_norm: 1/2 f'Qf "
                         "(the paper)"),
     max_tilt_rad=Param(gt=0.0, lt=math.pi / 2, unit="rad", doc="tilt guard on theta_c"),
+    min_thrust_share=INTERNAL,  # the companion file's rate_loop.min_thrust_share (companion fly)
 )
 declare(
     OrientationGains,

@@ -9,7 +9,8 @@ With f the net force (m p̈ = f) and the thrust vector T = f + m g e_y::
 
 ``min ½ fᵀQf s.t. a·f ≤ c0`` (Q diagonal) is solved exactly: f* = 0 if c0 ≥ 0, else
 f* = (c0 / aᵀQ⁻¹a) Q⁻¹a. The ``feedforward`` objective ½(f − f_ff)ᵀQ(f − f_ff) with f_ff = m p̈_d shifts
-the same projection to f_ff. Then F_c = max(T·q, 0) and θ_c = atan2(T_x, T_y), with a tilt guard.
+the same projection to f_ff. Then F_c = max(T·q, 0) (or max(T·q, s|T|): thrust kept for moment authority,
+``min_thrust_share``) and θ_c = atan2(T_x, T_y), with a tilt guard.
 
 θ̇_c analytic (when the vehicle's actual acceleration p̈ is given): differentiate the closed form along the
 motion, with ė_x = e_v, ė_v = p̈ − p̈_d and the reference's jerk; θ̇_c = (T_y Ṫ_x − T_x Ṫ_y)/|T|², Ṫ = ḟ*.
@@ -51,6 +52,21 @@ def _tilt_guard(tx: float, ty: float, theta_c: float, lim: float) -> tuple[float
         theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
         return mag * math.sin(theta_c), mag * math.cos(theta_c), theta_c, True
     return tx, ty, theta_c, False
+
+
+def _thrust_along_axis(tx: float, ty: float, sin_th: float, cos_th: float, share: float) -> float:
+    """F_c = max(T·q, share·|T|) with q = (sin θ, cos θ) the thrust axis: T's component along the axis, but never
+    less than ``share`` of |T|. T·q = |T| cos(θ − θ_c), so the floor binds only when the vehicle is more than
+    acos(share) off θ_c (60° at 0.5); there the paper's max(T·q, 0) would cut the thrust toward 0, and a
+    multirotor at zero thrust has no moment to turn back (docs/sitl-px4.md, finding 5). share 0: the paper."""
+    f_c = tx * sin_th + ty * cos_th
+    if share > 0.0:
+        floor = share * math.hypot(tx, ty)
+        if f_c < floor:
+            return floor
+    if f_c < 0.0:
+        return 0.0
+    return f_c
 
 
 def solve_position_qp(
@@ -134,9 +150,7 @@ def solve_position_qp(
     tx, ty, theta_c, clipped = _tilt_guard(tx, ty, theta_c, gains.max_tilt_rad)
     if clipped and accel_m_s2 is not None:
         theta_c_rate = 0.0  # held at the limit
-    f_c = tx * sin_th + ty * cos_th
-    if f_c < 0.0:
-        f_c = 0.0
+    f_c = _thrust_along_axis(tx, ty, sin_th, cos_th, gains.min_thrust_share)
     return PositionResult((fx, fy), (tx, ty), f_c, theta_c, clipped, V, active, (ex, ey), theta_c_rate)
 
 
@@ -212,10 +226,7 @@ def thrust_command(
     tx = fx
     ty = fy + model.mass_kg * model.gravity_m_s2
     tx, ty, theta_c, clipped = _tilt_guard(tx, ty, math.atan2(tx, ty), gains.max_tilt_rad)
-    f_c = tx * sin_th + ty * cos_th
-    if f_c < 0.0:
-        f_c = 0.0
-    return (tx, ty), f_c, theta_c, clipped
+    return (tx, ty), _thrust_along_axis(tx, ty, sin_th, cos_th, gains.min_thrust_share), theta_c, clipped
 
 
 def filter_position_force(

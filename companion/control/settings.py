@@ -26,6 +26,10 @@ class PositionGains:
     objective: Literal["min_norm", "feedforward"] = "feedforward"
     # tilt guard: |θ_c| is limited to this (and T_y ≤ 0, an inverted request, is always clipped)
     max_tilt_rad: float = 1.4
+    # thrust kept for moment authority: F_c = max(T·q, share·|T|) (0: max(T·q, 0), the paper). A multirotor's
+    # moment comes from its rotors' thrust differences; at F = 0 it has none and cannot turn back toward θ_c
+    # (docs/sitl-px4.md, finding 5). Set at fly time from the companion file's rate_loop.min_thrust_share.
+    min_thrust_share: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -23,11 +23,14 @@ from companion.model.params import ModelParams
 
 
 class RoundTripEstimator:
-    def __init__(self, period_s: float, max_delay_s: float, window: int = 9) -> None:
-        if period_s <= 0.0 or max_delay_s < 0.0 or window < 1:
-            raise ValueError("period_s > 0, max_delay_s >= 0 and window >= 1 are required")
+    def __init__(self, period_s: float, max_delay_s: float, window: int = 9, autopilot_delay_s: float = 0.0) -> None:
+        if period_s <= 0.0 or max_delay_s < 0.0 or window < 1 or not autopilot_delay_s >= 0.0:
+            raise ValueError("period_s > 0, max_delay_s >= 0, window >= 1 and autopilot_delay_s >= 0 are required")
         self.period_s = period_s
         self.max_delay_s = max_delay_s
+        # the autopilot's own dead time from a setpoint's arrival to the moment it makes (PX4 SIH: ~30 ms, fitted
+        # from recorded flights); TIMESYNC measures only the link's round trip, so it is added to it
+        self.autopilot_delay_s = autopilot_delay_s
         self._samples: deque[float] = deque(maxlen=window)
         self.samples = 0
         self.rejected = 0
@@ -53,8 +56,9 @@ class RoundTripEstimator:
 
     @property
     def periods(self) -> int:
-        """The round trip in whole control periods, capped at max_delay_s."""
-        d = self.round_trip_s
+        """The dead time D = round trip + the autopilot's own delay, in whole control periods, capped at
+        max_delay_s."""
+        d = self.round_trip_s + self.autopilot_delay_s
         if d > self.max_delay_s:
             d = self.max_delay_s
         return int(d / self.period_s + 0.5)

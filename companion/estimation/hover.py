@@ -4,10 +4,11 @@ The thrust map (config ``thrust_map``) is F = s·c(u) with c(u) = (1 - k) u + k 
 A real vehicle's hover thrust is only roughly known (battery, payload), so s is estimated in flight. Over a window of
 vehicle time [t₀, t₁] the vertical velocity changes by
 
-    m (v_up(t₁) - v_up(t₀) + g (t₁ - t₀)) = s · Σ c(u_k) t_up,k Δt_k      (+ unmodelled forces)
+    m (v_up(t₁) - v_up(t₀) + g (t₁ - t₀)) + k ∫ v_up dt = s · Σ c(u_k) t_up,k Δt_k      (+ unmodelled forces)
 
-with t_up the thrust axis's vertical component (cos pitch cos roll) and u_k the command flown over period k (the
-trapezoid of t_up at its ends). That is linear in s: z = H s, with z from the measured vertical velocities (raw
+with k the vehicle's linear drag coefficient (``drag_n_per_m_s``; 0 unless configured), t_up the thrust axis's
+vertical component (cos pitch cos roll) and u_k the command flown over period k (the trapezoid of t_up at its
+ends). That is linear in s: z = H s, with z from the measured vertical velocities (raw
 LOCAL_POSITION_NED, independent of the planar EKF that uses the thrust map) and H from the commands sent. The
 noise of z is m²(2σ_v² + (σ_a Δt)²). The hover thrust is then u_h with c(u_h) = m g / s. Windows whose
 normalised innovation exceeds ``gate_chi2`` are rejected and counted. Pure: fed by the runtime, no clock.
@@ -46,6 +47,10 @@ class HoverEstimatorConfig:
     # time constant, not c(u) s itself (during a take-off-like step the difference biases the estimate).
     # 0 (the default): no lag, today's model.
     motor_tau_s: float = 0.0
+    # linear drag the vehicle feels, D = -k v (PX4 SIH: SIH_KDV 1 N/(m/s)): its vertical part, k ∫ v_up dt over
+    # the window, is added back to z; unmodelled, a 2 m/s climb (2 N of drag) reads as a 20 % smaller thrust
+    # scale. 0 (the default): none, today's model.
+    drag_n_per_m_s: float = 0.0
 
 
 class HoverThrustEstimator:
@@ -58,7 +63,8 @@ class HoverThrustEstimator:
         self._t0_s: float | None = None
         self._v0: float = 0.0
         self._h = 0.0
-        self._prev: tuple[float, float, float] | None = None  # (t_s, c(u) flown from t on, t_up at t)
+        self._prev: tuple[float, float, float, float] | None = None  # (t_s, c(u) flown from t on, t_up, v_up at t)
+        self._v_int = 0.0  # ∫ v_up dt over the open window (trapezoid; the drag's impulse is k times it)
         self._c_lag: float | None = None  # the motors' lagged c at the last sample (motor_tau_s > 0)
 
     @property
@@ -76,6 +82,7 @@ class HoverThrustEstimator:
         self._t0_s = None
         self._prev = None
         self._h = 0.0
+        self._v_int = 0.0
         self._c_lag = None
 
     def add(self, t_s: float, v_up_m_s: float, thrust_up: float, command: float) -> bool:
@@ -91,15 +98,16 @@ class HoverThrustEstimator:
                 self.restart()
             else:
                 self._h += self._flown(prev[1], dt) * 0.5 * (prev[2] + thrust_up) * dt
+                self._v_int += 0.5 * (prev[3] + v_up_m_s) * dt
                 span = t_s - (self._t0_s if self._t0_s is not None else t_s)
                 if self._t0_s is not None and span >= c.window_s:
                     used = self._update(v_up_m_s - self._v0 + c.gravity_m_s2 * span, span)
-                    self._t0_s, self._v0, self._h = t_s, v_up_m_s, 0.0
+                    self._t0_s, self._v0, self._h, self._v_int = t_s, v_up_m_s, 0.0, 0.0
         elif prev is not None:
             return False  # old or duplicate sample
         if self._t0_s is None:
-            self._t0_s, self._v0, self._h = t_s, v_up_m_s, 0.0
-        self._prev = (t_s, cu, thrust_up)
+            self._t0_s, self._v0, self._h, self._v_int = t_s, v_up_m_s, 0.0, 0.0
+        self._prev = (t_s, cu, thrust_up, v_up_m_s)
         return used
 
     def _flown(self, c_cmd: float, dt: float) -> float:
@@ -117,7 +125,7 @@ class HoverThrustEstimator:
     def _update(self, dv_plus_g_t: float, span_s: float) -> bool:
         c = self.cfg
         m = c.mass_kg
-        z = m * dv_plus_g_t
+        z = m * dv_plus_g_t + c.drag_n_per_m_s * self._v_int
         H = self._h
         if H <= 1e-9:
             return False

@@ -10,6 +10,7 @@ between 1 and :data:`MAX_INTERVAL_PERIODS`: the best forecast of how long this s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.control.outofplane import LateralHold, out_of_plane_rates_axes, out_of_plane_rates_held, tilt_compensation
@@ -36,9 +37,9 @@ class Actuation:
 class Actuator:
     def __init__(self, inertia_kg_m2: float, tau_s: float, period_s: float, max_moment_nm: float,
                  thrust: ThrustMapper, hover: HoverThrustEstimator | None, oop, mass_kg: float,
-                 gravity_m_s2: float) -> None:
+                 gravity_m_s2: float, max_rate_step_rad_s: float = math.inf) -> None:
         self.period_s = period_s
-        self.inverses = {k: RateLoopInverse(inertia_kg_m2, tau_s, k * period_s, max_moment_nm)
+        self.inverses = {k: RateLoopInverse(inertia_kg_m2, tau_s, k * period_s, max_moment_nm, max_rate_step_rad_s)
                          for k in range(1, MAX_INTERVAL_PERIODS + 1)}
         self.thrust = thrust
         self.hover = hover
@@ -54,6 +55,11 @@ class Actuator:
     def rate_inverse(self) -> RateLoopInverse:
         """The one-period inverse (every ATTITUDE answered; lockstep)."""
         return self.inverses[1]
+
+    def moment_envelope_nm(self, interval_periods: int) -> float:
+        """The largest |M| the rate-loop inverse can ask for over this hold time (its rate step bound; M_max
+        without one): the QP's M_max must not exceed it."""
+        return self.inverses[interval_periods].moment_envelope_nm
 
     def interval_periods(self, interval_ms: int | None, period_ms: int) -> int:
         if interval_ms is None or interval_ms <= 0:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import sys
 import threading
 import time
@@ -169,7 +170,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self._make_trackers(scenario, config)
         self._make_actuation(config, model)
         lc = config.latency
-        self.rtt = RoundTripEstimator(config.period_s, lc.max_delay_s, lc.window) if lc.enabled else None
+        self.rtt = (RoundTripEstimator(config.period_s, lc.max_delay_s, lc.window, lc.autopilot_delay_s)
+                    if lc.enabled else None)
         self.inputs = InputSchedule((model.hover_thrust_n, 0.0), lc.max_delay_s + 4.0 * config.period_s,
                                     self.thrust.normalised(model.hover_thrust_n)[0])
         self._timesync_period_s = 1.0 / lc.timesync_rate_hz
@@ -269,11 +271,13 @@ class FlightRunner(Lifecycle, PeriodLoop):
             velocity_sigma_m_s=e.velocity_sigma_m_s, accel_noise_m_s2=he.accel_noise_m_s2, window_s=he.window_s,
             gate_chi2=he.gate_chi2,
             motor_tau_s=he.motor_tau_s,  # px4: the thrust flown lags the command (SIH_T_TAU)
+            drag_n_per_m_s=he.drag_n_per_m_s,  # px4 SIH: SIH_KDV, linear drag
         )) if tm.estimate_hover else None
         o = config.out_of_plane
         oop = dataclasses.replace(o.gains, gravity_m_s2=model.gravity_m_s2) if o.enabled else None
+        step = math.inf if config.max_rate_step_rad_s is None else config.max_rate_step_rad_s
         self.actuator = Actuator(model.inertia_kg_m2, config.tau_s, config.period_s, model.max_moment_nm, thrust,
-                                 self.hover, oop, model.mass_kg, model.gravity_m_s2)
+                                 self.hover, oop, model.mass_kg, model.gravity_m_s2, step)
         self.initial_hover_thrust = self.actuator.hover_thrust_of(thrust.scale_n)
 
     def _init_loop_state(self, scenario: Scenario, config: CompanionConfig) -> None:

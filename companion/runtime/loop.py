@@ -473,7 +473,9 @@ class PeriodLoop:
         tilt_env = (tilt_compensation(sample.thrust_lateral, oop.max_tilt_compensation)
                     if oop is not None and self._last_pos is not None else 1.0)
         f_full = self.actuator.thrust.force_n(1.0)
-        m_env = self.model.max_moment_nm
+        k_hold = self.actuator.interval_periods(interval_ms, self._period_ms)
+        # the rate-loop inverse's rate step bound (rate_loop.max_rate_step_rad_s) caps the moment it can ask for
+        m_env = min(self.model.max_moment_nm, self.actuator.moment_envelope_nm(k_hold))
         if self.model.moment_arm_m > 0.0:
             # the moment the rotors can add at the thrust they now give (the last setpoint's, through the
             # thrust map; the hover thrust before the first): |M| <= arm min(F, F_max - F)
@@ -493,7 +495,7 @@ class PeriodLoop:
             return
         q = -float(x[5])
         pos = self._last_pos
-        act = self.actuator.command(F, M, q, sample, pos, self.actuator.interval_periods(interval_ms, self._period_ms))
+        act = self.actuator.command(F, M, q, sample, pos, k_hold)
         send_start_ns = now_ns()
         self._sent(t_ms, act.roll_rate_rad_s, act.pitch_rate_rad_s, act.yaw_rate_rad_s, act.thrust)
         sent_ns = now_ns()

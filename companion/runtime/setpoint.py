@@ -15,6 +15,14 @@ that; :meth:`RateLoopInverse.pitch_rate_setpoint` inverts it exactly (Newton on 
 mean moment over the period is the QP's M for any |M| < M_max, and the most the loop can give (M_max for
 the whole period) at |M| ≥ M_max.
 
+The rate step bound (``max_rate_step_rad_s``, config ``rate_loop.max_rate_step_rad_s``): |q_sp − q₀| is kept
+within it. A real autopilot's rate loop is slower and later than the first-order lag the inverse assumes (PX4
+SIH: 32 ms of dead time, then 20 ms and 40 ms lags), so the large steps that ask the lag model for M_max (τ
+M_max / J = 8 rad/s on SIH) overshoot: finding 5 of docs/sitl-px4.md. With a bound the largest mean moment the
+inverse can ask for is :meth:`RateLoopInverse.moment_envelope_nm`, the moment of the bounded step over the
+period, and the QP is given that as its M_max (one actuator envelope: the QP never plans with a moment the
+inverse cannot ask for).
+
 Thrust: normalised thrust = F · scale (bundled vehicle: scale = 1/F_max), clipped to [0, 1].
 """
 
@@ -30,6 +38,19 @@ class RateLoopInverse:
     tau_s: float
     period_s: float
     max_moment_nm: float = math.inf
+    max_rate_step_rad_s: float = math.inf  # |q_sp − q₀| ≤ this (inf: unbounded, the lag model alone)
+
+    def __post_init__(self) -> None:
+        if not self.max_rate_step_rad_s > 0.0:
+            raise ValueError(f"max_rate_step_rad_s = {self.max_rate_step_rad_s!r}: must be > 0 (inf: no bound)")
+
+    @property
+    def moment_envelope_nm(self) -> float:
+        """The largest |mean moment| over the period this inverse can ask for: M_max, or the moment of the
+        bounded rate step ``mean_moment_nm(0, max_rate_step_rad_s)`` when that is smaller."""
+        if math.isinf(self.max_rate_step_rad_s):
+            return self.max_moment_nm
+        return min(self.max_moment_nm, self.mean_moment_nm(0.0, self.max_rate_step_rad_s))
 
     @property
     def gain_rad_s_per_nm(self) -> float:
@@ -53,7 +74,17 @@ class RateLoopInverse:
         return sign * mmax * (t1 + tau * (1.0 - math.exp(-(dt - t1) / tau))) / dt
 
     def pitch_rate_setpoint(self, body_pitch_rate_rad_s: float, moment_nm: float) -> float:
-        """q_sp such that :meth:`mean_moment_nm` equals ``moment_nm`` (capped at ±M_max)."""
+        """q_sp such that :meth:`mean_moment_nm` equals ``moment_nm`` (capped at ±M_max), the step q_sp − q₀
+        then kept within ±``max_rate_step_rad_s``."""
+        q_sp = self._unbounded_setpoint(body_pitch_rate_rad_s, moment_nm)
+        step = self.max_rate_step_rad_s
+        if q_sp - body_pitch_rate_rad_s > step:
+            return body_pitch_rate_rad_s + step
+        if q_sp - body_pitch_rate_rad_s < -step:
+            return body_pitch_rate_rad_s - step
+        return q_sp
+
+    def _unbounded_setpoint(self, body_pitch_rate_rad_s: float, moment_nm: float) -> float:
         J, tau, dt, mmax = self.inertia_kg_m2, self.tau_s, self.period_s, self.max_moment_nm
         e = moment_nm * self.gain_rad_s_per_nm
         if abs(J / tau * e) <= mmax:
