@@ -69,3 +69,41 @@ def test_lag_model_is_the_first_order_response():
     assert got == pytest.approx(acc, rel=1e-4)
     assert est._c_lag == pytest.approx(c, rel=1e-4)
     assert HoverThrustEstimator(HoverEstimatorConfig(1.0, 9.81, 0.0, 20.0))._flown(0.9, 0.03) == 0.9
+
+
+def _drag_flight(est, v_want, s_true=20.0, k_drag=1.0, dt=0.01, seconds=3.0, seed=4):
+    """A 1 kg vertical plant with linear drag D = -k v (PX4 SIH: SIH_KDV) flown to v_want from rest (the command
+    holds m g + k v against the drag); no noise in the plant, 2 cm/s on the samples."""
+    rng = np.random.default_rng(seed)
+    v, t = 0.0, 0.0
+    sub = 10
+    for _ in range(int(seconds / dt)):
+        u = min(max((9.81 + k_drag * v_want + 5.0 * (v_want - v)) / s_true, 0.0), 1.0)
+        est.add(t, v + rng.normal(0, 0.02), 1.0, u)  # the sample at t and the command flown from t on
+        for _ in range(sub):
+            v += (u * s_true - 9.81 - k_drag * v) * dt / sub
+            t += dt / sub
+
+
+def _est(drag=0.0):
+    return HoverThrustEstimator(HoverEstimatorConfig(1.0, 9.81, 0.0, 20.0, gate_chi2=1e9, drag_n_per_m_s=drag))
+
+
+def test_linear_drag_biases_the_scale_unless_it_is_modelled():
+    """Climbing at 2 m/s against 2 N of drag: the drag-free model reads the thrust that holds the climb as a
+    smaller scale (m g / (m g + k v) of the truth: 16.6 N of 20 N); descending at 1 m/s the drag lifts and the
+    scale reads larger; with the drag in the model the estimate is the truth in both. A sign error in the drag
+    term doubles the bias instead of removing it."""
+    for v_want, want_plain in ((2.0, 20.0 * 9.81 / (9.81 + 2.0)), (-1.0, 20.0 * 9.81 / (9.81 - 1.0))):
+        plain, drag = _est(), _est(1.0)
+        _drag_flight(plain, v_want)
+        _drag_flight(drag, v_want)
+        assert drag.updates == plain.updates > 20
+        assert drag.scale_n == pytest.approx(20.0, rel=0.01), v_want
+        assert plain.scale_n == pytest.approx(want_plain, rel=0.03), v_want
+    # no drag in the plant: coefficient 0 is exact, and a coefficient the vehicle does not have biases it
+    exact, wrong = _est(), _est(1.0)
+    _drag_flight(exact, 2.0, k_drag=0.0)
+    _drag_flight(wrong, 2.0, k_drag=0.0)
+    assert exact.scale_n == pytest.approx(20.0, rel=0.01)
+    assert wrong.scale_n > 20.0 * 1.1
