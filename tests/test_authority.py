@@ -170,12 +170,13 @@ def test_autopilot_delay_adds_to_the_round_trip():
 # --- a closed loop on SIH's model ------------------------------------------------------------------------------
 
 def _fly_sih(share: float, th0: float, thd0: float, *, dead_s: float = 0.032, predict: bool = True,
-             duration_s: float = 3.0) -> tuple[float, float]:
+             duration_s: float = 3.0, max_rate_step_rad_s: float = math.inf) -> tuple[float, float]:
     """(lowest height, final |θ|): the controller at 100 Hz, the rate-loop inverse (τ 0.1 s), and a plant with SIH's
     physics (m 1 kg, J 0.025 kg m², 20 N, its mixer's |M| ≤ 0.2 m · min(F, 20 N − F), 50 ms motor lag) behind a
     PX4-like rate loop (dead time, then M = (J / 0.05 s)(q_sp − q) clipped). ``predict``: the controller acts on
     the state the dead time ahead, carried with the inputs in flight (latency_compensation). Starts at height 3 m,
-    the goal 3 m to the side (θ_c ≈ +0.5 rad)."""
+    the goal 3 m to the side (θ_c ≈ +0.5 rad). docs/sitl-px4.md (session 5) tabulates it.
+    ``python3 tests/test_authority.py`` prints that table."""
     ccfg = load_controller_config(ROOT / "config" / "controller.yaml",
                                   airframe=ROOT / "config" / "airframes" / "px4_sih_quadx.yaml")
     ccfg = dataclasses.replace(ccfg, position=dataclasses.replace(ccfg.position, min_thrust_share=share))
@@ -183,7 +184,8 @@ def _fly_sih(share: float, th0: float, thd0: float, *, dead_s: float = 0.032, pr
     ctrl = SequentialController(m, ccfg, [], True)
     dt, sub = 0.01, 10
     h = dt / sub
-    inv = RateLoopInverse(m.inertia_kg_m2, 0.1, dt, m.max_moment_nm)
+    inv = RateLoopInverse(m.inertia_kg_m2, 0.1, dt, m.max_moment_nm, max_rate_step_rad_s)
+    ctrl.set_envelope(m.max_thrust_n, inv.moment_envelope_nm)
     J = m.inertia_kg_m2
     x, y, th, vx, vy, thd = 0.0, 3.0, th0, 0.0, 0.0, thd0
     f_app = m.hover_thrust_n
@@ -223,3 +225,26 @@ def test_sih_closed_loop_tumbles_without_the_floor_and_recovers_with_it(th0, thd
     assert y_min < -5.0 and th_end > 1.5  # the paper's F_c = max(T·q, 0): zero thrust, no moment, it falls
     y_min, th_end = _fly_sih(0.5, th0, thd0)
     assert y_min > 1.0 and th_end < 0.3  # the thrust kept turns it back; it holds height above 1 m
+
+
+def test_sih_closed_loop_at_60_ms_needs_the_dead_time_modelled():
+    """With the floor, 60 ms of dead time the controller does not know of still tumbles the vehicle from finding
+    5's state; acting on the state predicted across it (latency_compensation.autopilot_delay_s) recovers."""
+    y_min, _ = _fly_sih(0.5, -0.9, -4.0, dead_s=0.06, predict=False)
+    assert y_min < 0.0
+    y_min, th_end = _fly_sih(0.5, -0.9, -4.0, dead_s=0.06, predict=True)
+    assert y_min > 1.0 and th_end < 0.3
+
+
+if __name__ == "__main__":  # the table of docs/sitl-px4.md, session 5: lowest height (m) from 3 m
+    starts = ((0.2, 3.2), (0.0, 6.0), (-0.5, -6.0), (-0.9, -4.0))
+    print("| dead time | dead time modelled | start (theta rad, theta rate rad/s) | F_c = max(T.q, 0) | + step bound 3.84 rad/s "
+          "| floor 0.5 | floor 0.5 + step bound |")
+    print("|---|---|---|---|---|---|---|")
+    for dead in (0.032, 0.06, 0.09):
+        for pred in (False, True):
+            for th0, thd0 in starts:
+                cells = [_fly_sih(sh, th0, thd0, dead_s=dead, predict=pred, max_rate_step_rad_s=st)[0]
+                         for sh in (0.0, 0.5) for st in (math.inf, 3.84)]
+                print(f"| {dead * 1000:.0f} ms | {'yes' if pred else 'no'} | {th0:+.1f}, {thd0:+.1f} | "
+                      + " | ".join(f"{c:.2f}" for c in cells) + " |")
