@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sim_vehicle.fastpack import fast_decode_setpoint
 from sim_vehicle.protocol import VEHICLE_COMPID, VEHICLE_SYSID
 from sim_vehicle.tlog import TlogWriter
 
@@ -107,11 +108,16 @@ class Endpoint:
             if tlog is not None and self._datagrams:
                 tlog.write(data)  # the datagram as it arrived, junk included
             parser = self.parser
-            try:
-                msgs = parser.parse_buffer(data)
-            except Exception as exc:  # a malformed frame must never stop the vehicle
-                log.debug("parse error on %s: %s", self.name, exc)
-                msgs = [None]
+            # the companion's setpoint, one clean frame a datagram, decoded directly; anything else by pymavlink
+            fast = fast_decode_setpoint(data) if self._datagrams else None
+            if fast is not None:
+                msgs = [fast]
+            else:
+                try:
+                    msgs = parser.parse_buffer(data)
+                except Exception as exc:  # a malformed frame must never stop the vehicle
+                    log.debug("parse error on %s: %s", self.name, exc)
+                    msgs = [None]
             if self._datagrams and parser.buf_len() > 0:
                 # A MAVLink frame never spans UDP datagrams: bytes left at a datagram's end are a broken
                 # frame. Drop them (counted as a bad frame) so that they cannot swallow the start of the

@@ -92,6 +92,75 @@ class FastSender:
         mav.total_bytes_sent += len(frame)
 
 
+class FastSetpoint:
+    """A SET_ATTITUDE_TARGET decoded by :func:`fast_decode_setpoint`: the attributes the vehicle reads of
+    pymavlink's message (``_msgbuf``: the frame, which the signature verifier judges; ``_peer``: set by the
+    endpoint)."""
+
+    __slots__ = ("_msgbuf", "_peer", "_src", "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate",
+                 "body_yaw_rate", "thrust", "target_system", "target_component", "type_mask")
+
+    def get_type(self) -> str:
+        return "SET_ATTITUDE_TARGET"
+
+    def get_msgbuf(self) -> bytes:
+        return self._msgbuf
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[1]
+
+    def __repr__(self) -> str:
+        return (f"FastSetpoint(time_boot_ms={self.time_boot_ms}, rates=({self.body_roll_rate}, "
+                f"{self.body_pitch_rate}, {self.body_yaw_rate}), thrust={self.thrust}, type_mask={self.type_mask})")
+
+
+def _setpoint_layout() -> tuple[int, bytes, struct.Struct] | None:
+    """(message id, CRC extra, payload struct) of SET_ATTITUDE_TARGET when pymavlink's wire layout is the one
+    decoded here, else None (then every frame goes through pymavlink's parser)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    cls = mavlink2.MAVLink_set_attitude_target_message
+    if _MCRF4XX is None or cls.unpacker.format != "<I4fffffBBB" or list(cls.ordered_fieldnames) != [
+            "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust", "target_system",
+            "target_component", "type_mask"]:
+        return None
+    return cls.id, bytes([cls.crc_extra]), struct.Struct(cls.unpacker.format)
+
+
+_SETPOINT = _setpoint_layout()
+
+
+def fast_decode_setpoint(data: bytes) -> FastSetpoint | None:
+    """A datagram that is exactly one clean SET_ATTITUDE_TARGET frame (MAVLink 2, no incompat or compat flags,
+    so unsigned; a good CRC; a payload no longer than the message's), decoded without pymavlink's generic
+    parser (about 20 us a frame there, the vehicle's largest per-period cost after the physics). None for
+    anything else: then pymavlink's parser judges the datagram as before (tests/test_sim_fastpack.py checks
+    both give the same values)."""
+    spec = _SETPOINT
+    n = len(data)
+    if spec is None or n < 12 or data[0] != 0xFD or data[2] or data[3]:
+        return None
+    msg_id, crc_extra, st = spec
+    plen = data[1]
+    if n != 12 + plen or plen > st.size or (data[7] | data[8] << 8 | data[9] << 16) != msg_id:
+        return None
+    if _MCRF4XX(data[1:10 + plen] + crc_extra, 0xFFFF) != (data[n - 2] | data[n - 1] << 8):
+        return None
+    payload = data[10:10 + plen]
+    if plen < st.size:  # MAVLink 2 drops a payload's trailing zero bytes
+        payload += bytes(st.size - plen)
+    t_ms, q0, q1, q2, q3, p, q, r, thrust, ts, tc, mask = st.unpack(payload)
+    m = FastSetpoint()
+    m._msgbuf, m._peer, m._src = bytes(data), None, (data[5], data[6])
+    m.time_boot_ms, m.q = t_ms, [q0, q1, q2, q3]
+    m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate, m.thrust = p, q, r, thrust
+    m.target_system, m.target_component, m.type_mask = ts, tc, mask
+    return m
+
+
 class SignatureVerifier:
     """Checks inbound frames against one secret key; counts each refusal class.
 

@@ -188,6 +188,16 @@ class _Gains:
         self.gate: object = None
 
 
+class _LazyGains:
+    """Stands for the :class:`_Gains` of a prior (its bytes) that :meth:`PlanarEKF.prepare` did not compute: built
+    by the update that needs it."""
+
+    __slots__ = ("P_prior_bytes",)
+
+    def __init__(self, P_prior_bytes: bytes) -> None:
+        self.P_prior_bytes = P_prior_bytes
+
+
 _FILTER_CLASS = None
 _FILTERPY_INV = np.linalg.inv  # replaced by the inverse filterpy's EKF uses when the filter class is built
 
@@ -268,7 +278,7 @@ class PlanarEKF:
         # updates that took the precomputed path / filterpy's update (diagnostics; not EkfCounters)
         self.update_paths = {"precomputed": 0, "filterpy": 0}
         self._gains_pos: _Gains | None = None
-        self._gains_att: tuple[_Gains, ...] = ()
+        self._gains_att: tuple[_Gains | _LazyGains, ...] = ()
         self.kf = _planar_filter_class()(cfg)
         self.t_s: float | None = None
         self.counters = EkfCounters()
@@ -298,6 +308,11 @@ class PlanarEKF:
 
     def covariance_diagonal(self) -> np.ndarray:
         return np.diag(self.kf.P).copy()
+
+    def variances(self) -> list[float]:
+        """The covariance's diagonal as Python floats (the step log's; one call instead of an array and six
+        conversions)."""
+        return self.kf.P.diagonal().tolist()
 
     def initialise(self, t_s: float, X0: np.ndarray, P0: np.ndarray | None = None) -> None:
         self._fault = None  # a deliberate re-initialisation from measurements restores trust
@@ -394,15 +409,20 @@ class PlanarEKF:
         gp = _Gains(P_pred, _H_POS, self._R_pos, self._eye6)
         # the gate exactly as _gate_position computes it (inverse of the innovation covariance)
         gp.gate = tuple(map(tuple, np.linalg.inv(P_pred[_POS_IDX][:, _POS_IDX] + self._R_pos).tolist()))
-        gains_att = []
-        for P_att in (gp.P_post, P_pred):  # position accepted / position gated or absent
-            ga = _Gains(P_att, _H_ATT, self._R_att, self._eye6)
-            s00 = float(P_att[ITH, ITH]) + self._R_att[0, 0]
-            s11 = float(P_att[IW, IW]) + self._R_att[1, 1]
-            s01 = float(P_att[ITH, IW])
-            ga.gate = (s00, s11, s01, s00 * s11 - s01 * s01)
-            gains_att.append(ga)
-        self._gains_pos, self._gains_att = gp, tuple(gains_att)
+        # The attitude update's terms after the position update (accepted: its posterior) are computed now; those
+        # on the predicted prior itself (position gated or absent, rare) only when an update needs them
+        # (_LazyGains: the same operations on the same bits, later; in flight this saves one of three _Gains a
+        # period, about a quarter of prepare()).
+        self._gains_pos = gp
+        self._gains_att = (self._attitude_gains(gp.P_post), _LazyGains(P_pred.tobytes()))
+
+    def _attitude_gains(self, P_att: np.ndarray) -> _Gains:
+        ga = _Gains(P_att, _H_ATT, self._R_att, self._eye6)
+        s00 = float(P_att[ITH, ITH]) + self._R_att[0, 0]
+        s11 = float(P_att[IW, IW]) + self._R_att[1, 1]
+        s01 = float(P_att[ITH, IW])
+        ga.gate = (s00, s11, s01, s00 * s11 - s01 * s01)
+        return ga
 
     def predict_to(self, t_s: float) -> None:
         """Propagate the estimate from the filter time to ``t_s`` (piecewise over recorded inputs)."""
@@ -636,6 +656,8 @@ class PlanarEKF:
                 if P_bytes == cand.P_prior_bytes:
                     g = cand
                     break
+        if type(g) is _LazyGains:  # the prepared prior's terms, computed now from the filter's P (the same bits)
+            g = self._attitude_gains(kf.P) if kf.P.tobytes() == g.P_prior_bytes else None
         if g is not None:
             # precomputed: _gate_attitude's arithmetic with its covariance terms taken from prepare()
             xs = kf.x.tolist()

@@ -543,8 +543,7 @@ class PeriodLoop:
 
     def _log_step(self, t, t_ms, x, x_est, ref, res, obstacles, act, sample, pos, comp_s, lat) -> None:
         latency_us, queue_us, send_us, late = lat
-        var = self.ekf.covariance_diagonal()
-        row = [t, t_ms, *map(float, x_est), *map(float, var), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
+        row = [t, t_ms, *x_est.tolist(), *self.ekf.variances(), ref.position_m[0], ref.position_m[1], ref.velocity_m_s[0],
                ref.velocity_m_s[1], res.thrust_n, res.moment_nm, act.thrust, act.pitch_rate_rad_s,
                act.roll_rate_rad_s, act.yaw_rate_rad_s, res.status.value, int(res.fallback),
                res.max_cbf_residual, res.min_cbf_margin, res.clf_slack, res.theta_c_rad]
