@@ -87,7 +87,8 @@ class LockstepFlights:
                                capture_output=True, text=True, timeout=900, cwd=repo)
             assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
             s = json.loads((out / "summary.json").read_text())
-            return out, SimpleNamespace(summary=s, companion_exit=s["companion_exit_code"], vehicle_exit=0)
+            return out, SimpleNamespace(summary=s, companion_exit=s["companion_exit_code"], vehicle_exit=0,
+                                        returncode=r.returncode, stderr=r.stderr)
 
         return self._once(f"cli{n}", fly)
 

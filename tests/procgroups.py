@@ -162,10 +162,16 @@ def reap_zombie_children() -> None:
                 pass
 
 
-def leftover_processes(before: set[int], grace_s: float = 10.0) -> dict[int, str]:
+# tests/test_procgroups.py's inner pytest sets this: its leaked processes are sleeps, which have no truth to write
+LEFTOVER_GRACE_ENV = "SUITE_LEFTOVER_GRACE_S"
+
+
+def leftover_processes(before: set[int], grace_s: float | None = None) -> dict[int, str]:
     """Descendants started since ``before`` that are still running ``grace_s`` after the test's teardown
-    (a vehicle may take a few seconds to write its truth on SIGTERM); those are killed (SIGKILL, with their
-    group) and returned, so that the test can be failed for leaving them."""
+    (default 10 s, or $SUITE_LEFTOVER_GRACE_S: a vehicle may take a few seconds to write its truth on SIGTERM);
+    those are killed (SIGKILL, with their group) and returned, so that the test can be failed for leaving them."""
+    if grace_s is None:
+        grace_s = float(os.environ.get(LEFTOVER_GRACE_ENV, "10.0"))
     deadline = time.monotonic() + grace_s
     reap_zombie_children()
     left = {p: c for p, c in live_descendants().items() if p not in before}

@@ -24,9 +24,18 @@ def _demo(out: pathlib.Path, *extra: str) -> subprocess.CompletedProcess:
                           timeout=400, start_new_session=True)
 
 
+@pytest.fixture(scope="module")
+def readme_run(tmp_path_factory):
+    """The README's ArduPilot demo command, flown once for the two tests below that assert on it (the goal and
+    the thrust map; GUID_TIMEOUT): both used to fly this same command, each its own flight (issue 18)."""
+    tmp = tmp_path_factory.mktemp("ardupilot_readme")
+    return tmp, _demo(tmp / "run")
+
+
+@pytest.mark.xdist_group("ardupilot_readme")  # readme_run, flown once on one worker
 @pytest.mark.timeout(450)
-def test_readme_demo_with_the_ardupilot_personality_reaches_its_goal(tmp_path):
-    r = _demo(tmp_path / "run")
+def test_readme_demo_with_the_ardupilot_personality_reaches_its_goal(readme_run):
+    tmp_path, r = readme_run
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["vehicle"]["autopilot"] == "ardupilot"
@@ -49,11 +58,12 @@ def test_a_curve_the_autopilot_already_linearises_is_refused_before_arming(tmp_p
     assert "(exit 3 CONFIG)" in log and "-> arming" not in log
 
 
+@pytest.mark.xdist_group("ardupilot_readme")  # readme_run, flown once on one worker
 @pytest.mark.timeout(450)
-def test_guid_timeout_the_personality_publishes_is_set_short_and_confirmed(tmp_path):
+def test_guid_timeout_the_personality_publishes_is_set_short_and_confirmed(readme_run):
     """The personality publishes ArduPilot's default GUID_TIMEOUT (3 s): the companion sets it to
     autopilot.ardupilot.set_guid_timeout_s (0.3 s) with PARAM_SET, confirmed by PARAM_VALUE, before arming."""
-    r = _demo(tmp_path / "run")
+    tmp_path, r = readme_run
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     comp = json.loads((tmp_path / "run" / "companion" / "summary.json").read_text())
     assert comp["autopilot_params"]["GUID_TIMEOUT"] == pytest.approx(0.3)

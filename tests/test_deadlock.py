@@ -85,6 +85,7 @@ def test_family_is_what_the_issue_asks_for():
     assert [l.scenario for l in family()] == [l.scenario for l in fam]
 
 
+@pytest.mark.xdist_group("deadlock_family")  # the module's family_runs, computed once on one worker
 @pytest.mark.timeout(1500)
 def test_family_reaches_every_goal_within_5_cm(family_runs):
     fam, runs = family_runs
@@ -95,6 +96,7 @@ def test_family_reaches_every_goal_within_5_cm(family_runs):
     assert sum(r["stall_events"] for r in runs) >= 5
 
 
+@pytest.mark.xdist_group("deadlock_family")  # the module's family_runs, computed once on one worker
 @pytest.mark.timeout(1500)
 def test_family_keeps_clearance_and_verified_rows_wherever_the_escape_acts(family_runs):
     """Clearance > 0 (model truth on the 1 kHz grid) and every CBF row verified to 1e-9 on every step, in every
@@ -109,6 +111,7 @@ def test_family_keeps_clearance_and_verified_rows_wherever_the_escape_acts(famil
         assert r["infeasible_steps"] == 0 and r["fallback_steps"] == 0, lay.name
 
 
+@pytest.mark.xdist_group("deadlock_family")  # the module's family_runs, computed once on one worker
 @pytest.mark.timeout(1500)
 def test_family_every_run_is_safe_and_verified(family_runs):
     """Every layout (not only those where the escape acts): clearance > 0 on the model truth and every CBF row

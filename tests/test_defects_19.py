@@ -356,6 +356,7 @@ def _mission_rows(out: Path, duration_s: float) -> tuple[list[str], list[list[st
     return [c for i, c in enumerate(header) if i != ib], keep
 
 
+@pytest.mark.xdist_group("lockstep_a")  # shares tests/conftest.py's lockstep_a flights (one worker)
 @pytest.mark.timeout(1800)
 def test_two_lockstep_flights_with_the_same_seed_have_identical_truth(lockstep_a):
     import json

@@ -156,6 +156,7 @@ def test_the_in_process_mode_refuses_what_it_cannot_fly(tmp_path):
             run_inprocess(DemoOptions(scenario_path=SCENARIO, out_dir=tmp_path, **kw), sc)
 
 
+@pytest.mark.xdist_group("lockstep_a")  # shares tests/conftest.py's lockstep_a flights (one worker)
 @pytest.mark.integration
 @pytest.mark.timeout(600)
 def test_an_in_process_flight_has_the_two_process_flight_s_ground_truth(lockstep_a):

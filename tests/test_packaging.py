@@ -46,6 +46,7 @@ def wheel(tmp_path_factory) -> Path:
     return whl
 
 
+@pytest.mark.xdist_group("wheel")  # the module's wheel, built once on one worker
 def test_wheel_contains_every_module_and_config_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     modules = {
@@ -61,6 +62,7 @@ def test_wheel_contains_every_module_and_config_file(wheel):
         assert not missing, f"{prefix}: {missing}"
 
 
+@pytest.mark.xdist_group("wheel")  # the module's wheel, built once on one worker
 def test_unpacked_wheel_finds_its_config_from_any_directory(wheel, tmp_path):
     # what pip does with a pure-Python wheel: unpack it into site-packages; here a folder on PYTHONPATH
     site = tmp_path / "site"
@@ -106,6 +108,7 @@ def test_missing_config_file_names_the_folder():
         config_path("scenarios/zz.yaml")
 
 
+@pytest.mark.xdist_group("wheel")  # the module's wheel, built once on one worker
 def test_wheel_carries_the_license(wheel):
     z = zipfile.ZipFile(wheel)
     lic = [n for n in z.namelist() if n.endswith(".dist-info/LICENSE") or "/licenses/LICENSE" in n]

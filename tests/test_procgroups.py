@@ -3,6 +3,7 @@ child of its own or an orphaned grandchild, fails at teardown and the process is
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -37,8 +38,11 @@ def test_a_process_left_behind_fails_its_test_and_is_killed(tmp_path):
         def test_clean(process_groups):
             process_groups.start(SLEEP)  # killed with its group at teardown: not left behind
     """))
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
-                         capture_output=True, text=True, timeout=150, cwd=tmp_path)
+    # the inner suite's leftover grace is 1 s instead of 10 s (its leaks are sleeps, with no truth to write on
+    # SIGTERM): the two leaking tests still fail only after the grace, and the clean one's group is killed first
+    env = dict(os.environ, SUITE_LEFTOVER_GRACE_S="1.0")
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+                          str(tmp_path)], capture_output=True, text=True, timeout=150, cwd=tmp_path, env=env)
     text = out.stdout + out.stderr
     assert out.returncode == 1, text
     assert "ERROR at teardown of test_leaks_a_child" in text

@@ -61,6 +61,7 @@ def test_a_forked_child_can_be_signalled_and_killed(tmp_path):
         p.kill()
 
 
+@pytest.mark.xdist_group("lockstep_a")  # shares tests/conftest.py's lockstep_a flights (one worker)
 @pytest.mark.integration
 @pytest.mark.timeout(600)
 def test_a_forked_lockstep_flight_has_the_exec_d_flight_s_ground_truth(lockstep_a):

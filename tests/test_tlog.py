@@ -103,19 +103,26 @@ def _mavlogdump() -> list[str]:
     return [sys.executable, exe]
 
 
+@pytest.mark.xdist_group("lockstep_a")  # shares tests/conftest.py's lockstep_a flights (one worker)
 @pytest.mark.integration
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("transport", ["udp", "tcp"])
-def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups, transport):
+def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups, transport,
+                                                                       lockstep_a):
     """udp: PX4's onboard link (datagrams, logged as they arrived); tcp: ArduPilot's tcpin (a byte stream, logged
-    frame by frame as decoded)."""
-    out = tmp_path / "demo"
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-    tcp = ["--tcp"] if transport == "tcp" else []
-    proc = process_groups.start([sys.executable, "-m", "companion", "demo", *tcp, "--out", str(out)], env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
-    stdout, stderr = proc.communicate(timeout=360)
-    assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
+    frame by frame as decoded). The udp flight is the session's ``companion demo`` command of scenario (a)
+    (tests/conftest.py's lockstep_a.cli(1), also one of test_defects_19's repeatability pair: the same command,
+    tlogs on by default, with a seed and a 10 s lockstep timeout that change nothing checked here), flown once."""
+    if transport == "udp":
+        out, res = lockstep_a.cli(1)
+        assert res.returncode == 0, res.stderr[-3000:]
+    else:
+        out = tmp_path / "demo"
+        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
+        proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--tcp", "--out", str(out)], env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+        stdout, stderr = proc.communicate(timeout=360)
+        assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
     comp = json.loads((out / "companion" / "summary.json").read_text())
     truth = json.loads((out / "vehicle" / "truth_summary.json").read_text())
     for f in ("companion/console.log", "vehicle/console.log"):
@@ -156,10 +163,15 @@ def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path,
 @pytest.mark.integration
 @pytest.mark.timeout(300)
 def test_no_tlog_writes_none(tmp_path, process_groups):
+    # scenario (a) cut to 3 s of mission: whether a .tlog is written does not depend on the flight's length
+    scen = tmp_path / "a_3s.yaml"
+    scen.write_text((ROOT / "config" / "scenarios" / "a.yaml").read_text().replace("duration_s: 12.0", "duration_s: 3.0"))
+    assert "duration_s: 3.0" in scen.read_text()
     out = tmp_path / "demo"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-    proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--no-tlog", "--out", str(out)],
-                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--no-tlog", "--scenario", str(scen),
+                                 "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                cwd=tmp_path)
     _, stderr = proc.communicate(timeout=280)
     assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
     assert (out / "companion" / "summary.json").is_file() and (out / "vehicle" / "truth.csv").is_file()
