@@ -128,3 +128,16 @@ class LockstepFlights:
 @pytest.fixture(scope="session")
 def lockstep_a(tmp_path_factory):
     return LockstepFlights(tmp_path_factory.mktemp("lockstep_a"))
+
+
+@pytest.fixture(scope="session")
+def ardupilot_readme(tmp_path_factory):
+    """The README's ArduPilot demo command (``companion demo --vehicle-config config/vehicle_ardupilot.yaml --tcp``),
+    flown once per session for the tests that assert on it: tests/test_ardupilot_demo.py's goal-and-thrust-map and
+    GUID_TIMEOUT tests, and tests/test_tlog.py's tcp case (both sides' .tlog over ArduPilot's tcpin). Each of the
+    three used to fly this same command (the tlog one with the default personality over --tcp). Returns
+    ``(folder, CompletedProcess)``; the run is in ``folder / "run"``. Exit codes are asserted by the tests."""
+    from demos import ardupilot_demo
+
+    tmp = tmp_path_factory.mktemp("ardupilot_readme")
+    return tmp, ardupilot_demo(tmp / "run")

@@ -6,36 +6,22 @@ values."""
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import subprocess
-import sys
 
 import pytest
+from demos import ardupilot_demo
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.integration]
 
 
-def _demo(out: pathlib.Path, *extra: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "companion", "demo", "--vehicle-config", "config/vehicle_ardupilot.yaml",
-                           "--tcp", "--out", str(out), *extra], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=400, start_new_session=True)
+_demo = ardupilot_demo
 
 
-@pytest.fixture(scope="module")
-def readme_run(tmp_path_factory):
-    """The README's ArduPilot demo command, flown once for the two tests below that assert on it (the goal and
-    the thrust map; GUID_TIMEOUT): both used to fly this same command, each its own flight (issue 18)."""
-    tmp = tmp_path_factory.mktemp("ardupilot_readme")
-    return tmp, _demo(tmp / "run")
-
-
-@pytest.mark.xdist_group("ardupilot_readme")  # readme_run, flown once on one worker
+@pytest.mark.xdist_group("ardupilot_readme")  # tests/conftest.py's ardupilot_readme flight, on one worker
 @pytest.mark.timeout(450)
-def test_readme_demo_with_the_ardupilot_personality_reaches_its_goal(readme_run):
-    tmp_path, r = readme_run
+def test_readme_demo_with_the_ardupilot_personality_reaches_its_goal(ardupilot_readme):
+    tmp_path, r = ardupilot_readme
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["vehicle"]["autopilot"] == "ardupilot"
@@ -58,12 +44,12 @@ def test_a_curve_the_autopilot_already_linearises_is_refused_before_arming(tmp_p
     assert "(exit 3 CONFIG)" in log and "-> arming" not in log
 
 
-@pytest.mark.xdist_group("ardupilot_readme")  # readme_run, flown once on one worker
+@pytest.mark.xdist_group("ardupilot_readme")  # tests/conftest.py's ardupilot_readme flight, on one worker
 @pytest.mark.timeout(450)
-def test_guid_timeout_the_personality_publishes_is_set_short_and_confirmed(readme_run):
+def test_guid_timeout_the_personality_publishes_is_set_short_and_confirmed(ardupilot_readme):
     """The personality publishes ArduPilot's default GUID_TIMEOUT (3 s): the companion sets it to
     autopilot.ardupilot.set_guid_timeout_s (0.3 s) with PARAM_SET, confirmed by PARAM_VALUE, before arming."""
-    tmp_path, r = readme_run
+    tmp_path, r = ardupilot_readme
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     comp = json.loads((tmp_path / "run" / "companion" / "summary.json").read_text())
     assert comp["autopilot_params"]["GUID_TIMEOUT"] == pytest.approx(0.3)

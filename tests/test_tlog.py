@@ -103,26 +103,27 @@ def _mavlogdump() -> list[str]:
     return [sys.executable, exe]
 
 
-@pytest.mark.xdist_group("lockstep_a")  # shares tests/conftest.py's lockstep_a flights (one worker)
 @pytest.mark.integration
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("transport", ["udp", "tcp"])
-def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups, transport,
-                                                                       lockstep_a):
+@pytest.mark.parametrize("transport", [
+    pytest.param("udp", marks=pytest.mark.xdist_group("lockstep_a")),  # one worker with lockstep_a's other users
+    pytest.param("tcp", marks=pytest.mark.xdist_group("ardupilot_readme")),  # the same for ardupilot_readme
+])
+def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(request, transport):
     """udp: PX4's onboard link (datagrams, logged as they arrived); tcp: ArduPilot's tcpin (a byte stream, logged
-    frame by frame as decoded). The udp flight is the session's ``companion demo`` command of scenario (a)
-    (tests/conftest.py's lockstep_a.cli(1), also one of test_defects_19's repeatability pair: the same command,
-    tlogs on by default, with a seed and a 10 s lockstep timeout that change nothing checked here), flown once."""
+    frame by frame as decoded). Both read a session flight (tests/conftest.py; issue 18: flown once for the tests
+    that assert on it), each a lockstep ``companion demo`` command of scenario (a) with the tlogs on by default:
+    udp, ``lockstep_a.cli(1)`` (also one of test_defects_19's repeatability pair; its seed and 10 s lockstep
+    timeout change nothing checked here); tcp, ``ardupilot_readme`` (the README's ArduPilot command, ``--tcp``
+    with ArduPilot's personality, which tests/test_ardupilot_demo.py checks; this test flew ``--tcp`` with the
+    default personality before, the same transport and logging)."""
     if transport == "udp":
-        out, res = lockstep_a.cli(1)
+        out, res = request.getfixturevalue("lockstep_a").cli(1)
         assert res.returncode == 0, res.stderr[-3000:]
     else:
-        out = tmp_path / "demo"
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-        proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--tcp", "--out", str(out)], env=env,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
-        stdout, stderr = proc.communicate(timeout=360)
-        assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
+        tmp, res = request.getfixturevalue("ardupilot_readme")
+        out = tmp / "run"
+        assert res.returncode == 0, res.stderr[-3000:]
     comp = json.loads((out / "companion" / "summary.json").read_text())
     truth = json.loads((out / "vehicle" / "truth_summary.json").read_text())
     for f in ("companion/console.log", "vehicle/console.log"):
