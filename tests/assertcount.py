@@ -30,3 +30,21 @@ def pytest_sessionfinish(session):
     with open(Path(out) / f"{os.getpid()}.tsv", "a") as fh:
         for nodeid, n in sorted(_counts.items()):
             fh.write(f"{nodeid}\t{n}\n")
+
+
+def static_counts(root: Path) -> dict[str, int]:
+    """``assert`` statements written in each Python file under ``root`` (the source, not what runs)."""
+    import ast
+
+    out = {}
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text(), str(path))
+        out[str(path.relative_to(root.parent))] = sum(isinstance(n, ast.Assert) for n in ast.walk(tree))
+    return out
+
+
+if __name__ == "__main__":  # python3 tests/assertcount.py: the assert statements per file under tests/, and the total
+    counts = static_counts(Path(__file__).resolve().parent)
+    for name, n in counts.items():
+        print(f"{n}\t{name}")
+    print(f"{sum(counts.values())}\ttotal")
