@@ -105,17 +105,25 @@ def _mavlogdump() -> list[str]:
 
 @pytest.mark.integration
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("transport", ["udp", "tcp"])
-def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path, process_groups, transport):
+@pytest.mark.parametrize("transport", [
+    pytest.param("udp", marks=pytest.mark.xdist_group("lockstep_a")),  # one worker with lockstep_a's other users
+    pytest.param("tcp", marks=pytest.mark.xdist_group("ardupilot_readme")),  # the same for ardupilot_readme
+])
+def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(request, transport):
     """udp: PX4's onboard link (datagrams, logged as they arrived); tcp: ArduPilot's tcpin (a byte stream, logged
-    frame by frame as decoded)."""
-    out = tmp_path / "demo"
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-    tcp = ["--tcp"] if transport == "tcp" else []
-    proc = process_groups.start([sys.executable, "-m", "companion", "demo", *tcp, "--out", str(out)], env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
-    stdout, stderr = proc.communicate(timeout=360)
-    assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
+    frame by frame as decoded). Both read a session flight (tests/conftest.py; issue 18: flown once for the tests
+    that assert on it), each a lockstep ``companion demo`` command of scenario (a) with the tlogs on by default:
+    udp, ``lockstep_a.cli(1)`` (also one of test_defects_19's repeatability pair; its seed and 10 s lockstep
+    timeout change nothing checked here); tcp, ``ardupilot_readme`` (the README's ArduPilot command, ``--tcp``
+    with ArduPilot's personality, which tests/test_ardupilot_demo.py checks; this test flew ``--tcp`` with the
+    default personality before, the same transport and logging)."""
+    if transport == "udp":
+        out, res = request.getfixturevalue("lockstep_a").cli(1)
+        assert res.returncode == 0, res.stderr[-3000:]
+    else:
+        tmp, res = request.getfixturevalue("ardupilot_readme")
+        out = tmp / "run"
+        assert res.returncode == 0, res.stderr[-3000:]
     comp = json.loads((out / "companion" / "summary.json").read_text())
     truth = json.loads((out / "vehicle" / "truth_summary.json").read_text())
     for f in ("companion/console.log", "vehicle/console.log"):
@@ -156,10 +164,15 @@ def test_lockstep_demo_writes_both_tlogs_whose_counts_match_the_flight(tmp_path,
 @pytest.mark.integration
 @pytest.mark.timeout(300)
 def test_no_tlog_writes_none(tmp_path, process_groups):
+    # scenario (a) cut to 3 s of mission: whether a .tlog is written does not depend on the flight's length
+    scen = tmp_path / "a_3s.yaml"
+    scen.write_text((ROOT / "config" / "scenarios" / "a.yaml").read_text().replace("duration_s: 12.0", "duration_s: 3.0"))
+    assert "duration_s: 3.0" in scen.read_text()
     out = tmp_path / "demo"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
-    proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--no-tlog", "--out", str(out)],
-                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc = process_groups.start([sys.executable, "-m", "companion", "demo", "--no-tlog", "--scenario", str(scen),
+                                 "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                cwd=tmp_path)
     _, stderr = proc.communicate(timeout=280)
     assert proc.returncode == 0, stderr.decode(errors="replace")[-3000:]
     assert (out / "companion" / "summary.json").is_file() and (out / "vehicle" / "truth.csv").is_file()
