@@ -545,6 +545,15 @@ class _Client:
                 elif t == "COMMAND_ACK":
                     self.acks.append((m.command, m.result))
 
+    def pump_until(self, cond, timeout_s):
+        """Readiness, not a fixed wait: pump until ``cond()`` holds (False after ``timeout_s``)."""
+        end = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() >= end:
+                return False
+            self.pump(0.05)
+        return True
+
     def send(self, frame):
         self.sock.sendto(frame, self.vehicle_addr)
 
@@ -565,7 +574,8 @@ def test_vehicle_process_refuses_unsigned_forged_and_replayed_commands(tmp_path)
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
     )
     try:
-        client.pump(1.5)
+        # the vehicle's start-up can take seconds on a loaded machine: wait for its stream, not a fixed 1.5 s
+        assert client.pump_until(lambda: client.heartbeats and client.dec.signing.goodsig_count > 100, 30.0)
         assert client.vehicle_addr is not None and client.heartbeats
         assert client.dec.signing.badsig_count == 0 and client.dec.signing.goodsig_count > 100
 
@@ -586,10 +596,10 @@ def test_vehicle_process_refuses_unsigned_forged_and_replayed_commands(tmp_path)
         assert client.acks == [] and not armed() and client.heartbeats[-1].custom_mode == mode0
         captured_arm = companion.command_long_encode(*arm_args).pack(companion)
         client.send(captured_arm)
-        client.pump(0.5)
+        client.pump_until(lambda: client.acks and armed(), 10.0)
         assert client.acks == [(MAV_CMD_ARM_DISARM, 0)] and armed()
         client.send(companion.command_long_encode(1, 1, MAV_CMD_ARM_DISARM, 0, 0.0, 0, 0, 0, 0, 0, 0).pack(companion))
-        client.pump(0.5)
+        client.pump_until(lambda: len(client.acks) >= 2 and not armed(), 10.0)
         assert client.acks[-1] == (MAV_CMD_ARM_DISARM, 0) and not armed()
         client.send(captured_arm)  # replayed: no effect, no ACK
         client.pump(1.2)
