@@ -41,6 +41,12 @@ class VehicleClock:
     def time_boot_ms(self, tick: int | None = None) -> int:
         return int(round((self.tick if tick is None else tick) * self.ms_per_tick))
 
+    def time_boot_ns(self) -> int:
+        """Vehicle time in ns, rounded (not truncated: int(tick * dt * 1e9) is 1 ns short for about 1 % of the
+        periods at 1 kHz, e.g. tick 4100; a TIMESYNC answered in the period its request names must then give a
+        round trip of exactly 0)."""
+        return int(round(self.tick * self.ms_per_tick * 1e6))
+
     def mission_time_s(self, tick: int | None = None) -> float:
         if self.mission_start_tick is None:
             return 0.0

@@ -254,7 +254,7 @@ class CommandHandler:
             self.streams.anchor_noise(clock.time_boot_ms())
         if msg.tc1 == 0:
             # tc1 = 0 would read as a request: at boot the vehicle clock is 0, so never send less than 1 ns
-            self.mav.timesync_send(max(1, int(self.clock.vehicle_time_s() * 1e9)), msg.ts1)
+            self.mav.timesync_send(max(1, self.clock.time_boot_ns()), msg.ts1)
 
     def _on_mission_request_list(self, msg: Any) -> None:
         if _for_us(msg.target_system):

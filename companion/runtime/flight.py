@@ -418,12 +418,20 @@ class FlightRunner(Lifecycle, PeriodLoop):
             if tc1_ns == ts1_ns and self.mission_t0_ms is None:
                 self._in_step_reply = True  # the vehicle handled our request in its own period: see _fuse_attitude
 
+    def _restart_awaited(self) -> bool:
+        """Before the mission, while the held estimate waits for its restart (HELD_RESTART_FALLBACK_MS)."""
+        return self.mission_t0_ms is None and self.held_restart_ms is None and not self._restart_closed \
+            and self.ekf is not None and self.ekf.held
+
     def _maybe_timesync(self, t_ms: int) -> None:
-        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock."""
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock; while the
+        held restart is awaited, one beside every setpoint: the restart must not depend on where the wall clock
+        puts the requests in vehicle time (a lockstep vehicle runs 10-30 times real time here, so 1/rate of wall
+        time can be more than the whole window the restart has, and the run then flew without it)."""
         if self.rtt is None:
             return
         now = self.clock()
-        if now < self._next_timesync_s:
+        if now < self._next_timesync_s and not self._restart_awaited():
             return
         self._next_timesync_s = now + self._timesync_period_s
         ts1 = t_ms * 1_000_000
