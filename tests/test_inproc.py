@@ -184,3 +184,61 @@ def test_an_in_process_flight_has_the_two_process_flight_s_ground_truth(lockstep
     for k in ("min_clearance_m", "collided", "final_error_m", "max_error_m"):
         assert one.summary[k] == two.summary[k], k
     assert one.summary["steps"] == two.summary["steps"]
+
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(600)
+def test_a_companion_stall_at_its_first_setpoint_does_not_change_the_lockstep_flight(tmp_path, monkeypatch):
+    """A lockstep run is a function of its seed alone, however the companion is scheduled (session 5's campaign:
+    12 of 500 in-process runs aborted under load, and some clearances moved in the 5th digit). The stall is
+    injected: the companion's thread sleeps 0.5 s (wall) just before its first setpoint, while the vehicle is still
+    paced by the wall clock (PRE_STREAM_SPEEDUP), so the vehicle runs about 5 s of vehicle time ahead and the first
+    setpoint (and its TIMESYNC) answers a stale period. Both flights must restart the held estimate, and the
+    mission's truth must be the unstalled flight's, row for row.
+
+    TIMESYNC requests go out at 0.1 Hz here (latency_compensation.timesync_rate_hz, its lower bound): a sparse
+    wall-clock schedule is what a fast lockstep start-up sees (the in-process vehicle runs 10-30 times real time,
+    so 5 Hz of wall time is one request every 2-6 s of vehicle time, against a restart window of about 3 s).
+    Before the fix the restart hung on such a request: after this stall none came in-period before the window
+    closed, the run flew without the restart (another held estimate, and a round trip measured while the vehicle
+    was paced left in the dead-time window: up to 0.1 s of compensation that lockstep does not have)."""
+    import yaml
+
+    from companion.runtime.flight import FlightRunner
+
+    scen = yaml.safe_load(SCENARIO.read_text())
+    scen["duration_s"] = 1.0
+    path = tmp_path / "a_short.yaml"
+    path.write_text(yaml.safe_dump(scen))
+    sc = load_scenario(path)
+    comp = yaml.safe_load((ROOT / "config" / "companion.yaml").read_text())
+    comp["latency_compensation"]["timesync_rate_hz"] = 0.1
+    comp_path = tmp_path / "companion.yaml"
+    comp_path.write_text(yaml.safe_dump(comp))
+    answer = FlightRunner._answer
+    runners, stall_s = [], [0.0]
+
+    def observed(self, sample, *args, **kwargs):
+        if self.first_setpoint_ms is None and self not in runners:
+            runners.append(self)
+            time.sleep(stall_s[0])
+        return answer(self, sample, *args, **kwargs)
+
+    monkeypatch.setattr(FlightRunner, "_answer", observed)
+
+    def fly(out, stall):
+        stall_s[0] = stall
+        return run_inprocess(DemoOptions(scenario_path=path, out_dir=out, seed=2, plots=False,
+                                         companion_config=comp_path), sc)
+
+    plain, late = fly(tmp_path / "plain", 0.0), fly(tmp_path / "stalled", 0.5)
+    assert len(runners) == 2  # one companion each, the second stalled once
+    for res, runner in zip((plain, late), runners):
+        assert res.companion_exit == 0 and res.summary["vehicle"]["lockstep_timeouts"] == 0
+        assert runner.held_restart_ms is not None, "flew without the held restart"
+        assert runner.held_restart_ms > runner.first_setpoint_ms
+    a, b = truth_mission_rows(tmp_path / "plain", sc.duration_s), truth_mission_rows(tmp_path / "stalled", sc.duration_s)
+    assert list(a) == list(b) and len(a["t_s"]) == int(round(sc.duration_s * 1000)) + 1
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
