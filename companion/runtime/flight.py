@@ -177,6 +177,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self._timesync_period_s = 1.0 / lc.timesync_rate_hz
         self._next_timesync_s = 0.0
         self._timesync_out: dict[int, int] = {}
+        self._timesync_last_ts1: int | None = None  # the newest request, until answered
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
             ObstacleState(o.id, (float(o.center_m[0]), float(o.center_m[1])), radius_m=float(o.radius_m))
@@ -413,6 +414,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
     def on_timesync(self, tc1_ns: int, ts1_ns: int) -> None:
         """An answer to one of our TIMESYNC requests: ts1 = the vehicle time T we sent it beside, tc1 = the
         vehicle's clock when it arrived: the round trip in vehicle time."""
+        if ts1_ns == self._timesync_last_ts1:
+            self._timesync_last_ts1 = None  # answered: the next one may go (see _maybe_timesync)
         if self.rtt is not None and self._timesync_out.pop(ts1_ns, None) is not None:
             self.rtt.add((tc1_ns - ts1_ns) / 1e9)
             if tc1_ns == ts1_ns and self.mission_t0_ms is None:
@@ -424,17 +427,21 @@ class FlightRunner(Lifecycle, PeriodLoop):
             and self.ekf is not None and self.ekf.held
 
     def _maybe_timesync(self, t_ms: int) -> None:
-        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock; while the
-        held restart is awaited, one beside every setpoint: the restart must not depend on where the wall clock
-        puts the requests in vehicle time (a lockstep vehicle runs 10-30 times real time here, so 1/rate of wall
-        time can be more than the whole window the restart has, and the run then flew without it)."""
+        """A TIMESYNC request every 1/timesync_rate_hz (wall), ts1 = t_ms in ns of the vehicle clock. While the
+        held restart is awaited, also beside the first setpoint after the last request was answered: the restart
+        must not depend on where the wall clock puts the requests in vehicle time. A lockstep vehicle runs 10-30
+        times real time in one process, so 1/rate of wall time can be more than the whole window the restart has
+        (about 3 s of vehicle time), and the run then flew without it (docs/defects-19.md, session 5). In
+        lockstep the answer comes within the period, so a request goes beside every setpoint until the restart;
+        a real-time vehicle gets one per round trip for those few seconds before OFFBOARD."""
         if self.rtt is None:
             return
         now = self.clock()
-        if now < self._next_timesync_s and not self._restart_awaited():
+        if now < self._next_timesync_s and not (self._timesync_last_ts1 is None and self._restart_awaited()):
             return
         self._next_timesync_s = now + self._timesync_period_s
         ts1 = t_ms * 1_000_000
+        self._timesync_last_ts1 = ts1
         if len(self._timesync_out) > 64:
             self._timesync_out.clear()  # answers that never came
         self._timesync_out[ts1] = t_ms
