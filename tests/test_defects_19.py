@@ -414,3 +414,21 @@ def test_pre_mission_noise_after_an_in_period_timesync_does_not_depend_on_the_st
     assert seen[0] == seen[1]
     # the noise is there: consecutive periods differ
     assert seen[0][0] != seen[0][1]
+
+
+def test_the_vehicle_s_timesync_clock_is_exact_at_every_period_start():
+    """Session 5: the TIMESYNC reply's tc1 was int(tick * dt * 1e9), 1 ns short of the period's time for about
+    1 % of the periods at 1 kHz (tick 4100: 4099999999 ns). The vehicle then anchored its pre-mission noise on a
+    request that the companion did not count as answered in its period (round trip 0), so the two sides could
+    restart at different periods. Now every period start, at the shipped rates and others, is time_boot_ms in ns."""
+    from sim_vehicle.clock import VehicleClock
+
+    assert int(4100 * (1.0 / 1000.0) * 1e9) == 4_099_999_999  # what the old reply sent
+    for physics_hz, substeps in ((1000.0, 4), (1000.0, 1), (2000.0, 8), (500.0, 2)):
+        clock = VehicleClock(physics_hz, substeps)
+        for period in range(0, 60_000, 7):
+            clock.tick = period * substeps
+            assert clock.time_boot_ns() == clock.time_boot_ms() * 1_000_000, (physics_hz, clock.tick)
+    clock = VehicleClock(1000.0, 4)
+    clock.tick = 4101  # between two milliseconds' grid points it is still rounded, never truncated
+    assert clock.time_boot_ns() == 4_101_000_000
