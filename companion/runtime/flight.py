@@ -78,6 +78,9 @@ from companion.runtime.summary import SETTLE_RADIUS_M, flight_summary  # noqa: F
 from companion.runtime.watchdogs import StreamStats, Watchdogs
 
 log = logging.getLogger(__name__)
+# While the held restart is awaited, a TIMESYNC goes beside a setpoint at most this often in vehicle time (see
+# FlightRunner._maybe_timesync)
+AWAITED_TIMESYNC_SPACING_MS = 20
 
 PARK_SPEED_M_S = 1.0  # the park end action's reference speed to the park point
 READ_BUDGET_FRACTION = 0.25  # of the control period: the most one poll spends reading before the loop answers
@@ -178,6 +181,7 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self._next_timesync_s = 0.0
         self._timesync_out: dict[int, int] = {}
         self._timesync_last_ts1: int | None = None  # the newest request, until answered
+        self._timesync_last_ms = -(10**9)  # vehicle time of the newest request
         self.steplog = StepLog([o.id for o in scenario.obstacles])
         self._static_states = [
             ObstacleState(o.id, (float(o.center_m[0]), float(o.center_m[1])), radius_m=float(o.radius_m))
@@ -433,13 +437,18 @@ class FlightRunner(Lifecycle, PeriodLoop):
         times real time in one process, so 1/rate of wall time can be more than the whole window the restart has
         (about 3 s of vehicle time), and the run then flew without it (docs/defects-19.md, session 5). In
         lockstep the answer comes within the period, so a request goes beside every setpoint until the restart;
-        a real-time vehicle gets one per round trip for those few seconds before OFFBOARD."""
+        a real-time vehicle gets one per round trip for those few seconds before OFFBOARD, at most one per
+        AWAITED_TIMESYNC_SPACING_MS of vehicle time (50 Hz: PX4 and ArduPilot never reply with a round trip of 0,
+        so for them the restart never comes and this bounds what they get; spaced in vehicle time, so a lockstep
+        run still does not depend on the wall clock)."""
         if self.rtt is None:
             return
         now = self.clock()
-        if now < self._next_timesync_s and not (self._timesync_last_ts1 is None and self._restart_awaited()):
+        if now < self._next_timesync_s and not (self._timesync_last_ts1 is None and self._restart_awaited()
+                                                and t_ms - self._timesync_last_ms >= AWAITED_TIMESYNC_SPACING_MS):
             return
         self._next_timesync_s = now + self._timesync_period_s
+        self._timesync_last_ms = t_ms
         ts1 = t_ms * 1_000_000
         self._timesync_last_ts1 = ts1
         if len(self._timesync_out) > 64:
