@@ -1,8 +1,7 @@
 """The bundled vehicle's and the relay's real-time hygiene (sim_vehicle/realtime.py)."""
 
 import gc
-import subprocess
-import sys
+import inspect
 
 from sim_vehicle.realtime import freeze_heap
 
@@ -21,8 +20,8 @@ def test_freeze_heap_moves_what_exists_out_of_the_collectors_reach():
 
 def test_the_vehicle_and_the_relay_freeze_before_they_serve():
     # both entry points call it just before their serve loop (a full collection there, not mid-flight)
-    src = {m: subprocess.run([sys.executable, "-c", f"import inspect, {m} as x; print(inspect.getsource(x))"],
-                             capture_output=True, text=True, check=True).stdout
-           for m in ("sim_vehicle.cli", "sim_vehicle.relay")}
-    assert "freeze_heap()\n        server.run()" in src["sim_vehicle.cli"]
-    assert "freeze_heap()\n        relay.run(args.duration)" in src["sim_vehicle.relay"]
+    import sim_vehicle.cli
+    import sim_vehicle.relay
+
+    assert "freeze_heap()\n        server.run()" in inspect.getsource(sim_vehicle.cli)
+    assert "freeze_heap()\n        relay.run(args.duration)" in inspect.getsource(sim_vehicle.relay)
