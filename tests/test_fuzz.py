@@ -211,7 +211,11 @@ def test_vehicle_survives_counts_and_never_flies_fuzz(tmp_path):
 def test_companion_survives_counts_and_sends_only_finite_setpoints(tmp_path):
     rep = fuzz_cli.run("companion", FRAMES, 5, tmp_path)
     _assert_safe_and_counted(rep)
-    assert rep["setpoints_seen"] > 100
+    # It kept answering while the 3,000 frames went out and after them: 100 more answers, waited for (a readiness
+    # wait, so a slow machine waits longer instead of failing). How many arrive while the frames go out depends on
+    # the machine's speed (they go out in about 0.1 s at rest), so that count is only required to be non-zero.
+    assert rep["setpoints_while_fuzzed"] > 0, rep
+    assert rep["setpoints_after_fuzz"] >= fuzz_cli.AFTER_FUZZ_SETPOINTS, rep
     assert rep["nonfinite_setpoints_seen"] == 0 and rep["out_of_range_setpoints_seen"] == 0
     assert rep["steps"]["rows"] > 0 and rep["steps"]["nonfinite_setpoint_rows"] == 0
     assert rep["counters"]["rejected_invalid"]["sent"] > 200

@@ -7,9 +7,9 @@ the /proc socket counters), :mod:`.report` (what is checked afterwards: ground t
 
 from companion.lab.fuzz.frames import FLOOD_BURST, MALFORMED, WELL_FORMED, WELL_FORMED_SHARE, FuzzFrame, generate, hello_frame
 from companion.lab.fuzz.report import check_truth, counter_checks
-from companion.lab.fuzz.runner import main, run
+from companion.lab.fuzz.runner import AFTER_FUZZ_SETPOINTS, main, run
 from companion.lab.fuzz.sender import FuzzSender, SendReport, UdpSocketStats, udp_sockets, udp_stats_for_port
 
-__all__ = ["FLOOD_BURST", "MALFORMED", "WELL_FORMED", "WELL_FORMED_SHARE", "FuzzFrame", "FuzzSender", "SendReport",
+__all__ = ["AFTER_FUZZ_SETPOINTS", "FLOOD_BURST", "MALFORMED", "WELL_FORMED", "WELL_FORMED_SHARE", "FuzzFrame", "FuzzSender", "SendReport",
            "UdpSocketStats", "check_truth", "counter_checks", "generate", "hello_frame", "main", "run", "udp_sockets",
            "udp_stats_for_port"]

@@ -88,4 +88,5 @@ def send_part(s) -> dict:
     return {"sent_by_class": dict(sorted(s.sent_by_class.items())), "datagrams_sent": s.datagrams_sent,
             "send_errors": s.send_errors, "stalls": s.stalls, "stalled": s.stalled, "target_socket_drops": s.target_drops, "fuzz_wall_s": round(s.wall_s, 3),
             "setpoints_seen": s.setpoints_seen, "nonfinite_setpoints_seen": s.nonfinite_setpoints_seen,
-            "out_of_range_setpoints_seen": s.out_of_range_setpoints_seen}
+            "out_of_range_setpoints_seen": s.out_of_range_setpoints_seen,
+            "setpoints_before_fuzz": s.setpoints_before_fuzz, "setpoints_while_fuzzed": s.setpoints_while_fuzzed}

@@ -37,6 +37,9 @@ from companion.lab.fuzz.sender import FuzzSender, SendReport, udp_sockets, udp_s
 from companion.resources import config_path
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
+# after the frames, the companion must go on answering: this many more setpoints, waited for up to the timeout
+AFTER_FUZZ_SETPOINTS = 100
+AFTER_FUZZ_TIMEOUT_S = 30.0
 DEFAULT_SCENARIO = {"vehicle": config_path("scenarios/c.yaml"), "companion": config_path("scenarios/a.yaml")}
 
 
@@ -200,9 +203,10 @@ def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_time
                             f"vehicle exit {veh.poll()}); see {clog}")
             return rep
         s = sender.send(fuzz_frames, target_alive=lambda: comp.poll() is None)
+        # still flying after the junk: the next AFTER_FUZZ_SETPOINTS answers, waited for (not a fixed sleep)
+        rep["setpoints_after_fuzz"] = sender.wait_for_setpoints(AFTER_FUZZ_SETPOINTS, AFTER_FUZZ_TIMEOUT_S,
+                                                                alive=lambda: comp.poll() is None)
         rep["alive_after_fuzz"] = comp.poll() is None
-        time.sleep(0.2)
-        sender.drain()
     finally:
         rep["exit_code"] = _stop(comp, stop_timeout_s)
         if sender is not None:
@@ -243,6 +247,8 @@ def _check_companion_run(rep: dict, s: SendReport, cdir: Path, vdir: Path) -> di
         "vehicle_exit_0": rep["vehicle_exit_code"] == 0,
         "wrote_summary": rep["companion_wrote_summary"],
         "setpoints_seen": s.setpoints_seen > 0,
+        "answered_while_fuzzed": s.setpoints_while_fuzzed > 0,
+        "answering_after_fuzz": rep.get("setpoints_after_fuzz", 0) >= AFTER_FUZZ_SETPOINTS,
         "no_nonfinite_setpoint_sent": s.nonfinite_setpoints_seen == 0 and s.out_of_range_setpoints_seen == 0
         and bad_rows == 0,
         "truth_finite_and_in_limits": rep["truth"]["nonfinite_rows"] == 0 and rep["truth"]["out_of_limits_rows"] == 0,

@@ -73,6 +73,8 @@ class SendReport:
     thrusts_seen: list[float] = field(default_factory=list)
     stalls: int = 0  # back-pressure waits that timed out
     stalled: bool = False  # sending stopped early: the target stopped reading
+    setpoints_before_fuzz: int = 0  # of setpoints_seen, those that arrived before the first fuzz frame went out
+    setpoints_while_fuzzed: int = 0  # those that arrived from the first frame to the end of send()
 
 
 class FuzzSender:
@@ -140,6 +142,16 @@ class FuzzSender:
                 else:
                     rep.thrusts_seen.append(float(m.thrust))
 
+    def wait_for_setpoints(self, n: int, timeout_s: float, alive=lambda: True) -> int:
+        """Read what the target sends until ``n`` more setpoints have arrived (or ``timeout_s`` passed, or the target
+        died); returns how many arrived. A readiness wait: on a slow machine it waits longer, it never fails sooner."""
+        start = self.report.setpoints_seen
+        end = time.monotonic() + timeout_s
+        while self.report.setpoints_seen - start < n and time.monotonic() < end and alive():
+            select.select([self.sock], [], [], 0.02)
+            self.drain()
+        return self.report.setpoints_seen - start
+
     def _queue(self) -> int:
         s = udp_stats_for_port(self.addr[1])
         return 0 if s is None else s.rx_queue
@@ -158,6 +170,8 @@ class FuzzSender:
         rep = self.report
         before = udp_stats_for_port(self.addr[1])
         t0 = time.monotonic()
+        self.drain()
+        rep.setpoints_before_fuzz = rep.setpoints_seen
         since_check = self.check_every
         for fr in frames:
             if fr.burst < 0 and since_check >= self.check_every:
@@ -193,6 +207,7 @@ class FuzzSender:
                 rep.expected[fr.expect] = rep.expected.get(fr.expect, 0) + 1
         self._backpressure()
         self.drain()
+        rep.setpoints_while_fuzzed = rep.setpoints_seen - rep.setpoints_before_fuzz
         after = udp_stats_for_port(self.addr[1])
         if before is not None and after is not None and after.inode == before.inode:
             rep.target_drops = after.drops - before.drops
