@@ -65,7 +65,7 @@ class ClientResult:
     modes_seen: list = field(default_factory=list)  # (last ATTITUDE time_boot_ms, custom_mode) on each change
 
 
-# About 80 lines, half of them its 13 options and their docstring; the body is one receive-and-answer loop
+# About 90 lines, 30 of them its 13 options and their docstring; the body is one receive-and-answer loop
 # (arm and mode requests, and heartbeats, are helpers of their own).
 def run_trivial_client(
     port: int,

@@ -40,9 +40,6 @@ class PositionResult(NamedTuple):
     barrier_filtered: bool = False  # the position level's barrier rows changed f* (filter_position_force)
 
 
-# Long (about 90 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
-# it reads top to bottom as math.md writes it (V, the CLF row, f*, θ_c, the tilt clip, θ̇_c), and helpers
-# would cost a call and a tuple each on the controller's hot path.
 def _tilt_guard(tx: float, ty: float, theta_c: float, lim: float) -> tuple[float, float, float, bool]:
     """(T_x, T_y, θ_c, clipped) for the thrust vector T with θ_c = atan2(T_x, T_y): never ask the vehicle to
     invert or tilt past ``lim``; hold the requested direction's side at the limit and keep |T| (a shorter T
@@ -69,6 +66,9 @@ def _thrust_along_axis(tx: float, ty: float, sin_th: float, cos_th: float, share
     return f_c
 
 
+# Long (about 85 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
+# it reads top to bottom as math.md writes it (V, the CLF row, f*, θ_c, the tilt clip, θ̇_c), and helpers
+# would cost a call and a tuple each on the controller's hot path.
 def solve_position_qp(
     px: float, py: float, vx: float, vy: float, sin_th: float, cos_th: float,
     ref: RefSample, gains: PositionGains, model: ModelParams, accel_m_s2: tuple[float, float] | None = None,

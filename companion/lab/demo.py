@@ -808,6 +808,8 @@ def _note(msg: str) -> None:
         pass
 
 
+# Long (about 65 lines): the command line in its order (parse, check, signals, fly, report); a third of it is the
+# DemoOptions list, one argument a line.
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

@@ -213,6 +213,40 @@ def _refuse_unsupported(opts: DemoOptions) -> None:
                         f"{', '.join(bad)} (use companion.lab.demo.run_demo)")
 
 
+def _serve_vehicle(server, bound_pre_mission, failure: list[BaseException], closed: dict) -> None:
+    """The in-process vehicle's thread: run ``server`` (its pre-mission time bounded as ``sim-vehicle``
+    bounds it: ``sim_vehicle.cli._bound_pre_mission``), then close it; an exception of either is appended to
+    ``failure`` for the caller."""
+    timer = None
+    try:
+        timer = bound_pre_mission(server, server.duration_s)
+        server.run()
+    except BaseException as exc:  # noqa: BLE001 - reported by the caller
+        log.exception("in-process vehicle failed")
+        failure.append(exc)
+        server.request_stop("error")
+    finally:
+        if timer is not None:
+            timer.cancel()
+        try:
+            closed["summary"] = server.close()
+        except BaseException as exc:  # noqa: BLE001
+            failure.append(exc)
+
+
+def _companion_argv(opts: DemoOptions, connect: str, cdir: Path) -> list[str]:
+    """``companion fly``'s arguments for ``opts`` over the memory link ``connect``, its outputs in ``cdir``."""
+    argv = ["--connect", connect, "--scenario", str(opts.scenario_path), "--out", str(cdir)]
+    if not opts.cbf:
+        argv.append("--no-cbf")
+    if opts.companion_config:
+        argv += ["--config", str(opts.companion_config)]
+    if opts.controller_config:
+        argv += ["--controller-config", str(opts.controller_config)]
+    argv += opts.extra_companion_args
+    return argv
+
+
 def run_inprocess(opts: DemoOptions, scenario: Scenario) -> DemoResult:
     """Fly ``opts`` (lockstep) with both sides in this process; the demo's outputs and merged summary."""
     from companion.cli import fly
@@ -235,36 +269,12 @@ def run_inprocess(opts: DemoOptions, scenario: Scenario) -> DemoResult:
                     duration_s=scenario.duration_s + VEHICLE_DURATION_MARGIN_S)
     failure: list[BaseException] = []
     closed: dict = {}
-
-    def serve() -> None:
-        timer = None
-        try:
-            timer = _bound_pre_mission(server, server.duration_s)
-            server.run()
-        except BaseException as exc:  # noqa: BLE001 - reported by the caller
-            log.exception("in-process vehicle failed")
-            failure.append(exc)
-            server.request_stop("error")
-        finally:
-            if timer is not None:
-                timer.cancel()
-            try:
-                closed["summary"] = server.close()
-            except BaseException as exc:  # noqa: BLE001
-                failure.append(exc)
-
-    argv = ["--connect", comp_end.describe, "--scenario", str(opts.scenario_path), "--out", str(cdir)]
-    if not opts.cbf:
-        argv.append("--no-cbf")
-    if opts.companion_config:
-        argv += ["--config", str(opts.companion_config)]
-    if opts.controller_config:
-        argv += ["--controller-config", str(opts.controller_config)]
-    argv += opts.extra_companion_args
+    argv = _companion_argv(opts, comp_end.describe, cdir)
 
     t_start = time.monotonic()
     server.open()
-    vehicle = threading.Thread(target=serve, name="inproc-vehicle", daemon=True)
+    vehicle = threading.Thread(target=_serve_vehicle, args=(server, _bound_pre_mission, failure, closed),
+                               name="inproc-vehicle", daemon=True)
     vehicle.start()
     c_rc: int | None = None
     try:

@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO, Any, Sequence
+from typing import IO, Any, NoReturn, Sequence
 
 # what the two programs import before they open a link (the heavy part of their start-up)
 PRELOAD = (
@@ -89,54 +89,7 @@ class ForkedProcess:
             s.flush()
         pid = os.fork()
         if pid == 0:  # the child: never returns
-            code = 1
-            try:
-                if start_new_session:
-                    os.setsid()  # as subprocess.Popen(start_new_session=True)
-                else:
-                    os.setpgid(0, 0)  # at least its own process group, for the kill paths
-                if preexec_fn is not None:
-                    preexec_fn()
-                for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGCHLD, signal.SIGPIPE):
-                    signal.signal(sig, signal.SIG_DFL)
-                signal.signal(signal.SIGINT, signal.default_int_handler)
-                if isinstance(out_fd, int):
-                    os.dup2(out_fd, 1)
-                if isinstance(err_fd, int):
-                    os.dup2(err_fd, 2)
-                # the parent's sys.stdout may be a wrapper that is not fd 1 (a test runner's capture, say)
-                sys.stdout = open(1, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
-                sys.stderr = open(2, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
-                # a fresh interpreter's logging, as the exec'd command has: the parent's handlers write to its
-                # own streams (a test runner's capture, a campaign's log) and its root level may hide the
-                # child's INFO lines (its start-up stages, one of which companion demo waits for)
-                root = logging.getLogger()
-                for h in list(root.handlers):
-                    root.removeHandler(h)
-                root.setLevel(logging.WARNING)
-                if env is not None:
-                    os.environ.clear()
-                    os.environ.update(env)
-                if cwd is not None:
-                    os.chdir(cwd)
-                sys.argv = [module, *argv]
-                main = importlib.import_module(module).main
-                code = int(main(list(argv)) or 0)
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-            except KeyboardInterrupt:
-                code = 128 + signal.SIGINT
-            except BaseException:  # noqa: BLE001 - the child reports and exits, whatever happened
-                import traceback
-
-                traceback.print_exc()
-                code = 1
-            finally:
-                try:
-                    sys.stdout.flush()
-                    sys.stderr.flush()
-                finally:
-                    os._exit(code)
+            _run_child(module, argv, out_fd, err_fd, env, cwd, start_new_session, preexec_fn)
         self.pid = pid
 
     def _reap(self, flags: int) -> int | None:
@@ -186,6 +139,61 @@ class ForkedProcess:
                 os.killpg(self.pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
                 self.send_signal(signal.SIGKILL)
+
+
+def _run_child(module: str, argv: list[str], out_fd: int | None, err_fd: int | None, env: dict[str, str] | None,
+               cwd: str | os.PathLike | None, start_new_session: bool, preexec_fn: Any) -> NoReturn:
+    """The forked child of :class:`ForkedProcess`: its own process group, the given streams, environment and
+    directory, a fresh interpreter's signal handlers and logging, then ``module.main(argv)``; it leaves with
+    ``os._exit`` and that code, whatever happened."""
+    code = 1
+    try:
+        if start_new_session:
+            os.setsid()  # as subprocess.Popen(start_new_session=True)
+        else:
+            os.setpgid(0, 0)  # at least its own process group, for the kill paths
+        if preexec_fn is not None:
+            preexec_fn()
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGCHLD, signal.SIGPIPE):
+            signal.signal(sig, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        if isinstance(out_fd, int):
+            os.dup2(out_fd, 1)
+        if isinstance(err_fd, int):
+            os.dup2(err_fd, 2)
+        # the parent's sys.stdout may be a wrapper that is not fd 1 (a test runner's capture, say)
+        sys.stdout = open(1, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
+        sys.stderr = open(2, "w", encoding="utf-8", errors="backslashreplace", closefd=False)
+        # a fresh interpreter's logging, as the exec'd command has: the parent's handlers write to its
+        # own streams (a test runner's capture, a campaign's log) and its root level may hide the
+        # child's INFO lines (its start-up stages, one of which companion demo waits for)
+        root = logging.getLogger()
+        for h in list(root.handlers):
+            root.removeHandler(h)
+        root.setLevel(logging.WARNING)
+        if env is not None:
+            os.environ.clear()
+            os.environ.update(env)
+        if cwd is not None:
+            os.chdir(cwd)
+        sys.argv = [module, *argv]
+        main = importlib.import_module(module).main
+        code = int(main(list(argv)) or 0)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except KeyboardInterrupt:
+        code = 128 + signal.SIGINT
+    except BaseException:  # noqa: BLE001 - the child reports and exits, whatever happened
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
 
 
 def fork_popen(cmd: Sequence[str], **kw: Any) -> ForkedProcess | subprocess.Popen:

@@ -657,6 +657,8 @@ class Link:
             c.bad_frames += sc.unknown + sc.broken
             self._screen = ScreenCounts()
 
+    # Long (about 65 lines): one poll in its order (read and screen, skip stale telemetry, hold what follows the
+    # newest ATTITUDE, dispatch), the passes sharing the poll's lists; 7 of its lines are the docstring.
     def _poll_datagrams(self) -> int:
         """UDP, in two passes. Read: up to ``read_budget_datagrams`` datagrams within ``read_budget_s``, each
         screened by its frame headers (:func:`screen_datagram`, cheap). Decode: every kept datagram in arrival

@@ -126,6 +126,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
     so that start-up shows a sign of life at once (``companion fly``); tests build it at once.
     """
 
+    # Long (about 70 lines): 13 keyword options and the attributes the loop and its parts read, set in one place;
+    # the construction steps are already helpers (_make_link, _make_trackers, _make_actuation, _init_loop_state).
     def __init__(
         self,
         scenario: Scenario,
