@@ -23,28 +23,11 @@ from companion.control.position import (
 )
 from companion.control.reference import RefSample
 from companion.lab.simulate import run_scenario
+from moving_disk import MovingDisk  # tests/moving_disk.py (pytest puts tests/ on sys.path)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = load_controller_config()
 M = CFG.model
-
-
-class MovingDisk:
-    """c(t) = c0 + v0 t + ½ a t², b(t) = b0 + ḃ0 t + ½ b̈ t² (ċ, c̈, ḃ, b̈ exact at any t)."""
-
-    def __init__(self, rng):
-        self.c0 = rng.uniform(-2, 2, size=2)
-        self.v0 = rng.uniform(-1, 1, size=2)
-        self.a = rng.uniform(-1, 1, size=2)
-        self.b0 = rng.uniform(0.5, 1.0)
-        self.bd = rng.uniform(-0.1, 0.1)
-        self.bdd = rng.uniform(-0.1, 0.1)
-
-    def at(self, t):
-        c = self.c0 + self.v0 * t + 0.5 * self.a * t * t
-        v = self.v0 + self.a * t
-        return ObstacleState("mover", tuple(c), tuple(v), tuple(self.a), self.b0 + self.bd * t + 0.5 * self.bdd * t * t,
-                             self.bd + self.bdd * t, self.bdd)
 
 
 def _h_p(p, v, ob, beta, gamma):
