@@ -242,7 +242,7 @@ def _command(case: Case, bad: Path, tmp_path: Path) -> list[str]:
     out = str(tmp_path / "out")
     if case.command == "simulate":
         return [sys.executable, "-m", "companion", "simulate", "--scenario", str(files["scenario"]),
-                "--config", str(files["controller"]), "--out", out, "--no-plots"]
+                "--controller-config", str(files["controller"]), "--out", out, "--no-plots"]
     if case.command == "fly":
         # a port nobody listens on: a file that wrongly loads ends in the heartbeat timeout (exit 4), not 3
         return [sys.executable, "-m", "companion", "fly", "--connect", "udpin:127.0.0.1:1", "--scenario",

@@ -112,7 +112,8 @@ def test_cli_writes_steps_summary_and_plots(tmp_path, capsys):
 def test_cli_reports_config_errors_with_exit_code_3(tmp_path, capsys):
     bad = tmp_path / "controller.yaml"
     bad.write_text((ROOT / "config" / "controller.yaml").read_text().replace("eta1: 2.0", "eta1: 9.0"))
-    rc = simulate_cli.main(["--scenario", str(SCEN / "a.yaml"), "--out", str(tmp_path / "o"), "--config", str(bad)])
+    rc = simulate_cli.main(["--scenario", str(SCEN / "a.yaml"), "--out", str(tmp_path / "o"),
+                          "--controller-config", str(bad)])
     assert rc == ExitCode.CONFIG
     err = capsys.readouterr().err
     assert str(bad) in err and "position.eta1" in err and "9.0" in err

@@ -1,8 +1,9 @@
-"""``companion simulate --scenario PATH --out DIR [--no-cbf] [--config config/controller.yaml]``
+"""``companion simulate --scenario PATH --out DIR [--no-cbf] [--controller-config config/controller.yaml]``
 
 Flies a scenario in-process against the controller's own model (perfect information) and writes
-DIR/steps.csv, DIR/summary.json and the plots. Exit codes: 0 the run completed (its safety figures are in
-summary.json), 2 bad command line, 3 an invalid configuration or scenario (message on stderr), 1 failure.
+DIR/steps.csv, DIR/summary.json and the plots in DIR/plots/; one line per stage on stderr. Exit codes: 0 the
+run completed (its safety figures are in summary.json), 2 bad command line, 3 an invalid configuration or
+scenario (message on stderr), 1 failure, 130 SIGINT.
 
 The in-process simulator behind ``companion simulate``: the paper's experiment with perfect information.
 
@@ -38,7 +39,7 @@ from companion.model.dynamics import rk4_step_tuple
 from companion.lab.plots import RunTrace
 import argparse
 import sys
-from companion.exit_codes import ExitCode
+from companion.exit_codes import ExitCode, help_epilog
 
 SETTLE_RADIUS_M = 0.05
 
@@ -307,35 +308,64 @@ def _fmt(v: Any) -> str:
 
 # ---- command line
 
+EXIT_CODES = {
+    ExitCode.OK: "the run completed (its safety figures are in OUT/summary.json)",
+    ExitCode.FAILURE: "failure: an unexpected error",
+    ExitCode.USAGE: "usage: a bad command line",
+    ExitCode.CONFIG: "configuration: a file, key or value is invalid, or the start is unsafe (the message names it)",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): stopped, nothing written",
+}
+
+
 def _parser() -> argparse.ArgumentParser:
     from companion.config.controller import DEFAULT_CONTROLLER_CONFIG
 
-    p = argparse.ArgumentParser(prog="companion simulate", description=__doc__.split("\n\n")[1])
+    p = argparse.ArgumentParser(prog="companion simulate", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
     p.add_argument("--scenario", required=True, help="scenario YAML (config/scenarios/*.yaml)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-cbf", action="store_true", help="baseline: the same two levels without the CBF rows")
-    p.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
-    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
-                   help="change one key of --config (validated like the file; repeatable), e.g. cbf.gamma_b=2")
+    # the names of companion fly and demo: --config is the companion file there, which simulate does not read
+    p.add_argument("--controller-config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
+    p.add_argument("--set-controller", action="append", default=[], metavar="KEY.PATH=VALUE", dest="controller_sets",
+                   help="change one key of --controller-config (validated like the file; repeatable), e.g. "
+                        "cbf.gamma_b=2")
+    p.add_argument("--config", default=None, dest="old_config", help=argparse.SUPPRESS)
+    p.add_argument("--set", action="append", default=[], dest="old_sets", help=argparse.SUPPRESS)
     p.add_argument("--backend", choices=("daqp", "osqp"), default=None, help="override qp.backend")
     p.add_argument("--physics-rate-hz", type=float, default=1000.0, help="RK4 rate (>= 1000, multiple of the control rate)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     return p
 
 
+def _progress(msg: str) -> None:
+    """One line per stage on stderr (stdout keeps the table)."""
+    print(f"companion simulate: {msg}", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.old_config is not None or args.old_sets:
+        opt = "--config" if args.old_config is not None else "--set"
+        print(f"companion simulate: {opt} is the companion file's option (companion fly, companion demo); simulate "
+              f"reads the controller file: use --controller-config PATH and --set-controller KEY.PATH=VALUE",
+              file=sys.stderr)
+        return int(ExitCode.USAGE)
     from companion.config.controller import load_controller_config
     from companion.config.errors import ConfigError
     from companion.config.scenario import load_scenario
     from companion.control.controller import StartupError
 
     try:
-        config = load_controller_config(args.config, sets=args.sets)
+        config = load_controller_config(args.controller_config, sets=args.controller_sets)
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:
         print(f"companion simulate: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
+    n_steps = int(math.floor(scenario.duration_s * config.rate_hz + 1e-9))
+    _progress(f"flying scenario ({scenario.name}) in process: {scenario.duration_s:g} s of mission, {n_steps} "
+              f"control steps at {config.rate_hz:g} Hz, physics at {args.physics_rate_hz:g} Hz")
+    t0 = time.monotonic()
     try:
         result = run_scenario(scenario, config, cbf_enabled=not args.no_cbf, backend=args.backend,
                               physics_rate_hz=args.physics_rate_hz)
@@ -345,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"companion simulate: {exc}", file=sys.stderr)
         return int(ExitCode.USAGE)
+    _progress(f"flown in {time.monotonic() - t0:.1f} s; writing steps.csv, summary.json"
+              + ("" if args.no_plots else " and the plots") + f" into {args.out}")
     written = write_outputs(result, scenario, args.out, plots=not args.no_plots)
     s = result.summary
     from companion.cli.report import fmt_value, format_rows
