@@ -1,4 +1,4 @@
-"""``companion fly --connect URL --scenario PATH --out DIR [--config config/companion.yaml]
+"""``companion fly [--connect URL] [--scenario PATH] [--out DIR] [--config config/companion.yaml]
 [--controller-config config/controller.yaml] [--airframe config/airframes/NAME.yaml] [--no-cbf]``
 
 Flies a scenario against a MAVLink vehicle (the bundled one, or a PX4 endpoint): waits for its heartbeat,
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from companion.cli.report import fmt_value, format_rows
-from companion.exit_codes import ExitCode
+from companion.exit_codes import ExitCode, help_epilog
 from companion.resources import config_path
 
 if TYPE_CHECKING:
@@ -36,15 +36,34 @@ if TYPE_CHECKING:
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMPANION_CONFIG = config_path("companion.yaml")
+DEFAULT_SCENARIO = config_path("scenarios/a.yaml")
+
+
+EXIT_CODES = {
+    ExitCode.OK: "ok: the mission completed and the end action ran",
+    ExitCode.FAILURE: "failure: an unexpected error",
+    ExitCode.USAGE: "usage: a bad command line",
+    ExitCode.CONFIG: "configuration: a file, key or value is invalid (the message names it)",
+    ExitCode.NO_HEARTBEAT: "the vehicle was never heard",
+    ExitCode.REFUSED: "the vehicle refused arming or the mode change, or a required autopilot parameter is wrong",
+    ExitCode.TELEMETRY: "telemetry missing or slower than the control rate",
+    ExitCode.WATCHDOG: "a watchdog aborted the flight, after its safe stop",
+    ExitCode.PROCESS: "the link cannot be opened: an unresolvable address, a refused connection, a taken port",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): the vehicle held, streaming stopped, logs written",
+    ExitCode.TERMINATED: "SIGTERM: the same",
+}
 
 
 def _parser() -> argparse.ArgumentParser:
     from companion.config.controller import DEFAULT_CONTROLLER_CONFIG
 
-    p = argparse.ArgumentParser(prog="companion fly", description=__doc__.split("\n\n")[1])
+    p = argparse.ArgumentParser(prog="companion fly", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
     p.add_argument("--connect", default=None, help="pymavlink connection string (default: link.connect of --config)")
-    p.add_argument("--scenario", required=True, help="scenario YAML (config/scenarios/*.yaml)")
-    p.add_argument("--out", required=True, help="output directory")
+    # the defaults of sim-vehicle's: `sim-vehicle` and `companion fly` with no arguments fly (a) together
+    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO),
+                   help="scenario YAML (config/scenarios/*.yaml; default: the shipped a.yaml, as sim-vehicle's)")
+    p.add_argument("--out", default=None, help="output directory (default runs/fly-SCENARIO, e.g. runs/fly-a)")
     p.add_argument("--config", default=str(DEFAULT_COMPANION_CONFIG), help="companion YAML")
     p.add_argument("--controller-config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller YAML")
     p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", dest="sets",
@@ -102,6 +121,8 @@ def main(argv: list[str] | None = None, *, transport=None) -> int:
     """``companion fly``. ``transport`` (a companion.mavlink.transport.DatagramTransport): the link's datagrams go
     through it instead of the ``--connect`` socket (the lab's in-process mode)."""
     args = _parser().parse_args(argv)
+    if args.out is None:
+        args.out = str(Path("runs") / f"fly-{Path(args.scenario).stem}")
     handler = _log_to_console_and_out(args.out, args.verbose)
     try:
         return _main(args, transport)
