@@ -19,6 +19,7 @@ companion's code for it).
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import signal
@@ -105,13 +106,21 @@ def _bound_pre_mission(server: VehicleServer, duration_s: float, grace_s: float 
 
 DEFAULT_CONNECT = "udpout:127.0.0.1:14540"
 
+EXIT_CODES_HELP = """exit codes:
+    0  ok: stopped at --duration, or by SIGINT / SIGTERM (its normal end: the truth log and summary written)
+    1  failure: an unexpected error
+    2  usage: a bad command line
+    3  configuration: a vehicle or scenario file, key or value is invalid (the message names it)
+    8  a link cannot be opened (a port taken; companion's code for it)"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle",
         description="The bundled software vehicle: a PX4-like autopilot, airframe and world over MAVLink.",
-        epilog="faults for --inject: " + "; ".join(f"{k} ({v})" for k, v in INJECT_KEYS.items())
-        + ". Exit codes: 0 ok, 1 failure, 2 usage, 3 configuration, 8 a link cannot be opened (port taken).",
+        epilog="faults for --inject:\n" + "\n".join(f"  {k}: {v}" for k, v in INJECT_KEYS.items())
+        + "\n\n" + EXIT_CODES_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("-V", "--version", action="version", version=_version())
     # the defaults meet `companion fly`'s: its link is udpin:127.0.0.1:14540 (PX4 SITL's onboard link) and
@@ -222,6 +231,7 @@ def _run(args: argparse.Namespace, inject: Injections) -> int:
         print(f"sim-vehicle: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_LINK
     code = EXIT_OK
+    summary = None
     try:
         timer = _bound_pre_mission(server, args.duration) if args.duration is not None else None
         freeze_heap()
@@ -234,13 +244,67 @@ def _run(args: argparse.Namespace, inject: Injections) -> int:
         code = EXIT_FAILURE
     finally:
         try:
-            server.close()
+            summary = server.close()
+            write_summary_json(Path(args.out), summary)
         except Exception:
             logging.getLogger("sim_vehicle").exception("could not write the truth summary")
             code = EXIT_FAILURE
         for s, h in old.items():
             signal.signal(s, h)
+    if summary is not None:
+        try:
+            print(format_table(summary))
+            print(f"  summary: {Path(args.out) / SUMMARY_JSON}", flush=True)
+        except (OSError, ValueError):  # stdout closed (a pipe whose reader died with the terminal's Ctrl-C)
+            pass
     return code
+
+
+SUMMARY_JSON = "summary.json"  # in --out: the record every command writes (= truth_summary.json, the old name)
+
+
+def write_summary_json(out: Path, summary: dict) -> Path:
+    """OUT/summary.json: the same record as OUT/truth_summary.json, under the name every command's record has."""
+    path = out / SUMMARY_JSON
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def _fmt(v: object) -> str:
+    """As companion's tables: 4 significant digits, yes/no, '-' for missing (None, NaN)."""
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return "-" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
+
+
+TABLE_ROWS = [  # (label, key of the truth summary, unit): the figures a reader looks at first
+    ("min clearance (truth)", "min_clearance_m", "m"),
+    ("collided (truth)", "collided", ""),
+    ("mission time", "duration_s", "s"),
+    ("accepted setpoints", "accepted_setpoints", ""),
+    ("rejected setpoints", "rejected_setpoints", ""),
+    ("bad frames", "bad_frames", ""),
+    ("failsafes", "failsafes", ""),
+    ("lockstep timeouts", "lockstep_timeouts", ""),
+    ("final mode", "final_mode", ""),
+    ("real-time factor", "realtime_factor", ""),
+]
+
+
+def format_table(summary: dict) -> str:
+    """The short human table on stdout (companion's layout: companion/cli/report.py); the record is summary.json."""
+    lines = [f"sim-vehicle, scenario ({summary.get('scenario')}), {summary.get('autopilot')}, "
+             f"{summary.get('time_mode')}: stopped ({summary.get('exit_reason')})"]
+    for label, key, unit in TABLE_ROWS:
+        val = _fmt(summary.get(key))
+        lines.append(f"  {label:<36} {val} {unit if val != '-' else ''}".rstrip())
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

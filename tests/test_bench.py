@@ -37,13 +37,16 @@ def test_qp_section_compares_backends_on_the_same_problems():
     assert r["qp_default_backend"] in be
 
 
-def test_cli_writes_json_and_prints_a_table(tmp_path, capsys):
+def test_cli_writes_json_and_prints_a_table(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default --out, runs/bench, is relative to the working directory
     out = tmp_path / "b.json"
     assert bench_cli.main(["--quick", "--skip", "qp", "--skip", "loop", "--skip", "sim", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert "controller_step_us" in data and "ekf_step_us" in data and "machine" in data
     text = capsys.readouterr().out
     assert "| k = 64 |" in text and "EKF step" in text
+    # without --out the record still goes to OUT/summary.json, as every command's (default OUT: runs/bench)
+    assert json.loads((tmp_path / "runs" / "bench" / "summary.json").read_text()) == data
 
 
 def test_ekf_section_compares_the_two_update_paths_on_the_same_samples():

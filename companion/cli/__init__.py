@@ -22,7 +22,11 @@ SUBCOMMANDS = {
 def _usage() -> str:
     lines = ["usage: companion <command> [options]", "", "commands:"]
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
-    lines += ["", "companion <command> --help shows a command's options; companion --version the installed version."]
+    lines += ["", "companion <command> --help shows a command's options and its exit codes; companion --version the "
+              "installed version.", "",
+              "exit codes (each command's --help lists the ones it uses): 0 ok, 1 failure, 2 usage, 3 configuration,",
+              "4 vehicle never heard, 5 refused, 6 telemetry, 7 watchdog abort, 8 link or child process,",
+              "130 SIGINT (Ctrl-C), 143 SIGTERM"]
     return "\n".join(lines)
 
 
@@ -41,7 +45,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"companion: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(SUBCOMMANDS[name][0])
-    return int(module.main(rest))
+    try:
+        return int(module.main(rest))
+    except KeyboardInterrupt:
+        # a command without a SIGINT handler of its own (fly and demo hold the vehicle first and return 130
+        # themselves): Ctrl-C ends it with 130 and one line, not a traceback and 1
+        from companion.exit_codes import ExitCode
+
+        print(f"companion {name}: interrupted (SIGINT)", file=sys.stderr)
+        return int(ExitCode.INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -692,10 +692,22 @@ def _table_sim(L: list[str], r: dict) -> None:
     L.append(f"| with the companion flying (a) | {_f(s.get('with_companion'))}x |")
 
 
+EXIT_CODES = {
+    0: "measured (the figures are in OUT/summary.json; no figure is a pass/fail check)",
+    1: "failure: an unexpected error",
+    2: "usage: a bad command line",
+    130: "SIGINT (Ctrl-C): stopped, nothing written",
+}
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="companion bench", description=__doc__)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write DIR/summary.json (every figure of the table) and DIR/table.md, as every command does")
+    from companion.exit_codes import help_epilog
+
+    p = argparse.ArgumentParser(prog="companion bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
+    p.add_argument("--out", type=Path, default=Path("runs") / "bench", metavar="DIR",
+                   help="write DIR/summary.json (every figure of the table) and DIR/table.md, as every command does "
+                        "(default runs/bench)")
     p.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
     p.add_argument("--skip", action="append", default=[], choices=sorted(SECTIONS), help="skip a section")
     p.add_argument("--quick", action="store_true", help="fewer samples (for a smoke run, not for the README)")

@@ -625,8 +625,20 @@ def _open_results(results: Path, old_header: dict | None, header: dict):
 
 # ---- command line
 
+EXIT_CODES = {
+    ExitCode.OK: "every run flew without a collision (ground truth)",
+    ExitCode.FAILURE: "a run collided or failed to fly, or the engine failed",
+    ExitCode.USAGE: "usage: a bad command line, or a results file that does not match (without --resume)",
+    ExitCode.CONFIG: "configuration: a file is invalid",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): the finished runs are in OUT/runs.jsonl (--resume flies the rest)",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="companion campaign", description=__doc__.split("\n\n")[0])
+    from companion.exit_codes import help_epilog
+
+    p = argparse.ArgumentParser(prog="companion campaign", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
     p.add_argument("--runs", type=int, required=True, help="number of runs (>= 1)")
     p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2: each run is two processes)")
     p.add_argument("--cluster", default=None, help="Dask distributed: 'local' (a LocalCluster) or a scheduler address")
@@ -648,6 +660,25 @@ def build_parser() -> argparse.ArgumentParser:
                         "interpreters, as companion demo)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
+
+
+def format_table(s: dict) -> str:
+    """The short human table of a campaign (companion/cli/report.py's layout); the record is OUT/summary.json."""
+    from companion.cli.report import fmt_value, format_rows
+
+    c = s["min_clearance_m"]
+    return format_rows(f"campaign: {s['runs']} of {s['runs_requested']} runs, margin {s['margin']:g}, seed {s['seed']}, "
+                       f"{s['engine']['engine']}", [
+        ("flew / failed to fly", f"{s['runs_ok']} / {s['runs_failed']}", ""),
+        ("collisions (truth)", s["collisions"], ""),
+        ("min clearance, min / p5 / median (truth)",
+         f"{fmt_value(c['min'])} / {fmt_value(c['p5'])} / {fmt_value(c['median'])}", "m"),
+        ("infeasible steps (runs)", f"{s['infeasible_steps_total']} ({s['runs_with_infeasible_steps']})", ""),
+        ("fallback steps", s["fallback_steps_total"], ""),
+        ("failsafes", s["failsafes_total"], ""),
+        ("flown now / from the results file", f"{s['runs_flown_now']} / {s['runs_resumed']}", ""),
+        ("wall time (per run)", f"{s['wall_time_s']:.0f} ({s['wall_time_per_run_s']:.2f})", "s"),
+    ])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -696,16 +727,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ncompanion campaign: interrupted; {len(done)} finished runs are in {args.out / RESULTS_FILE}: "
               f"the same command with --resume flies the rest", file=sys.stderr)
         return ExitCode.INTERRUPTED
-    c = s["min_clearance_m"]
-    fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-    print(f"{s['runs']} of {s['runs_requested']} runs (margin {s['margin']:g}, seed {s['seed']}, {s['engine']['engine']}): "
-          f"{s['runs_ok']} flew, {s['runs_failed']} failed to fly, {s['collisions']} collisions; "
-          f"min clearance min {fmt(c['min'])} p5 {fmt(c['p5'])} median {fmt(c['median'])} m; "
-          f"infeasible steps {s['infeasible_steps_total']} ({s['runs_with_infeasible_steps']} runs), "
-          f"fallback steps {s['fallback_steps_total']}, failsafes {s['failsafes_total']}; "
-          f"{s['runs_flown_now']} flown now in {s['wall_time_s']:.0f} s wall ({s['wall_time_per_run_s']:.2f} s/run), "
-          f"{s['runs_resumed']} from the results file")
-    print(f"wrote {args.out / 'runs.csv'}, {args.out / 'campaign_summary.json'}, {args.out / 'plots'}")
+    print(format_table(s))
+    print(f"  summary: {args.out / 'summary.json'}\n  runs:    {args.out / 'runs.csv'}\n  plots:   {args.out / 'plots'}")
     if s["failed_runs"]:
         print(json.dumps(s["failed_runs"][:5], indent=1), file=sys.stderr)
     return ExitCode.OK if (s["collisions"] == 0 and s["runs_failed"] == 0) else ExitCode.FAILURE

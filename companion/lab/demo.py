@@ -736,13 +736,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
+    """As every command's table (companion/cli/report.py): 4 significant digits, yes/no, '-' for None and NaN."""
+    from companion.cli.report import fmt_value
+
+    return fmt_value(v)
 
 
 ROWS = [
@@ -799,11 +796,52 @@ def _check_sets(args: argparse.Namespace) -> None:
         load_vehicle_config(args.vehicle_config, sets=args.vehicle_sets)
 
 
-def _note(msg: str) -> None:
-    """A progress line on stderr. A closed stderr (a pipe whose reader died with the terminal's Ctrl-C) must not
-    end the demo: the flight and its handover go on, and the logs are written as always."""
+CONSOLE_LOG = "console.log"  # in --out: what the demo itself printed (its progress lines and its table)
+_console: dict[str, Any] = {"file": None}
+
+
+def _open_console_log(out: Path) -> None:
+    """Copy what the demo prints into OUT/console.log (as companion fly and sim-vehicle do into theirs); a folder
+    that cannot be written is said once and the demo goes on (run_demo then reports the folder's error)."""
     try:
-        print(f"companion demo: {msg}", file=sys.stderr, flush=True)
+        out.mkdir(parents=True, exist_ok=True)
+        _console["file"] = open(out / CONSOLE_LOG, "w", buffering=1)  # line-buffered: each line at once
+    except OSError as exc:
+        _console["file"] = None
+        _note(f"--out {out}: cannot write {CONSOLE_LOG} ({exc.strerror or exc})")
+
+
+def _close_console_log() -> None:
+    fh, _console["file"] = _console["file"], None
+    if fh is not None:
+        fh.close()
+
+
+def _to_console_log(text: str) -> None:
+    fh = _console["file"]
+    if fh is not None:
+        try:
+            fh.write(text + "\n")
+        except (OSError, ValueError):
+            pass
+
+
+def _note(msg: str) -> None:
+    """A progress line on stderr (and in OUT/console.log). A closed stderr (a pipe whose reader died with the
+    terminal's Ctrl-C) must not end the demo: the flight and its handover go on, and the logs are written as always."""
+    line = f"companion demo: {msg}"
+    _to_console_log(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}")
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+def _say(text: str) -> None:
+    """What the demo prints on stdout (its table), also into OUT/console.log; a closed stdout is no error."""
+    _to_console_log(text)
+    try:
+        print(text, flush=True)
     except (OSError, ValueError):
         pass
 
@@ -818,6 +856,14 @@ def main(argv: list[str] | None = None) -> int:
         _note(str(exc))
         return ExitCode.CONFIG
     out = args.out or Path("runs") / f"demo-{scenario.name}{'' if not args.no_cbf else '-nocbf'}"
+    _open_console_log(out)
+    try:
+        return _main(args, scenario, out)
+    finally:
+        _close_console_log()
+
+
+def _main(args: argparse.Namespace, scenario: Scenario, out: Path) -> int:
     stop: dict[str, int | None] = {"signal": None}
 
     def _on_signal(signum: int, _frame: object) -> None:
@@ -862,15 +908,15 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(s, h)
     if result.interrupted is not None:
         if "steps" in result.summary:
-            print(format_table(result.summary))
-        print(f"  summary: {out / 'summary.json'}")
+            _say(format_table(result.summary))
+        _say(f"  summary: {out / 'summary.json'}")
         _note(f"interrupted by {signal.Signals(result.interrupted).name}: companion exit {result.companion_exit}, "
               f"vehicle exit {result.vehicle_exit}; both sides' logs are in {out}")
         return 128 + int(result.interrupted)
-    print(format_table(result.summary))
-    print(f"  summary: {out / 'summary.json'}")
+    _say(format_table(result.summary))
+    _say(f"  summary: {out / 'summary.json'}")
     for p in result.plots:
-        print(f"  plot:    {p}")
+        _say(f"  plot:    {p}")
     if opts.cbf and (result.summary.get("collided") or not result.summary.get("min_clearance_m", -1) > 0):
         _note("the vehicle's ground truth shows a collision with the CBF on")
         return ExitCode.FAILURE

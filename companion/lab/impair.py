@@ -64,7 +64,7 @@ from companion.config.scenario import Scenario
 from companion.lab.demo import DemoError, DemoOptions, free_udp_port, run_demo
 import argparse
 from companion.config import ConfigError, load_scenario
-from companion.exit_codes import ExitCode
+from companion.exit_codes import ExitCode, help_epilog
 from companion.resources import config_path
 
 log = logging.getLogger(__name__)
@@ -552,6 +552,30 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def format_short(rows: list[dict]) -> str:
+    """The short human table on stdout, one line per run (the markdown tables are OUT/impair.md; the record is
+    OUT/summary.json): the level, the ground truth's minimum clearance while the companion flew, collisions, the
+    failsafes engaged (the vehicle's offboard-loss failsafe, the companion's watchdog), the companion's exit code
+    and the goal."""
+    head = f"  {'scenario':<9} {'level':<16} {'clearance (truth)':>17}  {'collided':<8}  {'failsafes':<20}  " \
+           f"{'exit':>4}  goal"
+    lines = [f"impair: {len(rows)} run{'s' if len(rows) != 1 else ''}, "
+             f"{sum(bool(r.get('goal_met')) for r in rows)} met the goal", head]
+    for r in rows:
+        scen = f"({r['scenario']})"
+        if "error" in r:
+            lines.append(f"  {scen:<9} {r['level']:<16} run failed: {r['error'][:70]}")
+            continue
+        clr = r.get("min_clearance_companion_m")
+        clr_txt = "-" if clr is None else f"{clr:.3f} m"
+        fs = [f"vehicle x{r['vehicle_failsafes']}"] if r.get("vehicle_failsafes") else []
+        fs += ["watchdog"] if r.get("companion_watchdog") else []
+        goal = _goal_text(r).replace("**", "")
+        lines.append(f"  {scen:<9} {r['level']:<16} {clr_txt:>17}  {'yes' if r['collided'] else 'no':<8}  "
+                     f"{', '.join(fs) or 'none':<20}  {_f(r.get('companion_exit_code')):>4}  {goal}")
+    return "\n".join(lines)
+
+
 def aggregate(rows: list[dict]) -> list[dict]:
     """Per (scenario, level, rt priority): runs, watchdog aborts, collisions, goals met, and the loop's figures
     (setpoint rate: the worst run; longest gap: the worst run; p99 latency: the median and worst run;
@@ -632,8 +656,19 @@ def write_outputs(rows: list[dict], out_dir: Path, command: list[str]) -> tuple[
 
 
 
+EXIT_CODES = {
+    ExitCode.OK: "every run met its goal (docstring: inside the envelope completed without collision; beyond it "
+                 "no collision, or the failsafe first)",
+    ExitCode.FAILURE: "a run missed its goal, or failed to fly",
+    ExitCode.USAGE: "usage: a bad command line or level",
+    ExitCode.CONFIG: "configuration: a scenario file is invalid",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): the runs flown so far are in OUT/summary.json",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="companion impair", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="companion impair", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
     p.add_argument("--levels", nargs="+", default=list(DEFAULT_LEVELS),
                    help=f"impairment levels (default: {' '.join(DEFAULT_LEVELS)})")
     p.add_argument("--scenario", nargs="+", type=Path, default=[config_path("scenarios/a.yaml")],
@@ -701,18 +736,17 @@ def main(argv: list[str] | None = None) -> int:
                                    vehicle_rt_priority=args.vehicle_rt_priority)
             rows += run_campaign(opts, scenario)
     except KeyboardInterrupt:
-        print("companion impair: interrupted", file=sys.stderr)
-        return ExitCode.FAILURE
+        print(f"companion impair: interrupted (SIGINT); the {len(rows)} runs flown are in {args.out / 'summary.json'}",
+              file=sys.stderr)
+        return ExitCode.INTERRUPTED
     finally:
         if rows:
             jpath, mpath = write_outputs(rows, args.out, ["companion", "impair", *argv])
     if not rows:
         print("companion impair: no run", file=sys.stderr)
         return ExitCode.FAILURE
-    print(format_table(rows))
-    print()
-    print(format_aggregate(aggregate(rows)))
-    print(f"  table: {mpath}\n  json:  {jpath}")
+    print(format_short(rows))
+    print(f"  summary: {args.out / 'summary.json'}\n  tables:  {mpath} (every figure per run and per level)")
     return ExitCode.OK if all(r.get("goal_met") for r in rows) else ExitCode.FAILURE
 
 

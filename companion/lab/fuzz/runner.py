@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -40,11 +41,24 @@ REPO_ROOT = Path(__file__).resolve().parents[3]
 DEFAULT_SCENARIO = {"vehicle": config_path("scenarios/c.yaml"), "companion": config_path("scenarios/a.yaml")}
 
 
+EXIT_CODES = {
+    ExitCode.OK: "every check passed",
+    ExitCode.FAILURE: "a check failed (the table and OUT/summary.json say which)",
+    ExitCode.USAGE: "usage: a bad command line",
+    ExitCode.PROCESS: "a process could not be started or died before the fuzzing began",
+    ExitCode.INTERRUPTED: "SIGINT (Ctrl-C): the processes stopped, no report",
+}
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="companion fuzz", description=__doc__.split("\n\n")[1])
+    from companion.exit_codes import help_epilog
+
+    p = argparse.ArgumentParser(prog="companion fuzz", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(EXIT_CODES))
     p.add_argument("--target", required=True, choices=("vehicle", "companion"))
     p.add_argument("--frames", type=int, default=10000, help="fuzz datagrams to send (>= 0)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=1,
+                   help="seed of the fuzz frames and of the vehicle's noise (default 1, as companion demo and sim-vehicle)")
     p.add_argument("--out", default=None, help="output directory (default runs/fuzz-TARGET-SEED)")
     p.add_argument("--scenario", default=None, help="scenario YAML (default c for the vehicle, a for the companion)")
     p.add_argument("--only", default=None, help="comma-separated fuzz classes (default: all)")
@@ -83,8 +97,13 @@ def _obstacle_sysids(scenario: Path) -> tuple[int, ...]:
 
 
 # ------------------------------------------------------------------------------------------------- targets
+def _silent(_msg: str) -> None:
+    pass
+
+
 def fuzz_vehicle(frames: int, seed: int, out: Path, scenario: Path, start_timeout_s: float,
-                 classes: tuple[str, ...] | None = None, stop_timeout_s: float = 30.0) -> dict:
+                 classes: tuple[str, ...] | None = None, stop_timeout_s: float = 30.0,
+                 progress: Callable[[str], None] = _silent) -> dict:
     from sim_vehicle.testing import free_udp_port, hover_feedback, run_trivial_client, start_vehicle
 
     rng = np.random.default_rng(seed)
@@ -108,6 +127,7 @@ def fuzz_vehicle(frames: int, seed: int, out: Path, scenario: Path, start_timeou
         daemon=True)
     client.start()
     rep = {"target": "vehicle", "seed": seed, "frames": frames, "scenario": str(scenario)}
+    progress(f"vehicle started (lockstep, udp port {port}) with a trivial client; waiting for 1.5 s of flight")
     try:
         deadline = time.monotonic() + start_timeout_s
         while last_ms[0] < 1500 and time.monotonic() < deadline and proc.poll() is None:
@@ -120,14 +140,19 @@ def fuzz_vehicle(frames: int, seed: int, out: Path, scenario: Path, start_timeou
             rep["error"] = f"expected one UDP socket in the vehicle process, found {socks}"
             return rep
         sender = FuzzSender("127.0.0.1", socks[0].port)
+        progress(f"flying; sending {len(fuzz_frames)} fuzz frames to the vehicle's socket (port {socks[0].port})")
+        t_send = time.monotonic()
         try:
             s = sender.send(fuzz_frames, target_alive=lambda: proc.poll() is None)
         finally:
             sender.close()
         rep["alive_after_fuzz"] = proc.poll() is None
+        progress(f"sent in {time.monotonic() - t_send:.1f} s; vehicle {'alive' if rep['alive_after_fuzz'] else 'DEAD'}; "
+                 "stopping it (SIGTERM)")
     finally:
         rep["exit_code"] = _stop(proc, stop_timeout_s)
         client.join(30.0)
+    progress(f"vehicle exit {rep['exit_code']}; checking its counters and ground truth")
     rep.update(send_part(s))
     return _check_vehicle_run(rep, s, vdir, sent_thrusts)
 
@@ -163,7 +188,8 @@ def _long_scenario(scenario: Path, out: Path, duration_s: float) -> Path:
 
 
 def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_timeout_s: float,
-                   classes: tuple[str, ...] | None = None, stop_timeout_s: float = 20.0) -> dict:
+                   classes: tuple[str, ...] | None = None, stop_timeout_s: float = 20.0,
+                   progress: Callable[[str], None] = _silent) -> dict:
     from sim_vehicle.testing import free_udp_port, start_vehicle
 
     out.mkdir(parents=True, exist_ok=True)
@@ -190,6 +216,7 @@ def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_time
         sender = FuzzSender("127.0.0.1", port)
         sender.send([hello_frame()])
         veh = start_vehicle(long_scen, f"udpout:127.0.0.1:{port}", vdir, "--lockstep", "--seed", str(seed))
+        progress(f"companion and vehicle started (lockstep, udp port {port}); waiting for the mission start")
         while time.monotonic() < deadline and comp.poll() is None and veh.poll() is None:
             if "mission start" in clog.read_text(errors="replace"):
                 break
@@ -199,8 +226,12 @@ def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_time
             rep["error"] = (f"the mission did not start within {start_timeout_s} s (companion exit {comp.poll()}, "
                             f"vehicle exit {veh.poll()}); see {clog}")
             return rep
+        progress(f"mission started; sending {len(fuzz_frames)} fuzz frames to the companion's socket (port {port})")
+        t_send = time.monotonic()
         s = sender.send(fuzz_frames, target_alive=lambda: comp.poll() is None)
         rep["alive_after_fuzz"] = comp.poll() is None
+        progress(f"sent in {time.monotonic() - t_send:.1f} s; companion "
+                 f"{'alive' if rep['alive_after_fuzz'] else 'DEAD'}; stopping both (SIGTERM)")
         time.sleep(0.2)
         sender.drain()
     finally:
@@ -209,6 +240,8 @@ def fuzz_companion(frames: int, seed: int, out: Path, scenario: Path, start_time
             sender.drain()
             sender.close()
         rep["vehicle_exit_code"] = _stop(veh)
+    progress(f"companion exit {rep['exit_code']}, vehicle exit {rep['vehicle_exit_code']}; checking counters, "
+             "setpoints and ground truth")
     rep.update(send_part(s))
     if s is None:
         rep["error"] = "fuzzing did not run"
@@ -253,14 +286,15 @@ def _check_companion_run(rep: dict, s: SendReport, cdir: Path, vdir: Path) -> di
 
 
 def run(target: str, frames: int, seed: int, out: Path, scenario: Path | None = None,
-        start_timeout_s: float = 60.0, classes: tuple[str, ...] | None = None, stop_timeout_s: float = 20.0) -> dict:
+        start_timeout_s: float = 60.0, classes: tuple[str, ...] | None = None, stop_timeout_s: float = 20.0,
+        progress: Callable[[str], None] = _silent) -> dict:
     """One fuzz run; returns the report (also written to out/fuzz_report.json). ``report["ok"]`` is True when
     every check passed."""
     out = Path(out).resolve()  # the processes it starts run in another directory
     out.mkdir(parents=True, exist_ok=True)
     scenario = Path(scenario) if scenario is not None else DEFAULT_SCENARIO[target]
     fn = fuzz_vehicle if target == "vehicle" else fuzz_companion
-    rep = fn(frames, seed, out, scenario, start_timeout_s, classes, stop_timeout_s)
+    rep = fn(frames, seed, out, scenario, start_timeout_s, classes, stop_timeout_s, progress)
     if classes is not None:
         rep["classes"] = list(classes)
     rep["ok"] = "error" not in rep and all(rep.get("checks", {}).values()) and bool(rep.get("checks"))
@@ -285,6 +319,11 @@ def format_report(rep: dict) -> str:
     return format_rows(f"fuzz {rep.get('target', '')}, seed {rep.get('seed', '-')}", rows)
 
 
+def _progress(msg: str) -> None:
+    """One line per stage on stderr (stdout keeps the table)."""
+    print(f"companion fuzz: {msg}", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.frames < 0:
@@ -296,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"companion fuzz: fuzzing the {args.target} with {args.frames} frames (seed {args.seed}); outputs in {out}",
           file=sys.stderr, flush=True)
     try:
-        rep = run(args.target, args.frames, args.seed, out, args.scenario, args.start_timeout_s, classes)
+        rep = run(args.target, args.frames, args.seed, out, args.scenario, args.start_timeout_s, classes,
+                  progress=_progress)
     except ValueError as exc:
         print(f"companion fuzz: {exc}", file=sys.stderr)
         return int(ExitCode.USAGE)
