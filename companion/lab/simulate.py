@@ -142,8 +142,10 @@ def run_scenario(
     cbf_enabled: bool = True,
     backend: str | None = None,
     physics_rate_hz: float = 1000.0,
+    on_start=None,
 ) -> SimulationResult:
-    """Fly ``scenario`` in-process; returns the summary (the controller-core issue's keys plus extras)."""
+    """Fly ``scenario`` in-process; returns the summary (the controller-core issue's keys plus extras).
+    ``on_start(n_steps)``, if given, hears once the start has been checked, before the first step."""
     rate_hz = config.rate_hz
     substeps = _substeps(physics_rate_hz, rate_hz)
     model = config.model
@@ -160,6 +162,8 @@ def run_scenario(
     ground = GroundContact(scenario.ground_y_m, impact_speed_m_s=VehicleConfig().ground_impact_speed_m_s,
                            y_m=x[1])
     ctrl.check_start(0.0, x, [obstacle_state_from_scenario(o, 0.0) for o in obstacles_cfg])
+    if on_start is not None:
+        on_start(n_steps)
 
     grid = _Grid(n_steps * substeps + 1, obstacles_cfg, ctrl.barriers)
     columns = _step_columns(ids)
@@ -362,13 +366,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"companion simulate: configuration error: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
-    n_steps = int(math.floor(scenario.duration_s * config.rate_hz + 1e-9))
-    _progress(f"flying scenario ({scenario.name}) in process: {scenario.duration_s:g} s of mission, {n_steps} "
-              f"control steps at {config.rate_hz:g} Hz, physics at {args.physics_rate_hz:g} Hz")
+    def started(n_steps: int) -> None:  # after the start check: a refused start is one line on stderr
+        _progress(f"flying scenario ({scenario.name}) in process: {scenario.duration_s:g} s of mission, {n_steps} "
+                  f"control steps at {config.rate_hz:g} Hz, physics at {args.physics_rate_hz:g} Hz")
+
     t0 = time.monotonic()
     try:
         result = run_scenario(scenario, config, cbf_enabled=not args.no_cbf, backend=args.backend,
-                              physics_rate_hz=args.physics_rate_hz)
+                              physics_rate_hz=args.physics_rate_hz, on_start=started)
     except StartupError as exc:
         print(f"companion simulate: cannot start {args.scenario}: {exc}", file=sys.stderr)
         return int(ExitCode.CONFIG)
