@@ -143,7 +143,8 @@ def test_campaign_prints_a_short_table():
     assert lines[0] == "campaign: 4 of 5 runs, margin 0.2, seed 1, process pool"
     assert len(lines) == 9 and all(len(ln) <= 80 for ln in lines)
     assert re.match(r"  flew / failed to fly +3 / 1$", lines[1])
-    assert re.match(r"  min clearance, min / p5 / median \(truth\) +0.41 / 0.45 / 0.7 m$", lines[3])
+    assert re.match(r"  min clearance \(truth\), min/p5/median +0.41 / 0.45 / 0.7 m$", lines[3])
+    assert all(ln[38] == " " and ln[39] != " " for ln in lines[1:])  # every value in the one column of the tables
 
 
 def test_impair_prints_one_short_line_per_run():

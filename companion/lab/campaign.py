@@ -671,7 +671,7 @@ def format_table(s: dict) -> str:
                        f"{s['engine']['engine']}", [
         ("flew / failed to fly", f"{s['runs_ok']} / {s['runs_failed']}", ""),
         ("collisions (truth)", s["collisions"], ""),
-        ("min clearance, min / p5 / median (truth)",
+        ("min clearance (truth), min/p5/median",
          f"{fmt_value(c['min'])} / {fmt_value(c['p5'])} / {fmt_value(c['median'])}", "m"),
         ("infeasible steps (runs)", f"{s['infeasible_steps_total']} ({s['runs_with_infeasible_steps']})", ""),
         ("fallback steps", s["fallback_steps_total"], ""),
