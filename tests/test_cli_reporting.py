@@ -197,11 +197,14 @@ def test_demo_keeps_its_console_log_and_the_vehicle_its_summary(lockstep_a):
 
 
 def test_fuzz_prints_progress_lines(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "companion", "fuzz", "--target", "companion", "--frames", "200",
+    # the vehicle target: flown by a trivial client without watchdogs, so that a loaded machine cannot end the
+    # run before the stages this test reads (the companion target prints the same kind of lines)
+    proc = subprocess.run([sys.executable, "-m", "companion", "fuzz", "--target", "vehicle", "--frames", "200",
                            "--out", str(tmp_path / "f")], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     err = [ln for ln in proc.stderr.splitlines() if ln.startswith("companion fuzz: ")]
-    stages = ["fuzzing the companion with 200 frames (seed 1)", "companion and vehicle started (lockstep",
-              "mission started; sending 200 fuzz frames", "sent in ", "companion exit 143, vehicle exit 0; checking"]
+    stages = ["fuzzing the vehicle with 200 frames (seed 1)", "vehicle started (lockstep, sending to a trivial client",
+              "flying; sending 200 fuzz frames to the vehicle's socket", "sent in ",
+              "vehicle exit 0; checking its counters and ground truth"]
     assert len(err) == len(stages) and all(s in ln for s, ln in zip(stages, err)), err
-    assert "fuzz companion, seed 1" in proc.stdout and (tmp_path / "f" / "summary.json").exists()
+    assert "fuzz vehicle, seed 1" in proc.stdout and (tmp_path / "f" / "summary.json").exists()

@@ -127,7 +127,7 @@ def fuzz_vehicle(frames: int, seed: int, out: Path, scenario: Path, start_timeou
         daemon=True)
     client.start()
     rep = {"target": "vehicle", "seed": seed, "frames": frames, "scenario": str(scenario)}
-    progress(f"vehicle started (lockstep, udp port {port}) with a trivial client; waiting for 1.5 s of flight")
+    progress(f"vehicle started (lockstep, sending to a trivial client on udp port {port}); waiting for 1.5 s of flight")
     try:
         deadline = time.monotonic() + start_timeout_s
         while last_ms[0] < 1500 and time.monotonic() < deadline and proc.poll() is None:
