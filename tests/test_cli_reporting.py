@@ -208,3 +208,18 @@ def test_fuzz_prints_progress_lines(tmp_path):
               "vehicle exit 0; checking its counters and ground truth"]
     assert len(err) == len(stages) and all(s in ln for s, ln in zip(stages, err)), err
     assert "fuzz vehicle, seed 1" in proc.stdout and (tmp_path / "f" / "summary.json").exists()
+
+
+def test_impair_main_prints_the_short_table_and_writes_summary_json(tmp_path, monkeypatch, capsys):
+    from companion.lab import impair
+
+    row = {"scenario": "a", "level": "none", "min_clearance_companion_m": 0.77, "collided": False,
+           "vehicle_failsafes": 0, "companion_watchdog": False, "companion_exit_code": 0, "goal_met": True,
+           "infeasible_steps": 0}
+    monkeypatch.setattr(impair, "run_campaign", lambda opts, scenario: [dict(row)])  # no real-time flight here
+    assert impair.main(["--levels", "none", "--out", str(tmp_path / "o")]) == ExitCode.OK
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "impair: 1 run, 1 met the goal" and out[2].split()[:3] == ["(a)", "none", "0.770"]
+    assert out[3] == f"  summary: {tmp_path / 'o' / 'summary.json'}" and len(out) == 5
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["rows"][0]["level"] == "none"
+    assert "| (a) | none |" in (tmp_path / "o" / "impair.md").read_text()  # the full tables, in the file
