@@ -37,7 +37,15 @@ autopilot:
 out_of_plane:                        # PX4's LOCAL_POSITION_NED velocity disagrees with its own position by up to
                                      # 0.4 m/s for seconds, and its roll estimate is a few 0.01 rad off: the rate from
                                      # positions and integral action remove the offsets the PD hold kept (docs/sitl-px4.md)
-  lateral_ki_per_s3: 5.0             # [1/s^3] [0.0, 100.0]: integral action: + ki * integral(lateral dt) inside
+                                     # Gains for PX4's roll response (100 ms from rate setpoint to roll rate at 1 Hz,
+                                     # positions 20 ms late): companion.yaml's 6.25 / 5 / 5 ring on it at 1 Hz (roll
+                                     # +-0.3 rad, phase margin -9 deg); these are wn 1.25 rad/s, damping 0.7 (kp = wn^2,
+                                     # kd = 2 0.7 wn, ki = 0.16 kp kd as before): phase margin 40 deg, gain margin 2.8
+                                     # (docs/sitl-px4.md, session 6)
+  lateral_kp_per_s2: 1.5625          # [1/s^2] [0.0, 100.0]: roll_des = -(kp * lateral + kd * lateral_rate) / g,
+                                     #   clipped to max_roll_rad
+  lateral_kd_per_s: 1.75             # [1/s] [0.0, 100.0]: kd above
+  lateral_ki_per_s3: 0.44            # [1/s^3] [0.0, 100.0]: integral action: + ki * integral(lateral dt) inside
                                      #   roll_des; 0 = PD only; needs kd * kp > ki
   max_integral_roll_rad: 0.1         # [rad] [0.0, 0.5]: the integral term's share of roll_des is kept within this
                                      #   (anti-windup)

@@ -216,10 +216,12 @@ def test_the_shipped_override_files_equal_the_complete_files_they_replace():
     assert px4.thrust_map == comp_cfg.ThrustMap("hover", 40.0, 0.49, 0.0, True)  # SIH: m g / 20 N
     # tau_s 0.1: PX4's rate loop with SIH's motor lag, fitted to recorded flights (docs/sitl-px4.md)
     assert (px4.tau_s, px4.autopilot.profile, px4.estimator.held_before_mission) == (0.1, "px4", False)
-    g = px4.out_of_plane.gains  # the lateral hold with integral action and the rate from positions
-    assert (g.lateral_ki_per_s3, g.max_integral_roll_rad, g.lateral_rate_source) == (5.0, 0.1, "positions")
-    assert dataclasses.replace(g, lateral_ki_per_s3=0.0, max_integral_roll_rad=0.0,
-                               lateral_rate_source="reported") == base.out_of_plane.gains
+    g = px4.out_of_plane.gains  # the lateral hold with integral action and the rate from positions, its gains
+    # for PX4's dead time (wn 1.25 rad/s, damping 0.7: docs/sitl-px4.md, session 6; tests/test_lateral_hold.py)
+    assert (g.lateral_kp_per_s2, g.lateral_kd_per_s, g.lateral_ki_per_s3, g.max_integral_roll_rad,
+            g.lateral_rate_source) == (1.5625, 1.75, 0.44, 0.1, "positions")
+    assert dataclasses.replace(g, lateral_kp_per_s2=6.25, lateral_kd_per_s=5.0, lateral_ki_per_s3=0.0,
+                               max_integral_roll_rad=0.0, lateral_rate_source="reported") == base.out_of_plane.gains
     assert px4.session == base.session and px4.watchdog == base.watchdog
     ap = load_companion_config(CONFIG / "companion_ardupilot.yaml")
     assert (ap.link.connect, ap.thrust_map.hover_thrust, ap.autopilot.profile) == ("tcp:127.0.0.1:5760", 0.39,

@@ -7,7 +7,8 @@ One flight (:func:`fly_once`):
 2. PX4 started in an empty working directory (fresh parameters) as ``sihsim_quadx``, on the first free
    instance N (PX4's lock files in /tmp are shared by all namespaces); wait for "Ready for takeoff";
 3. the world process (tests/sitl/sitl_world.py: truth and GCS recorder, moving-obstacle sender);
-4. MIS_TAKEOFF_ALT = the scenario's start height, ``commander takeoff``, wait until the truth is there, settle;
+4. MIS_TAKEOFF_ALT = the scenario's start height, ``commander takeoff``, wait until the truth is there and the
+   hold has come to rest (README: "wait until the hold has settled");
 5. ``companion fly`` against PX4's onboard link (UDP 14540 + N);
 6. judge on the truth: clearance to every obstacle (moving ones at the positions that were sent), |lateral|,
    final error at the end of the mission;
@@ -38,6 +39,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 WORLD = Path(__file__).resolve().parent / "sitl_world.py"
+DEFAULT_CONTROLLER = ROOT / "config" / "controller.yaml"  # companion fly's default --controller-config
 EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH (map projection)
 
 
@@ -53,6 +55,11 @@ class FlightOptions:
     controller_config: Path = ROOT / "config" / "controller.yaml"
     airframe: Path = ROOT / "config" / "airframes" / "px4_sih_quadx.yaml"
     settle_s: float = 3.0  # after reaching the take-off height
+    # then until the hold is at rest on the truth: moved less than rest_max_move_m in each axis over the last
+    # rest_window_s (at most rest_timeout_s; then flown anyway, with a note)
+    rest_window_s: float = 2.0
+    rest_max_move_m: float = 0.05
+    rest_timeout_s: float = 30.0
     fly_timeout_s: float = 180.0
     params: dict = field(default_factory=dict)  # extra PX4 parameters set before take-off
     # PX4 parameters in effect from boot, for those that need a reboot (e.g. EKF2_HGT_REF): PX4 is booted once
@@ -102,6 +109,7 @@ class FlightResult:
     min_height_m: float | None = None
     hit_ground: bool | None = None
     load_avg_1min: float | None = None  # the machine's load when the companion started (real time: it matters)
+    rest_wait_s: float | None = None  # how long after settle_s the hold took to come to rest
 
 
 # ------------------------------------------------------------------------------------------ processes
@@ -208,6 +216,16 @@ def _derived_companion_config(src: Path, instance: int, dst: Path) -> dict:
     return data
 
 
+def _rel(path) -> str:
+    """``path`` relative to the repository root when it is inside it (companion fly runs there), as the README
+    writes it."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(ROOT))
+    except ValueError:
+        return str(p)
+
+
 def _truth_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -234,6 +252,15 @@ class Truth:
     def plane(self, heading_rad: float, offset_m: float) -> list[tuple[float, float, float, float]]:
         c, s = math.cos(heading_rad), math.sin(heading_rad)
         return [(w, n * c + e * s, u, -n * s + e * c - offset_m) for w, n, e, u in zip(self.wall, self.n, self.e, self.up)]
+
+
+def _at_rest(truth: Truth, window_s: float, max_move_m: float) -> bool:
+    """The truth moved less than ``max_move_m`` north, east and up over the last ``window_s`` (and covers it)."""
+    w = truth.wall
+    if not w or w[-1] - w[0] < window_s:
+        return False
+    i = _bisect1(w, w[-1] - window_s)
+    return all(max(a[i:]) - min(a[i:]) < max_move_m for a in (truth.n, truth.e, truth.up))
 
 
 def _gcs(path: Path) -> list[dict]:
@@ -451,9 +478,23 @@ def fly_once(opts: FlightOptions, run_dir: Path) -> FlightResult:
 
             _wait_for(_up, 60.0, f"truth height {start_up_m - 0.3:.1f} m after take-off")
             time.sleep(opts.settle_s)
-            fly_cmd = ns.cmd(sys.executable, "-m", "companion", "fly", "--config", str(ccfg_path),
-                             "--controller-config", str(ctl_path), "--airframe", str(opts.airframe),
-                             "--scenario", str(opts.scenario), "--out", str(run_dir / "fly"),
+            # README: wait until the hold has settled. PX4's hold still drifted at 0.15-0.25 m/s sideways 6 s
+            # after reaching the height (docs/sitl-px4.md, session 6); the companion starts from a vehicle at rest
+            t_wait = time.monotonic()
+            try:
+                _wait_for(lambda: _at_rest(Truth(_truth_rows(truth_csv)), opts.rest_window_s, opts.rest_max_move_m),
+                          opts.rest_timeout_s, f"the hold at rest (moved < {opts.rest_max_move_m:g} m in every axis "
+                          f"over {opts.rest_window_s:g} s, truth)")
+            except HarnessError as exc:  # fly anyway and say so: the flight is judged as it is
+                result.note = f"{exc}; flown anyway"
+            result.rest_wait_s = time.monotonic() - t_wait
+            # the README's command: the shipped files as they are (a derived copy only for another PX4 instance's
+            # port; the controller file only when it is not the default)
+            fly_cfg = ccfg_path if instance else Path(opts.companion_config)
+            ctl = [] if ctl_path.resolve() == DEFAULT_CONTROLLER.resolve() else ["--controller-config", str(ctl_path)]
+            fly_cmd = ns.cmd(sys.executable, "-m", "companion", "fly", "--config", _rel(fly_cfg), *ctl,
+                             "--airframe", _rel(opts.airframe),
+                             "--scenario", _rel(opts.scenario), "--out", str(run_dir / "fly"),
                              *(["--rt-priority", str(opts.rt_priority + 1)] if opts.rt_priority else []))
             (run_dir / "fly-command.txt").write_text(" ".join(fly_cmd) + "\n")
             result.load_avg_1min = os.getloadavg()[0]
