@@ -44,3 +44,34 @@ def test_bad_reports_are_counted_and_ignored_and_the_cap_holds():
     with pytest.raises(ValueError):
         AccuracyMargin(MarginConfig(sigma_factor=-1.0))
     assert math.isfinite(m.at(2.0)[1])
+
+
+def test_mission_start_takes_the_target_at_once_then_the_rate_bound_holds():
+    m = AccuracyMargin(MarginConfig(sigma_factor=2.0, max_rate_m_s=0.2))
+    m.report(0.3, 0.4)  # before the mission: target 1.0 m
+    assert m.start(5.0) == pytest.approx(1.0)
+    assert m.at(5.0) == (pytest.approx(1.0), 0.0) and m.at(5.5) == (pytest.approx(1.0), 0.0)
+    m.report(0.6, 0.8)  # target 2.0 m: followed at 0.2 m/s from here on
+    v, r = m.at(6.5)
+    assert v == pytest.approx(1.2) and r == pytest.approx(0.2)
+    assert m.max_margin_seen_m == pytest.approx(1.2)
+    # no report before the start: 0, and the first one is ramped to
+    m2 = AccuracyMargin(MarginConfig(sigma_factor=2.0, max_rate_m_s=0.2))
+    assert m2.start(0.0) == 0.0
+    m2.report(0.3, 0.4)
+    assert m2.at(1.0)[0] == pytest.approx(0.2)
+
+
+def test_the_loop_widens_the_barriers_by_the_whole_margin_from_mission_start(tmp_path):
+    from test_fly_loop import _period, _runner, _start
+
+    from companion.estimation.margin import AccuracyMargin
+
+    r, link, sc, clock = _runner(tmp_path)  # scenario (c): the mover, radius 0.5 m
+    r.margin = AccuracyMargin(MarginConfig(sigma_factor=2.0, max_rate_m_s=0.2))
+    r.on_estimator_status(0.3, 0.4)  # PX4's ESTIMATOR_STATUS before the mission: 2 sigma = 1.0 m
+    T = _start(r, sc, clock)
+    _period(r, sc, T, clock=clock)
+    assert r.mission_t0_ms == T
+    (ob,) = r._obstacle_states(0.004, r._vt(T + 4))
+    assert ob.radius_m == pytest.approx(0.5 + 1.0) and ob.radius_rate_m_s == pytest.approx(0.0)

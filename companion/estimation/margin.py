@@ -10,9 +10,10 @@ its onboard link). Each barrier's radius is widened by
 so that a true position within k σ of the estimate stays outside the physical disk whenever the estimate stays
 outside the widened one. ArduPilot sends no such accuracy: its EKF_STATUS_REPORT carries normalised innovation
 test ratios, mapped to metres by :class:`ArduPilotInnovationScale` (a lower bound of the innovation's size, used
-in place of σ). The margin moves toward its target at most ``max_rate_m_s`` (a radius that jumps
-would put an estimate that was safe inside a barrier at once); its rate is passed to the barrier as the
-radius rate, which the CBF accounts for. Before any report, and with k = 0, the margin is 0.
+in place of σ). At mission start the margin is its target (``start``); from then on it moves toward its target
+at most ``max_rate_m_s`` (a radius that jumps would put an estimate that was safe inside a barrier at once); its
+rate is passed to the barrier as the radius rate, which the CBF accounts for. Before any report, and with k = 0,
+the margin is 0.
 """
 
 from __future__ import annotations
@@ -50,6 +51,15 @@ class AccuracyMargin:
         self.reports += 1
         self.target_m = min(self.cfg.sigma_factor * math.hypot(h, v), self.cfg.max_margin_m)
         return True
+
+    def start(self, t_s: float) -> float:
+        """The mission (and with it every barrier) begins at vehicle time ``t_s``: the margin is its target at once,
+        not a ramp from 0 (which left a 0.84 m margin at 0.4 m when (c)'s mover first passed, at t = 2 s:
+        docs/sitl-px4.md, session 6). No barrier existed before, so no safe estimate is put inside one; a start
+        inside a widened disk is refused by the start check. Later reports move it at ``max_rate_m_s`` as before."""
+        self._m, self._t, self._rate = self.target_m, t_s, 0.0
+        self.max_margin_seen_m = max(self.max_margin_seen_m, self._m)
+        return self._m
 
     def at(self, t_s: float) -> tuple[float, float]:
         """(margin m, its rate m/s) at vehicle time ``t_s`` (non-decreasing times)."""

@@ -410,6 +410,8 @@ class PeriodLoop:
         self.ekf.set_held(False)
         self._maybe_reacquire(at_start=True)  # a held estimate the vehicle flew away from (a starved loop)
         self.ctrl.reset()
+        if self.margin.cfg.sigma_factor > 0.0:  # the barriers begin now, widened by the accuracy reported so far
+            self.margin.start(self._vt(t_ms))
         try:
             obstacles = self._obstacle_states(0.0, self._vt(t_ms))
             self.ctrl.check_start(0.0, self.ekf.x, obstacles)
