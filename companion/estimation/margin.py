@@ -54,7 +54,7 @@ class AccuracyMargin:
 
     def start(self, t_s: float) -> float:
         """The mission (and with it every barrier) begins at vehicle time ``t_s``: the margin is its target at once,
-        not a ramp from 0 (which left a 0.84 m margin at 0.4 m when (c)'s mover first passed, at t = 2 s:
+        not a ramp from 0 (which gave every mission's first 4.2 s less than PX4's 0.84 m on GNSS:
         docs/sitl-px4.md, session 6). No barrier existed before, so no safe estimate is put inside one; a start
         inside a widened disk is refused by the start check. Later reports move it at ``max_rate_m_s`` as before."""
         self._m, self._t, self._rate = self.target_m, t_s, 0.0
