@@ -6,7 +6,7 @@ It was recorded with ``python3 tests/test_controller_golden.py --record`` on com
 the changes that made the step faster; a refactor of the step must leave every digest unchanged.
 
 Cases: the bench's synthetic states (far / near / active rings, k = 1 .. 64: the scalar and the vectorised
-path, the fallback), configuration variants (analytic θ̇_c, zeroing rows, a ≠ 1, robust margin, no position
+path, the fallback), configuration variants (analytic θ̇_c, zeroing rows, tilt limit, a ≠ 1, robust margin, no position
 barrier, CBF off, escape off, thrust share, min-norm objective, the OSQP backend) and closed-loop flights on
 the model's RK4 dynamics in which the position barrier binds and the escape detects and resolves a stall.
 """
@@ -75,6 +75,8 @@ def _cfg(variant: str) -> tuple[ControllerConfig, dict]:
         c = replace(c, position=replace(c.position, min_thrust_share=0.3))
     elif variant == "minnorm":
         c = replace(c, position=replace(c.position, objective="min_norm", q_diag=(1.0, 2.0)))
+    elif variant == "tilt":
+        c = replace(c, position=replace(c.position, max_tilt_rad=0.35, min_thrust_share=0.2))
     elif variant == "cbfoff":
         kw["cbf_enabled"] = False
     elif variant == "osqp":
@@ -116,6 +118,11 @@ def _flight(name: str, variant: str) -> dict:
         x = (0.1, 0.0, 0.0, 0.0, -1.5, 0.0)
         ref = SetpointRef(0.2, -4.0).sample(0.0)
         steps = 1000
+    elif name == "far":
+        obstacles = [ObstacleState("o0", (4.0, -2.0), radius_m=0.5), ObstacleState("o1", (6.0, 4.0), radius_m=0.5)]
+        x = (0.0, 0.0, 0.3, 0.0, 0.0, 0.0)
+        ref = SetpointRef(8.0, 3.0).sample(0.0)
+        steps = 1000
     else:
         raise ValueError(name)
     barriers = [barrier] * len(obstacles)
@@ -141,6 +148,8 @@ for _v in ("analytic", "zeroing", "a2", "margin", "nopb", "noesc", "share", "min
 for _name in ("behind", "dive"):
     for _v in ("default", "analytic", "noesc", "nopb"):
         CASES.append((f"flight-{_name}-{_v}", ("flight", _name, _v)))
+for _v in ("default", "tilt", "analytic"):
+    CASES.append((f"flight-far-{_v}", ("flight", "far", _v)))
 
 
 def _run(spec: tuple) -> dict:
@@ -174,6 +183,7 @@ def test_golden_cases_exercise_the_paths_that_changed():
     assert cases["syn-active-k3-default"]["counts"]["position_barrier"] > 0
     assert sum(c["counts"]["fallback"] for c in cases.values()) > 0
     assert sum(c["counts"]["infeasible"] for c in cases.values()) > 0
+    assert cases["flight-far-tilt"]["counts"]["tilt_clipped"] > 0
 
 if __name__ == "__main__" and "--record" in sys.argv:
     import subprocess
