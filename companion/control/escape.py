@@ -106,6 +106,11 @@ class Escape:
             key, value, problem, allowed = problems[0]
             raise ValueError(f"controller config {key} = {value!r}: {problem} (allowed: {allowed})")
         self.settings = settings
+        # the detector's settings as plain attributes: reference() and observe() run every control step
+        self._window_s = settings.window_s
+        self._min_progress_m = settings.min_progress_m
+        self._min_distance_m = settings.min_distance_m
+        self._max_reference_speed_m_s = settings.max_reference_speed_m_s
         self._params = [(float(b), max(float(k), 0.0)) for b, k in barrier_params]
         self.ground_y_m = None if ground_y_m is None else float(ground_y_m)
         self.reset()
@@ -151,7 +156,8 @@ class Escape:
                 if not s.enabled:
                     return ref
                 return self._carrot(px, py, disks)
-        elif self._stall_now(t_s) and self._finite(obstacles):
+        elif (len(self._hist) >= 2 and t_s - self._hist[0][0] >= self._window_s  # (the window is not yet full)
+              and self._stall_now(t_s) and self._finite(obstacles)):
             self.stalled = True
             self.stall_events += 1
             self.stall_steps += 1
@@ -167,34 +173,40 @@ class Escape:
 
     def observe(self, binding: bool) -> None:
         """After the step: whether a CBF row was binding on the input returned."""
-        if self._pending is None:
+        p = self._pending
+        if p is None:
             return
-        t, d, v = self._pending
         self._pending = None
+        t = p[0]
+        binding = bool(binding)
+        fast = p[2] > self._max_reference_speed_m_s
         h = self._hist
-        e = (t, d, bool(binding), v > self.settings.max_reference_speed_m_s)
-        h.append(e)
-        self._n_binding += e[2]
-        self._n_fast += e[3]
-        w = self.settings.window_s
-        while len(h) > 2 and h[1][0] <= t - w:
+        h.append((t, p[1], binding, fast))
+        if binding:
+            self._n_binding += 1
+        if fast:
+            self._n_fast += 1
+        cutoff = t - self._window_s
+        while len(h) > 2 and h[1][0] <= cutoff:
             old = h.popleft()
-            self._n_binding -= old[2]
-            self._n_fast -= old[3]
+            if old[2]:
+                self._n_binding -= 1
+            if old[3]:
+                self._n_fast -= 1
 
     # -- detection -------------------------------------------------------------------------------
     def _stall_now(self, t_s: float) -> bool:
         h = self._hist
-        s = self.settings
-        if len(h) < 2 or self._pending is None:
+        p = self._pending
+        if len(h) < 2 or p is None:
             return False
         t0, d0 = h[0][0], h[0][1]
-        if t_s - t0 < s.window_s:
+        if t_s - t0 < self._window_s:
             return False
-        d = self._pending[1]
-        if d <= s.min_distance_m or d0 - d >= s.min_progress_m:
+        d = p[1]
+        if d <= self._min_distance_m or d0 - d >= self._min_progress_m:
             return False
-        if self._pending[2] > s.max_reference_speed_m_s or self._n_fast:
+        if p[2] > self._max_reference_speed_m_s or self._n_fast:
             return False
         return 2 * self._n_binding >= len(h)
 
