@@ -131,6 +131,17 @@ class SequentialController:
         # the position level's barrier filter (cbf.position_barrier; math.md, "The position level's barrier")
         self._position_barrier = self.cbf_enabled and bool(cb.position_barrier) and bool(self.barriers)
         # deadlock detection and escape: changes only the reference of the position level (docs/deadlock.md)
+        # constants the step reads, as plain attributes (config and model are frozen): attribute chains through
+        # the config objects cost more than the arithmetic they feed
+        self._gains = config.position
+        og = config.orientation
+        self._J = model.inertia_kg_m2
+        self._k2 = og.k2
+        self._eps2 = og.eps2
+        self._eta2 = og.eta2
+        self._tau_s = og.theta_rate_filter_tau_s
+        self._weight_n = model.mass_kg * model.gravity_m_s2  # m g, as the position level computes it
+        self._gamma_h = cb.gamma_h
         self.escape = Escape(config.escape, [(b.beta, b.sigma_k1 if b.kind != "none" else 0.0) for b in self.barriers],
                              ground_y_m)
         self.reset()
@@ -219,12 +230,12 @@ class SequentialController:
         while the thrust vector the position level asks for, T* = f* + m g e_y, has no component away from it
         (r_j·T* ≤ 0), the row of the plain barrier's second-order CBF (pole −γ_h twice) on the net force; f* is
         replaced by the nearest force that meets these rows. ``terms``: C_j per obstacle (a list, or the
-        array of the vectorised path)."""
+        array of the vectorised path). (The scalar path runs the same test inline in :meth:`step`.)"""
         model = self.model
         m = model.mass_kg
         tx = pos.force_n[0]
-        ty = pos.force_n[1] + m * model.gravity_m_s2
-        gamma = self.config.cbf.gamma_h
+        ty = pos.force_n[1] + self._weight_n
+        gamma = self._gamma_h
         rows = []
         for j, ob in enumerate(obstacles):
             c_j = float(terms[j])
@@ -235,11 +246,16 @@ class SequentialController:
                 continue
             r = position_barrier_row(px, py, vx, vy, ob, self.barriers[j].beta, gamma, m)
             rows.append((r.n_x, r.n_y, r.rhs))
-        out = filter_position_force(pos, rows, st, ct, self.config.position, model)
+        if not rows:
+            return pos
+        out = filter_position_force(pos, rows, st, ct, self._gains, model)
         if out is not pos:
             self.counts["position_barrier"] += 1
         return out
 
+    # Long on purpose (like solve_position_qp): the whole step on plain floats, run every control period. Helper
+    # methods per stage cost a call and a result tuple each, and at k = 3 the step is ~25 µs; the stages are
+    # marked 1.-5. as math.md orders them.
     def step(self, t_s: float, state: Sequence[float], ref: RefSample, obstacles: Sequence[ObstacleState]) -> StepResult:
         """One control step at time ``t_s`` (s, the reference's clock).
 
@@ -249,25 +265,94 @@ class SequentialController:
         x = _as_state(state)
         if not math.isfinite(t_s):
             raise ValueError(f"t_s = {t_s!r}: must be finite")
-        if len(obstacles) != len(self.barriers):
+        barriers = self.barriers
+        if len(obstacles) != len(barriers):
             self._check_obstacles(obstacles)
         px, py, th, vx, vy, theta_rate = x
         st = math.sin(th)
         ct = math.cos(th)
-        # 1. position level: the thrust command F_c and the attitude command θ_c
-        pos = self._position_level(t_s, px, py, vx, vy, st, ct, ref, obstacles)
+        model = self.model
+        cbf_enabled = self.cbf_enabled
+        esc = self.escape
+        # 1. position level: the closed-form QP on the reference (the escape's, while it handles a stall); with
+        # the analytic θ̇_c source, the acceleration the thrust last returned gives
+        if self._analytic_rate:
+            a_thr = self._prev_thrust_n / model.mass_kg
+            acc: tuple[float, float] | None = (a_thr * st, a_thr * ct - model.gravity_m_s2)
+        else:
+            acc = None
+        if cbf_enabled:
+            ref = esc.reference(t_s, px, py, ref, obstacles)
+        pos = solve_position_qp(px, py, vx, vy, st, ct, ref, self._gains, model, acc)
+        if not math.isfinite(pos.thrust_cmd_n + pos.theta_c_rad + pos.clf_value):
+            raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
         # 2. barriers: ĥ, ĝ and the CBF rows (all checked finite before the θ̇_c filter moves)
         if self._bank is None:
-            h_vals, g_vals, rows, qp_rows, c_vals = self._rows_scalar(px, py, st, ct, vx, vy, theta_rate, obstacles)
+            terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(barriers, obstacles)]
+            for t, o in zip(terms, obstacles):
+                if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
+                    raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
+            h_vals = tuple([t.h for t in terms])
+            g_vals = tuple([t.g_hat for t in terms])
+            if not cbf_enabled:
+                rows = ()
+            elif self._rhs_cubic:
+                gba = self._gb_over_a
+                margin = self._margin
+                rows = tuple([CbfRow(t.a_f, t.a_m, -t.c - gba * t.h * t.h * t.h + margin) for t in terms])
+            else:
+                cbf_rhs = self.cbf_rhs
+                rows = tuple([CbfRow(t.a_f, t.a_m, cbf_rhs(t.h, t.c)) for t in terms])
+            qp_rows = rows
+            # 2b. the position level's barrier (math.md): a dive onto an obstacle the orientation rows cannot
+            # stop; see _filter_position (the same test, inline: it rarely finds a row)
+            if self._position_barrier:
+                tx = pos.force_n[0]
+                ty = pos.force_n[1] + self._weight_n
+                prows = None
+                for j, t in enumerate(terms):
+                    if not t.c < 0.0:
+                        continue
+                    ob = obstacles[j]
+                    cx, cy = ob.center_m
+                    if (px - cx) * tx + (py - cy) * ty > 0.0:
+                        continue
+                    r = position_barrier_row(px, py, vx, vy, ob, barriers[j].beta, self._gamma_h, model.mass_kg)
+                    if prows is None:
+                        prows = []
+                    prows.append((r.n_x, r.n_y, r.rhs))
+                if prows is not None:
+                    out = filter_position_force(pos, prows, st, ct, self._gains, model)
+                    if out is not pos:
+                        self.counts["position_barrier"] += 1
+                        pos = out
         else:
             h_vals, g_vals, rows, qp_rows, c_vals = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
-        # 2b. the position level's barrier (math.md): a dive onto an obstacle the orientation rows cannot stop
-        if self._position_barrier:
-            pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, c_vals)
-        # 3. orientation level: θ̇_c, the orientation CLF V_θ and its row
+            if self._position_barrier:
+                pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, c_vals)
+        # 3. orientation level: θ̇_c (the position level's analytic rate, or the wrapped finite difference of
+        # successive θ_c through a first-order low-pass, θ̈_c = 0), the orientation CLF V_θ and its row:
+        # e = θ − θ_c, ė = θ̇ − θ̇_c, V_θ = ½ J ė² + ½ k₂ e² + ε₂ e ė, row −(ė + ε₂ e / J) M − δ ≤ −(k₂ e ė + ε₂ ė² + η₂ V_θ)
         theta_c = pos.theta_c_rad
-        theta_rate_c = self._theta_rate_command(t_s, pos)
-        v_theta, clf_m, clf_rhs = self._orientation_clf(th, theta_rate, theta_c, theta_rate_c)
+        if self._analytic_rate:
+            theta_rate_c = pos.theta_c_rate_rad_s
+        else:
+            prev_t = self._prev_t
+            if prev_t is not None and t_s > prev_t:
+                dt = t_s - prev_t
+                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
+                self._theta_rate_c += dt / (self._tau_s + dt) * (raw - self._theta_rate_c)
+            theta_rate_c = self._theta_rate_c
+        self._prev_t = t_s
+        self._prev_theta_c = theta_c
+        J = self._J
+        k2 = self._k2
+        eps2 = self._eps2
+        e = wrap_angle_rad(th - theta_c)
+        ed = theta_rate - theta_rate_c
+        v_theta = 0.5 * J * ed * ed + 0.5 * k2 * e * e + eps2 * e * ed
+        clf_m = -(ed + eps2 * e / J)
+        clf_rhs = -(k2 * e * ed + eps2 * ed * ed + self._eta2 * v_theta)
         # 4. the QP, verified on the input returned, or the safety-first fallback
         problem = OrientationProblem(pos.thrust_cmd_n, clf_m, clf_rhs, qp_rows)
         F, M, status, worst, sol = self._solve_verified(problem, rows)
@@ -278,50 +363,25 @@ class SequentialController:
             slack = 0.0
         residual = -worst if worst < 0.0 else 0.0
         self._prev_thrust_n = F
-        esc = self.escape
-        esc.observe(worst <= BIND_TOL)
-        fallback = status is not StepStatus.SOLVED
+        if cbf_enabled:  # (without CBF rows the escape is never asked for a reference: nothing to observe)
+            esc.observe(worst <= BIND_TOL)
         c = self.counts
         c["steps"] += 1
-        c[status.value] += 1
-        if fallback:
+        if status is StepStatus.SOLVED:
+            c["solved"] += 1
+            fallback = False
+        else:
+            c[status.value] += 1
             c["fallback"] += 1
-        if pos.tilt_clipped:
+            fallback = True
+        tilt_clipped = pos.tilt_clipped
+        if tilt_clipped:
             c["tilt_clipped"] += 1
         return StepResult(
             F, M, status, fallback, h_vals, g_vals, residual, worst, slack, theta_c, theta_rate_c,
-            pos.thrust_cmd_n, pos.tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status, int(esc.stalled),
-            int(pos.barrier_filtered),
+            pos.thrust_cmd_n, tilt_clipped, pos.clf_value, v_theta, sol.iterations, sol.raw_status,
+            1 if esc.stalled else 0, 1 if pos.barrier_filtered else 0,
         )
-
-    def _position_level(self, t_s: float, px: float, py: float, vx: float, vy: float, st: float, ct: float,
-                        ref: RefSample, obstacles: Sequence[ObstacleState]) -> PositionResult:
-        """The position level's closed-form QP on the reference (the escape's, while it handles a stall); with
-        the analytic θ̇_c source, the acceleration the thrust last returned gives. Raises on a non-finite result."""
-        model = self.model
-        if self._analytic_rate:
-            a_thr = self._prev_thrust_n / model.mass_kg
-            acc: tuple[float, float] | None = (a_thr * st, a_thr * ct - model.gravity_m_s2)
-        else:
-            acc = None
-        if self.cbf_enabled:
-            ref = self.escape.reference(t_s, px, py, ref, obstacles)
-        pos = solve_position_qp(px, py, vx, vy, st, ct, ref, self.config.position, model, acc)
-        if not math.isfinite(pos.thrust_cmd_n + pos.theta_c_rad + pos.clf_value):
-            raise ValueError(f"reference {ref!r} at t = {t_s!r} s: gives a non-finite position command")
-        return pos
-
-    def _rows_scalar(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
-                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, tuple, tuple, list]:
-        """(ĥ per obstacle, ĝ per obstacle, CBF rows, rows given to the QP, C per obstacle), one barrier at a time."""
-        terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(self.barriers, obstacles)]
-        for t, o in zip(terms, obstacles):
-            if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
-                raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
-        h_vals = tuple(t.h for t in terms)
-        g_vals = tuple(t.g_hat for t in terms)
-        rows = tuple(CbfRow(t.a_f, t.a_m, self.cbf_rhs(t.h, t.c)) for t in terms) if self.cbf_enabled else ()
-        return h_vals, g_vals, rows, rows, [t.c for t in terms]
 
     def _rows_vector(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
                      obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple, np.ndarray]:
@@ -342,36 +402,6 @@ class SequentialController:
         rows = RowArray.from_arrays(arr.a_f, arr.a_m, self._cbf_rhs_array(arr.h, arr.c))
         return h_vals, g_vals, rows, (screen_rows(rows, self._lim) if self.screen_rows else rows), arr.c
 
-    def _theta_rate_command(self, t_s: float, pos: PositionResult) -> float:
-        """θ̇_c: the position level's analytic rate, or the wrapped finite difference of successive θ_c through
-        a first-order low-pass (θ̈_c = 0). Remembers this step's time and θ_c."""
-        theta_c = pos.theta_c_rad
-        if self._analytic_rate:
-            theta_rate_c = pos.theta_c_rate_rad_s
-        else:
-            prev_t = self._prev_t
-            if prev_t is not None and t_s > prev_t:
-                dt = t_s - prev_t
-                raw = wrap_angle_rad(theta_c - self._prev_theta_c) / dt
-                self._theta_rate_c += dt / (self.config.orientation.theta_rate_filter_tau_s + dt) * (raw - self._theta_rate_c)
-            theta_rate_c = self._theta_rate_c
-        self._prev_t = t_s
-        self._prev_theta_c = theta_c
-        return theta_rate_c
-
-    def _orientation_clf(self, th: float, theta_rate: float, theta_c: float,
-                         theta_rate_c: float) -> tuple[float, float, float]:
-        """(V_θ, the coefficient of M in the CLF row, the row's right-hand side) for e = θ − θ_c, ė = θ̇ − θ̇_c:
-        V_θ = ½ J ė² + ½ k₂ e² + ε₂ e ė, row −(ė + ε₂ e / J) M − δ ≤ −(k₂ e ė + ε₂ ė² + η₂ V_θ)."""
-        og = self.config.orientation
-        J = self.model.inertia_kg_m2
-        e = wrap_angle_rad(th - theta_c)
-        ed = theta_rate - theta_rate_c
-        v_theta = 0.5 * J * ed * ed + 0.5 * og.k2 * e * e + og.eps2 * e * ed
-        clf_m = -(ed + og.eps2 * e / J)
-        clf_rhs = -(og.k2 * e * ed + og.eps2 * ed * ed + og.eta2 * v_theta)
-        return v_theta, clf_m, clf_rhs
-
     def _solve_verified(self, problem: OrientationProblem, rows) -> tuple[float, float, StepStatus, float, object]:
         """(F, M, status, worst CBF margin at (F, M), the solver's solution). The solver's answer, clipped at
         the bounds, if it solved and every row holds on it to the residual tolerance; otherwise the fallback:
@@ -387,8 +417,16 @@ class SequentialController:
         M = sol.moment_nm
         if sol.status is QPStatus.SOLVED and math.isfinite(F) and math.isfinite(M):
             # clip the solver's round-off at the bounds, then verify on the input actually returned
-            F = min(max(F, 0.0), lim.max_thrust_n)
-            M = min(max(M, -lim.max_moment_nm), lim.max_moment_nm)
+            # (the same values as min(max(F, 0), F_max) and min(max(M, −M_max), M_max), without two calls each)
+            if F < 0.0:
+                F = 0.0
+            elif lim.max_thrust_n < F:
+                F = lim.max_thrust_n
+            m_max = lim.max_moment_nm
+            if M < -m_max:
+                M = -m_max
+            elif m_max < M:
+                M = m_max
             worst = _worst_margin(rows, F, M)
             if worst >= -self._tol:
                 return F, M, StepStatus.SOLVED, worst, sol
@@ -408,7 +446,7 @@ class SequentialController:
 VECTORIZE_FROM_K = 20
 
 def _worst_margin(rows: Sequence[CbfRow], F: float, M: float) -> float:
-    if isinstance(rows, RowArray):
+    if type(rows) is not tuple and isinstance(rows, RowArray):  # (the ABC's isinstance costs more than the loop)
         if not len(rows):
             return math.inf
         return float((rows.a_f * F + rows.a_m * M - rows.rhs).min())
@@ -426,7 +464,9 @@ def _as_state(state: Sequence[float]) -> tuple[float, float, float, float, float
     if len(state) != 6:
         raise ValueError(f"state must have 6 entries (x, y, theta, vx, vy, theta_rate), got {len(state)}")
     x = (float(state[0]), float(state[1]), float(state[2]), float(state[3]), float(state[4]), float(state[5]))
-    for name, v in zip(("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s"), x):
-        if not math.isfinite(v):
-            raise ValueError(f"state {name} = {v!r}: must be finite")
+    # one sum first: finite entries give a finite sum unless it overflows; then the entries one by one
+    if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]):
+        for name, v in zip(("x_m", "y_m", "theta_rad", "vx_m_s", "vy_m_s", "theta_rate_rad_s"), x):
+            if not math.isfinite(v):
+                raise ValueError(f"state {name} = {v!r}: must be finite")
     return x

@@ -40,7 +40,7 @@ class PositionResult(NamedTuple):
     barrier_filtered: bool = False  # the position level's barrier rows changed f* (filter_position_force)
 
 
-# Long (about 90 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
+# Long (about 100 lines) on purpose: the position level's closed-form QP on plain floats, run every control step;
 # it reads top to bottom as math.md writes it (V, the CLF row, f*, θ_c, the tilt clip, θ̇_c), and helpers
 # would cost a call and a tuple each on the controller's hot path.
 def _tilt_guard(tx: float, ty: float, theta_c: float, lim: float) -> tuple[float, float, float, bool]:
@@ -147,10 +147,25 @@ def solve_position_qp(
             dfy += dlam * wy + lam * dwy
         t2 = tx * tx + ty * ty
         theta_c_rate = (ty * dfx - tx * dfy) / t2 if t2 > 0.0 else 0.0  # T = 0 only with T_y ≤ 0: clipped below
-    tx, ty, theta_c, clipped = _tilt_guard(tx, ty, theta_c, gains.max_tilt_rad)
-    if clipped and accel_m_s2 is not None:
-        theta_c_rate = 0.0  # held at the limit
-    f_c = _thrust_along_axis(tx, ty, sin_th, cos_th, gains.min_thrust_share)
+    # _tilt_guard and _thrust_along_axis, inline (two calls and a tuple fewer on the hot path; the same operations)
+    lim = gains.max_tilt_rad
+    if theta_c > lim or theta_c < -lim or ty <= 0.0:
+        mag = math.hypot(tx, ty)
+        theta_c = math.copysign(lim, tx if tx != 0.0 else 1.0)
+        tx, ty = mag * math.sin(theta_c), mag * math.cos(theta_c)
+        clipped = True
+        if accel_m_s2 is not None:
+            theta_c_rate = 0.0  # held at the limit
+    else:
+        clipped = False
+    f_c = tx * sin_th + ty * cos_th
+    share = gains.min_thrust_share
+    if share > 0.0:
+        floor = share * math.hypot(tx, ty)
+        if f_c < floor:
+            f_c = floor
+    if f_c < 0.0:
+        f_c = 0.0
     return PositionResult((fx, fy), (tx, ty), f_c, theta_c, clipped, V, active, (ex, ey), theta_c_rate)
 
 

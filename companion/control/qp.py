@@ -335,16 +335,17 @@ class DaqpBackend:
             A[1:, 1] = rows.a_m / n
             np.maximum(rows.rhs / n, -_INF, out=bl[4:])
         elif k:
-            coef = []
-            low = []
-            for r in rows:
-                n = math.hypot(r.a_f, r.a_m)
+            # element by element: for a few rows, a numpy element store (~0.1 µs) is far cheaper than turning a
+            # list of pairs into an array slice (~1.5 µs at k = 3); the same values either way
+            for i, r in enumerate(rows, 1):
+                a_f, a_m, rhs = r
+                n = math.hypot(a_f, a_m)
                 if not n > 1e-12:
                     n = 1.0
-                coef.append((r.a_f / n, r.a_m / n))
-                low.append(max(r.rhs / n, -_INF))
-            A[1:, :2] = coef
-            bl[4:] = low
+                A[i, 0] = a_f / n
+                A[i, 1] = a_m / n
+                lo = rhs / n
+                bl[3 + i] = -_INF if -_INF > lo else lo  # max(lo, −∞), NaN kept as max() keeps it
         sense[:] = 0
         x, _fval, flag, info = self._daqp.solve(self._H, self._f, A, bu, bl, sense, **self._settings)
         if flag == 1:
