@@ -289,43 +289,55 @@ class SequentialController:
         # 2. barriers: ĥ, ĝ and the CBF rows (all checked finite before the θ̇_c filter moves)
         if self._bank is None:
             terms = [b.terms_at(px, py, st, ct, vx, vy, theta_rate, o) for b, o in zip(barriers, obstacles)]
-            for t, o in zip(terms, obstacles):
-                if not math.isfinite(t.h + t.a_f + t.a_m + t.c):
-                    raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
-            h_vals = tuple([t.h for t in terms])
-            g_vals = tuple([t.g_hat for t in terms])
-            if not cbf_enabled:
-                rows = ()
-            elif self._rhs_cubic:
-                gba = self._gb_over_a
-                margin = self._margin
-                rows = tuple([CbfRow(t.a_f, t.a_m, -t.c - gba * t.h * t.h * t.h + margin) for t in terms])
-            else:
-                cbf_rhs = self.cbf_rhs
-                rows = tuple([CbfRow(t.a_f, t.a_m, cbf_rhs(t.h, t.c)) for t in terms])
-            qp_rows = rows
-            # 2b. the position level's barrier (math.md): a dive onto an obstacle the orientation rows cannot
-            # stop; see _filter_position (the same test, inline: it rarely finds a row)
-            if self._position_barrier:
+            # one pass: the finiteness check, ĥ and ĝ, the rows (cubic form), and 2b. the position level's barrier
+            # (math.md; the test of _filter_position, inline: a dive onto an obstacle the orientation rows cannot
+            # stop, rarely a row). Nothing here has a side effect before every obstacle has passed the check.
+            pb = self._position_barrier
+            if pb:
                 tx = pos.force_n[0]
                 ty = pos.force_n[1] + self._weight_n
-                prows = None
-                for j, t in enumerate(terms):
-                    if not t.c < 0.0:
-                        continue
+            cubic_rows = cbf_enabled and self._rhs_cubic
+            gba = self._gb_over_a
+            margin = self._margin
+            h_list = []
+            g_list = []
+            row_list = []
+            prows = None
+            for j, t in enumerate(terms):
+                h = t.h
+                c = t.c
+                a_f = t.a_f
+                a_m = t.a_m
+                if not math.isfinite(h + a_f + a_m + c):
+                    o = obstacles[j]
+                    raise ValueError(f"obstacle {o.id!r}: non-finite barrier terms from {o!r}")
+                h_list.append(h)
+                g_list.append(t.g_hat)
+                if cubic_rows:
+                    row_list.append(CbfRow(a_f, a_m, -c - gba * h * h * h + margin))
+                if pb and c < 0.0:
                     ob = obstacles[j]
                     cx, cy = ob.center_m
-                    if (px - cx) * tx + (py - cy) * ty > 0.0:
-                        continue
-                    r = position_barrier_row(px, py, vx, vy, ob, barriers[j].beta, self._gamma_h, model.mass_kg)
-                    if prows is None:
-                        prows = []
-                    prows.append((r.n_x, r.n_y, r.rhs))
-                if prows is not None:
-                    out = filter_position_force(pos, prows, st, ct, self._gains, model)
-                    if out is not pos:
-                        self.counts["position_barrier"] += 1
-                        pos = out
+                    if (px - cx) * tx + (py - cy) * ty <= 0.0:
+                        r = position_barrier_row(px, py, vx, vy, ob, barriers[j].beta, self._gamma_h, model.mass_kg)
+                        if prows is None:
+                            prows = []
+                        prows.append((r.n_x, r.n_y, r.rhs))
+            h_vals = tuple(h_list)
+            g_vals = tuple(g_list)
+            if not cbf_enabled:
+                rows = ()
+            elif cubic_rows:
+                rows = tuple(row_list)
+            else:
+                cbf_rhs = self.cbf_rhs  # (|ĥ|^(2a+1) may overflow: only after every obstacle passed the check)
+                rows = tuple([CbfRow(t.a_f, t.a_m, cbf_rhs(t.h, t.c)) for t in terms])
+            qp_rows = rows
+            if prows is not None:
+                out = filter_position_force(pos, prows, st, ct, self._gains, model)
+                if out is not pos:
+                    self.counts["position_barrier"] += 1
+                    pos = out
         else:
             h_vals, g_vals, rows, qp_rows, c_vals = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
             if self._position_barrier:
