@@ -225,26 +225,39 @@ class SequentialController:
         return -c - self.config.cbf.gamma_b * h + self._margin
 
     def _filter_position(self, pos: PositionResult, px: float, py: float, vx: float, vy: float, st: float, ct: float,
-                         obstacles: Sequence[ObstacleState], terms) -> PositionResult:
+                         obstacles: Sequence[ObstacleState], terms, pre=None) -> PositionResult:
         """The position level's barrier (math.md): for each obstacle j whose ĥ_j decays under zero input (C_j < 0)
         while the thrust vector the position level asks for, T* = f* + m g e_y, has no component away from it
         (r_j·T* ≤ 0), the row of the plain barrier's second-order CBF (pole −γ_h twice) on the net force; f* is
         replaced by the nearest force that meets these rows. ``terms``: C_j per obstacle (a list, or the
-        array of the vectorised path). (The scalar path runs the same test inline in :meth:`step`.)"""
+        array of the vectorised path, with ``pre`` = ``BarrierBank.prepare(obstacles)``: then the two tests run
+        with numpy across obstacles, the same operations on the same doubles). (The scalar path runs the same
+        tests inline in :meth:`step`.)"""
         model = self.model
         m = model.mass_kg
         tx = pos.force_n[0]
         ty = pos.force_n[1] + self._weight_n
         gamma = self._gamma_h
+        if pre is not None:
+            # C_j < 0 and r_j·T* ≤ 0, across obstacles (a Python loop over 64 array elements costs ~10 µs)
+            neg = np.flatnonzero(terms < 0.0)
+            if not neg.size:
+                return pos
+            dot = (px - pre.cx[neg]) * tx + (py - pre.cy[neg]) * ty
+            candidates = neg[~(dot > 0.0)].tolist()
+        else:
+            candidates = []
+            for j, ob in enumerate(obstacles):
+                c_j = float(terms[j])
+                if not c_j < 0.0:
+                    continue
+                cx, cy = ob.center_m
+                if (px - cx) * tx + (py - cy) * ty > 0.0:
+                    continue
+                candidates.append(j)
         rows = []
-        for j, ob in enumerate(obstacles):
-            c_j = float(terms[j])
-            if not c_j < 0.0:
-                continue
-            cx, cy = ob.center_m
-            if (px - cx) * tx + (py - cy) * ty > 0.0:
-                continue
-            r = position_barrier_row(px, py, vx, vy, ob, self.barriers[j].beta, gamma, m)
+        for j in candidates:
+            r = position_barrier_row(px, py, vx, vy, obstacles[j], self.barriers[j].beta, gamma, m)
             rows.append((r.n_x, r.n_y, r.rhs))
         if not rows:
             return pos
@@ -339,9 +352,11 @@ class SequentialController:
                     self.counts["position_barrier"] += 1
                     pos = out
         else:
-            h_vals, g_vals, rows, qp_rows, c_vals = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles)
+            pre = self._bank.prepare(obstacles)  # type: ignore[union-attr]
+            h_vals, g_vals, rows, qp_rows, c_vals = self._rows_vector(px, py, st, ct, vx, vy, theta_rate, obstacles,
+                                                                      pre)
             if self._position_barrier:
-                pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, c_vals)
+                pos = self._filter_position(pos, px, py, vx, vy, st, ct, obstacles, c_vals, pre)
         # 3. orientation level: θ̇_c (the position level's analytic rate, or the wrapped finite difference of
         # successive θ_c through a first-order low-pass, θ̈_c = 0), the orientation CLF V_θ and its row:
         # e = θ − θ_c, ė = θ̇ − θ̇_c, V_θ = ½ J ė² + ½ k₂ e² + ε₂ e ė, row −(ė + ε₂ e / J) M − δ ≤ −(k₂ e ė + ε₂ ė² + η₂ V_θ)
@@ -396,10 +411,11 @@ class SequentialController:
         )
 
     def _rows_vector(self, px: float, py: float, st: float, ct: float, vx: float, vy: float, theta_rate: float,
-                     obstacles: Sequence[ObstacleState]) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple, np.ndarray]:
+                     obstacles: Sequence[ObstacleState], pre=None) -> tuple[tuple, tuple, RowArray | tuple, RowArray | tuple, np.ndarray]:
         """:meth:`_rows_scalar` with numpy across obstacles (``BarrierBank``); the rows that hold everywhere in
-        the input box are left out of the QP's (``screen_rows``)."""
-        arr = self._bank.terms_at(px, py, st, ct, vx, vy, theta_rate, obstacles)  # type: ignore[union-attr]
+        the input box are left out of the QP's (``screen_rows``). ``pre``: ``BarrierBank.prepare(obstacles)``."""
+        arr = self._bank.terms_at(px, py, st, ct, vx, vy, theta_rate,  # type: ignore[union-attr]
+                                  obstacles if pre is None else pre)
         # one product: any NaN or ±inf among the terms makes it NaN or ±inf (none can mask another)
         if not math.isfinite(float((arr.h + arr.c) @ (arr.a_f + arr.a_m))):
             bad = ~np.isfinite(arr.h + arr.a_f + arr.a_m + arr.c)
