@@ -1,6 +1,6 @@
 """SequentialController.step is bit-identical to the outputs recorded before the session-6 speed work.
 
-tests/data/controller_golden.json holds, for each case below, a digest per step of ``repr(StepResult)`` (floats
+tests/data/controller_golden.json holds, for each case below, a digest per step (12 hex digits of its sha256) of ``repr(StepResult)`` (floats
 in repr round-trip exactly, so equal reprs are equal bits, -0.0 and NaN included) and the final counters.
 It was recorded with ``python3 tests/test_controller_golden.py --record`` on commit 63dbb8a, before any of
 the changes that made the step faster; a refactor of the step must leave every digest unchanged.
@@ -168,8 +168,9 @@ def _golden() -> dict:
 def test_step_outputs_bit_identical(name, spec):
     want = _golden()["cases"][name]
     got = _run(spec)
-    assert len(got["steps"]) == len(want["steps"])
-    for i, (g, w) in enumerate(zip(got["steps"], want["steps"])):
+    want_steps = want["steps"].split()
+    assert len(got["steps"]) == len(want_steps)
+    for i, (g, w) in enumerate(zip(got["steps"], want_steps)):
         assert g == w, f"{name}: step {i} differs from the recorded output (digest {g} != {w})"
     assert got["counts"] == want["counts"]
 
@@ -191,6 +192,8 @@ if __name__ == "__main__" and "--record" in sys.argv:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()
     data = {"recorded_on": commit, "cases": {name: _run(spec) for name, spec in CASES}}
-    GOLDEN.write_text(json.dumps(data, indent=0, sort_keys=True) + "\n")
+    for c in data["cases"].values():
+        c["steps"] = " ".join(c["steps"])  # one line per case
+    GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     for name, c in data["cases"].items():
         print(name, c["counts"])
