@@ -189,7 +189,7 @@ def test_golden_cases_exercise_the_paths_that_changed():
 if __name__ == "__main__" and "--record" in sys.argv:
     import subprocess
 
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False,
                             cwd=Path(__file__).parent).stdout.strip()
     data = {"recorded_on": commit, "cases": {name: _run(spec) for name, spec in CASES}}
     for c in data["cases"].values():
