@@ -313,9 +313,11 @@ def drain(endpoints: list[Any], handle: Callable[[Any], None]) -> bool:
     return got
 
 
-def poll(endpoints: list[Any], timeout_s: float, handle: Callable[[Any], None]) -> bool:
+def poll(endpoints: list[Any], timeout_s: float, handle: Callable[[Any], None],
+         after_select: Callable[[], None] | None = None) -> bool:
     """Block up to ``timeout_s`` for any endpoint to be readable, then hand what the readable ones hold to
-    ``handle``; whether any was readable."""
+    ``handle``; whether any was readable. ``after_select()``, when given, is called once the wait is over (the
+    period trace: sim_vehicle/periodtrace.py)."""
     fds = [ep.fd for ep in endpoints]
     try:
         ready, _, _ = select.select(fds, [], [], max(0.0, timeout_s))
@@ -324,6 +326,9 @@ def poll(endpoints: list[Any], timeout_s: float, handle: Callable[[Any], None]) 
     except (OSError, ValueError):
         time.sleep(min(timeout_s, 0.01))
         return False
+    finally:
+        if after_select is not None:
+            after_select()
     if not ready:
         return False
     for ep in endpoints:

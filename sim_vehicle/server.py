@@ -37,6 +37,7 @@ from sim_vehicle.clock import Pacer, TimeMode, VehicleClock
 from sim_vehicle.commands import CommandHandler
 from sim_vehicle.config import ScenarioWorld, VehicleConfig
 from sim_vehicle.endpoints import Batch, Endpoint
+from sim_vehicle import periodtrace
 from sim_vehicle.tlog import TlogWriter
 from sim_vehicle.fastpack import SignatureVerifier
 from sim_vehicle.integrate import PeriodIntegrator, build_plant
@@ -119,6 +120,8 @@ class VehicleServer:
         self._closed = False
         # how this process is scheduled (sim-vehicle --rt-priority, sim_vehicle/realtime.py); in the summary
         self.scheduling: dict[str, Any] = {"policy": "normal", "priority": 0, "refused": None}
+        # opt-in diagnostic of long real-time periods (SIM_VEHICLE_PERIOD_TRACE=1, sim_vehicle/periodtrace.py)
+        self.trace: periodtrace.PeriodTrace | None = None
 
     # ----------------------------------------------------------------------------------- the parts' state
     # The in-process tests set these on the server (tests/test_sim_*.py); each lives in one part.
@@ -182,6 +185,8 @@ class VehicleServer:
             if self.tlog:
                 ep.tlog = TlogWriter(self.out_dir / tlog_name(ep.name))
         self.truth = TruthLog(self.out_dir, self.world.ids, COLUMNS_3D if self.dynamics_3d else ())
+        if periodtrace.enabled() and not self.time_mode.lockstep:
+            self._open_trace()
         self._wall0 = self.wall()
         self.pacer.next_deadline = self._wall0
         log.info(
@@ -192,6 +197,18 @@ class VehicleServer:
             self.cfg.timing.control_rate_hz, self.cfg.timing.physics_rate_hz,
             self.commands.signing_counters()["signing"], self.out_dir,
         )
+
+    def _open_trace(self) -> None:
+        tr = self.trace = periodtrace.PeriodTrace()
+        tr.label = lambda: {"unix_s": round(time.time(), 4), "mission_t_s": round(self.clock.mission_time_s(), 3),
+                            "time_boot_ms": self.clock.time_boot_ms()}
+        self.truth._f = periodtrace.TimedWrites(self.truth._f, tr, "io_truth")
+        for ep in self.endpoints:
+            if ep.tlog is not None:
+                ep.tlog._fh = periodtrace.TimedWrites(ep.tlog._fh, tr, "io_tlog")
+        for h in logging.getLogger().handlers:
+            if isinstance(h, logging.FileHandler):
+                h.stream = periodtrace.TimedWrites(h.stream, tr, "io_log")
 
     def request_stop(self, reason: str = "signal") -> None:
         if not self.stop_requested:
@@ -218,6 +235,8 @@ class VehicleServer:
             self.truth.close()
         summary = self.summary()
         write_summary(self.out_dir, summary)
+        if self.trace is not None:
+            self.trace.write(self.out_dir)
         for ep in self.endpoints:
             ep.close()
         log.info("stopped (%s): mission %.3f s, min clearance %s, collided %s, rejected setpoints %d, "
@@ -228,16 +247,25 @@ class VehicleServer:
 
     # ----------------------------------------------------------------------------------- one period
     def step_period(self) -> None:
-        ap = self.autopilot
+        ap, tr = self.autopilot, self.trace
         if ap.mission_started:
             ap.update(self.clock.vehicle_time_s(), self.plant.on_ground)
+        if tr is not None:
+            tr.mark("checks")
+            tr.period_start()
         self._emit_period()
+        if tr is not None:
+            tr.mark("emit")
         if self._held_back:  # what came after the last period's setpoint is this period's
             held, self._held_back = self._held_back, []
             for msg in held:
                 self.commands.dispatch(msg)
             self._after_inbound()
+            if tr is not None:
+                tr.mark("held")
         self.pacer.wait(self._drain_endpoints, self._poll, lambda: self.stop_requested)
+        if tr is not None:
+            tr.mark("inbound")
         if self.stop_requested:
             return
         if ap.mission_start_pending:
@@ -247,6 +275,8 @@ class VehicleServer:
             self._integrate_period()
         else:
             self.clock.hold_period()  # before mission start the initial state is held exactly
+        if tr is not None:
+            tr.mark("integrate")
         if self.duration_s is not None and self.clock.mission_start_tick is not None:
             if self.clock.mission_time_s() >= self.duration_s - 1e-9:
                 self.request_stop("duration")
@@ -281,7 +311,11 @@ class VehicleServer:
         self.commands.dispatch(msg)
 
     def _poll(self, timeout_s: float) -> None:
-        if transport.poll(self.endpoints, timeout_s, self._dispatch):
+        tr = self.trace
+        if tr is not None:
+            tr.mark("inbound")
+        if transport.poll(self.endpoints, timeout_s, self._dispatch,
+                          None if tr is None else lambda: tr.mark("select")):
             self._after_inbound()
 
     def _drain_endpoints(self) -> None:
