@@ -63,9 +63,16 @@ class VehicleClock:
 
 class Pacer:
     """Ends each control period's wait. ``expect(t_ms)`` after the telemetry of a period is sent: in lockstep
-    the wait lasts until ``setpoint_accepted`` sees that time_boot_ms (while the client's stream is live, i.e.
-    a valid setpoint came within ``stream_loss_s`` of wall clock), or ``lockstep_timeout_s`` (counted in
-    ``timeouts``). Otherwise the period ends at a wall-clock deadline, ``period_s / speedup`` after the last.
+    the wait lasts until ``setpoint_accepted`` sees that time_boot_ms (while the client is in step: the last
+    period's awaited setpoint came, or a valid setpoint came within ``stream_loss_s`` of wall clock), or
+    ``lockstep_timeout_s`` (counted in ``timeouts``). Otherwise the period ends at a wall-clock deadline,
+    ``period_s / speedup`` after the last.
+
+    The wall-clock rule alone judged the stream lost when the vehicle itself was not run for ``stream_loss_s``
+    between a setpoint and its next wait (a loaded machine): that period then ended without its setpoint and
+    was not counted, the next ones were paced, and the client found several periods at once
+    (docs/defects-19.md, session 6). A client that answered the last period is in step, however long the
+    vehicle took since: the wall clock only decides after a period without its setpoint.
     """
 
     def __init__(self, time_mode: TimeMode, period_s: float, lockstep_timeout_s: float, lockstep_spin_s: float,
@@ -78,6 +85,7 @@ class Pacer:
         self.wall = wall_clock
         self.awaiting_ms: int | None = None
         self.answered = False
+        self.in_step = False  # the last period's wait ended with its awaited setpoint
         self.last_setpoint_wall: float | None = None
         self.timeouts = 0
         self.next_deadline = 0.0
@@ -93,12 +101,21 @@ class Pacer:
             self.answered = True
 
     def stream_live(self, now: float) -> bool:
+        """The client is in step (it answered the last period), or a setpoint came within stream_loss_s."""
+        if self.in_step:
+            return True
         t = self.last_setpoint_wall
         return t is not None and now - t < self.stream_loss_s
 
     def wait(self, drain: Callable[[], None], poll: Callable[[float], None], stopped: Callable[[], bool]) -> None:
         """Wait for the period's end, handing inbound traffic to ``drain()`` (non-blocking) and
         ``poll(timeout_s)`` (blocking) meanwhile; ``stopped()`` ends the wait early."""
+        try:
+            self._wait(drain, poll, stopped)
+        finally:
+            self.in_step = self.answered and self.awaiting_ms is not None
+
+    def _wait(self, drain: Callable[[], None], poll: Callable[[float], None], stopped: Callable[[], bool]) -> None:
         now = self.wall()
         if self.time_mode.lockstep and self.awaiting_ms is not None and self.stream_live(now):
             self._wait_for_setpoint(now, drain, poll, stopped)

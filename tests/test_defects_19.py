@@ -433,3 +433,105 @@ def test_the_vehicle_s_timesync_clock_is_exact_at_every_period_start():
     clock = VehicleClock(1000.0, 4)
     clock.tick = 4101  # between two milliseconds' grid points it is still rounded, never truncated
     assert clock.time_boot_ns() == 4_101_000_000
+
+
+def test_a_lockstep_vehicle_that_was_not_run_still_waits_for_a_client_in_step():
+    """Session 6: the two-process lockstep vehicle judged the stream lost when no setpoint had come for
+    ``stream_loss_s`` (0.5 s) of wall clock, counted from when the vehicle read the last one. A vehicle that was
+    itself not run that long between a setpoint and its next wait (a loaded machine) then ended that period at
+    once without its setpoint, uncounted, and paced the next ones. A client that answered the last period is in
+    step: the next period still waits for its setpoint. A client that missed one is judged by the wall clock."""
+    from sim_vehicle.clock import Pacer, TimeMode
+
+    wall = [100.0]
+    pacer = Pacer(TimeMode(lockstep=True), 0.004, 10.0, 0.0, 0.5, lambda: wall[0])
+    polls: list[float] = []
+
+    def poll_delivering(t_ms, after_polls):
+        def poll(timeout_s):
+            polls.append(timeout_s)
+            wall[0] += 0.001
+            if len(polls) >= after_polls:
+                pacer.setpoint_accepted(t_ms)
+        return poll
+
+    pacer.expect(4)
+    pacer.setpoint_accepted(4)  # answered at once
+    pacer.wait(lambda: None, poll_delivering(4, 1), lambda: False)
+    assert pacer.answered
+    wall[0] += 0.7  # the vehicle is not run for 0.7 s before its next period's wait
+    polls.clear()
+    pacer.expect(8)
+    pacer.wait(lambda: None, poll_delivering(8, 2), lambda: False)  # the setpoint comes with the second poll
+    assert pacer.answered and pacer.timeouts == 0, "the period ended without its setpoint"
+    assert len(polls) == 2 and polls[0] > 1.0  # it waited (blocking, up to the lockstep timeout), not paced
+    # a period whose setpoint never came (the client stopped): timed out, counted; from then on the wall clock
+    # decides again, and 10 s after the last setpoint the stream is lost: the next period is paced
+    pacer.expect(12)
+    pacer.wait(lambda: None, lambda timeout_s: wall.__setitem__(0, wall[0] + timeout_s), lambda: False)
+    assert not pacer.answered and pacer.timeouts == 1
+    polls.clear()
+    pacer.expect(16)
+    pacer.wait(lambda: None, poll_delivering(999, 10**9), lambda: False)
+    assert pacer.timeouts == 1 and polls and max(polls) < 0.01  # paced: no lockstep wait
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(900)
+def test_a_vehicle_stall_before_the_mission_does_not_change_the_two_process_lockstep_flight(tmp_path,
+                                                                                             monkeypatch):
+    """Session 6: two-process lockstep flights (the demo's, forked as the campaign does) of scenario (a) for 1 s,
+    seed 3, first as they come, then with two injected stalls after the held restart: the vehicle is not run for
+    0.7 s (wall) just before its 10th period after the noise anchor, and the companion sleeps 30 ms before it
+    answers that period. Before the fix the vehicle judged the stream lost (no setpoint for 0.5 s of its wall
+    clock), ended that period without waiting and paced the next ones, so the companion found 8 periods at once
+    and skipped them: its held estimate, and the mission, differed from mission row 8 on (session 5's symptom),
+    with no lockstep timeout. Both flights must give identical mission truth."""
+    import time
+
+    import yaml
+
+    from companion.config import load_scenario
+    from companion.lab.demo import DemoOptions, run_demo
+    from companion.lab.spawn import fork_popen, preload
+    from companion.runtime.flight import FlightRunner
+
+    scen = yaml.safe_load((REPO / "config/scenarios/a.yaml").read_text())
+    scen["duration_s"] = 1.0
+    path = tmp_path / "a_short.yaml"
+    path.write_text(yaml.safe_dump(scen))
+    sc = load_scenario(path)
+    vcfg = tmp_path / "vehicle.yaml"
+    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    stall = [False]
+    after_periods = 10
+    step, answer = VehicleServer.step_period, FlightRunner._answer
+
+    def stalled_step(self):  # in the forked vehicle
+        a = self.streams.noise_anchor_tick
+        if stall[0] and a is not None and self.clock.tick == a + after_periods * self.clock.substeps:
+            time.sleep(0.7)
+        return step(self)
+
+    def slow_answer(self, sample, *args, **kwargs):  # in the forked companion: its restart is 1 period after the anchor
+        if stall[0] and self.held_restart_ms is not None \
+                and sample.time_boot_ms == self.held_restart_ms + (after_periods - 1) * self._period_ms:
+            time.sleep(0.03)
+        return answer(self, sample, *args, **kwargs)
+
+    monkeypatch.setattr(VehicleServer, "step_period", stalled_step)
+    monkeypatch.setattr(FlightRunner, "_answer", slow_answer)
+    preload()
+    rows = []
+    for name, stalled in (("plain", False), ("stalled", True)):
+        stall[0] = stalled
+        opts = DemoOptions(scenario_path=path, out_dir=tmp_path / name, seed=3, vehicle_config=vcfg, plots=False)
+        opts.spawn = fork_popen
+        res = run_demo(opts, sc)
+        assert res.companion_exit == 0 and res.vehicle_exit == 0, res.summary.get("companion_exit_reason")
+        assert res.summary["vehicle"]["lockstep_timeouts"] == 0
+        rows.append(_mission_rows(tmp_path / name, sc.duration_s))
+    (h1, r1), (h2, r2) = rows
+    assert h1 == h2 and len(r1) == len(r2) == 1001
+    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
+    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
