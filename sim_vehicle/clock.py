@@ -86,6 +86,8 @@ class Pacer:
         self.awaiting_ms: int | None = None
         self.answered = False
         self.in_step = False  # the last period's wait ended with its awaited setpoint
+        self.waiting_for_setpoint = False  # inside a lockstep wait: vehicle time stands still at the period
+        self.period_start_wall = 0.0  # when this period's telemetry went out (expect)
         self.last_setpoint_wall: float | None = None
         self.timeouts = 0
         self.next_deadline = 0.0
@@ -94,6 +96,19 @@ class Pacer:
         """The setpoint this period waits for (None: none, the period is paced)."""
         self.awaiting_ms = time_boot_ms
         self.answered = False
+        self.period_start_wall = self.wall()
+
+    def in_period_ns(self, period_ns: int) -> int:
+        """How far into the period the vehicle clock is now (ns), for a TIMESYNC reply: 0 inside a lockstep wait
+        (vehicle time stands still until the setpoint comes); in a paced period of a lockstep vehicle (before
+        the stream is in step) the wall time since the period began, at the speed-up, at least 1 ns and less
+        than a period. So a round trip of 0 means the request came while the vehicle waited for that period's
+        setpoint, and the next period it sends is the next one (docs/defects-19.md, session 6). A vehicle that
+        is not in lockstep mode keeps its period's time (0)."""
+        if self.waiting_for_setpoint or not self.time_mode.lockstep:
+            return 0
+        ns = int(round((self.wall() - self.period_start_wall) * self.time_mode.speedup * 1e9))
+        return min(max(ns, 1), period_ns - 1)
 
     def setpoint_accepted(self, time_boot_ms: int) -> None:
         self.last_setpoint_wall = self.wall()
@@ -133,6 +148,14 @@ class Pacer:
 
     def _wait_for_setpoint(self, now: float, drain: Callable[[], None], poll: Callable[[float], None],
                            stopped: Callable[[], bool]) -> None:
+        self.waiting_for_setpoint = True
+        try:
+            self._wait_in_step(now, drain, poll, stopped)
+        finally:
+            self.waiting_for_setpoint = False
+
+    def _wait_in_step(self, now: float, drain: Callable[[], None], poll: Callable[[float], None],
+                      stopped: Callable[[], bool]) -> None:
         t_end = now + self.lockstep_timeout_s
         # Spin briefly first: waking a blocked process costs ~80 us on this machine class, far more
         # than a fast client needs to answer. Then block in select() until the timeout.

@@ -249,12 +249,18 @@ class CommandHandler:
     # ----------------------------------------------------------------------------------- other
     def _on_timesync(self, msg: Any) -> None:
         clock = self.clock
-        if msg.tc1 == 0 and self.streams.noise_anchor_tick is None and clock.mission_start_tick is None \
+        if msg.tc1 != 0:
+            return
+        # A lockstep vehicle's clock stands still only while it waits for the period's setpoint; in a paced
+        # period (before the stream is in step) it runs, so the reply says how far (Pacer.in_period_ns). A round
+        # trip of 0 then means: this request came while the vehicle waited, so the next period it sends is the
+        # next one, and the client's held restart there matches this anchor (docs/defects-19.md, session 6).
+        into_ns = self.pacer.in_period_ns(int(round(clock.substeps * clock.ms_per_tick * 1e6)))
+        if into_ns == 0 and self.streams.noise_anchor_tick is None and clock.mission_start_tick is None \
                 and msg.ts1 == clock.time_boot_ms() * 1_000_000:
             self.streams.anchor_noise(clock.time_boot_ms())
-        if msg.tc1 == 0:
-            # tc1 = 0 would read as a request: at boot the vehicle clock is 0, so never send less than 1 ns
-            self.mav.timesync_send(max(1, self.clock.time_boot_ns()), msg.ts1)
+        # tc1 = 0 would read as a request: at boot the vehicle clock is 0, so never send less than 1 ns
+        self.mav.timesync_send(max(1, clock.time_boot_ns() + into_ns), msg.ts1)
 
     def _on_mission_request_list(self, msg: Any) -> None:
         if _for_us(msg.target_system):

@@ -535,3 +535,67 @@ def test_a_vehicle_stall_before_the_mission_does_not_change_the_two_process_lock
     assert h1 == h2 and len(r1) == len(r2) == 1001
     diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
     assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(900)
+def test_an_in_period_timesync_in_a_paced_period_does_not_anchor_the_noise(tmp_path, monkeypatch):
+    """Session 6: before its stream is in step the lockstep vehicle is paced by the wall clock, and it answered a
+    TIMESYNC that came in the period it names with a round trip of 0 and anchored its pre-mission noise there.
+    But a paced period ends at its deadline: when the setpoint came after it, the vehicle ran on, the companion
+    found several periods at once and restarted its held estimate at the newest, two or more periods after the
+    anchor instead of one (a natural run: anchor 4, restart 12). The held estimate, and the flight, then differed.
+    Injected here in forked two-process flights of (a) for 1 s, seed 3: the vehicle sleeps 0.1 s in each period
+    before the first setpoint (so that the companion's first answer comes in its period), and the companion
+    sleeps 0.25 s between its first TIMESYNC request and its first setpoint. Now a lockstep vehicle's clock runs
+    in a paced period (the reply says how far), so only a request that comes while it waits for the setpoint
+    gives a round trip of 0 and anchors the noise. The mission truth must be the plain flight's."""
+    import time
+
+    import yaml
+
+    from companion.config import load_scenario
+    from companion.lab.demo import DemoOptions, run_demo
+    from companion.lab.spawn import fork_popen, preload
+    from companion.runtime.flight import FlightRunner
+    from sim_vehicle.clock import Pacer
+
+    scen = yaml.safe_load((REPO / "config/scenarios/a.yaml").read_text())
+    scen["duration_s"] = 1.0
+    path = tmp_path / "a_short.yaml"
+    path.write_text(yaml.safe_dump(scen))
+    sc = load_scenario(path)
+    vcfg = tmp_path / "vehicle.yaml"
+    vcfg.write_text("timing:\n  lockstep_timeout_s: 10.0\n")
+    stall = [False]
+    wait, timesync = Pacer.wait, FlightRunner._maybe_timesync
+
+    def slow_wait(self, *args, **kwargs):  # in the forked vehicle, before the first setpoint
+        if stall[0] and self.last_setpoint_wall is None:
+            time.sleep(0.1)
+        return wait(self, *args, **kwargs)
+
+    def late_setpoint(self, t_ms):  # in the forked companion: its first request, then a pause, then the setpoint
+        sent = self.timesync_sent
+        timesync(self, t_ms)
+        if stall[0] and self.first_setpoint_ms is None and self.timesync_sent > sent:
+            time.sleep(0.25)
+
+    monkeypatch.setattr(Pacer, "wait", slow_wait)
+    monkeypatch.setattr(FlightRunner, "_maybe_timesync", late_setpoint)
+    preload()
+    rows = []
+    for name, stalled in (("plain", False), ("stalled", True)):
+        stall[0] = stalled
+        opts = DemoOptions(scenario_path=path, out_dir=tmp_path / name, seed=3, vehicle_config=vcfg, plots=False)
+        opts.spawn = fork_popen
+        res = run_demo(opts, sc)
+        assert res.companion_exit == 0 and res.vehicle_exit == 0, res.summary.get("companion_exit_reason")
+        assert res.summary["vehicle"]["lockstep_timeouts"] == 0
+        log = (tmp_path / name / "companion.log").read_text()
+        assert "held estimate restarted" in log, "flew without the held restart"
+        rows.append(_mission_rows(tmp_path / name, sc.duration_s))
+    (h1, r1), (h2, r2) = rows
+    assert h1 == h2 and len(r1) == len(r2) == 1001
+    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
+    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
