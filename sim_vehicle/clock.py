@@ -63,9 +63,16 @@ class VehicleClock:
 
 class Pacer:
     """Ends each control period's wait. ``expect(t_ms)`` after the telemetry of a period is sent: in lockstep
-    the wait lasts until ``setpoint_accepted`` sees that time_boot_ms (while the client's stream is live, i.e.
-    a valid setpoint came within ``stream_loss_s`` of wall clock), or ``lockstep_timeout_s`` (counted in
-    ``timeouts``). Otherwise the period ends at a wall-clock deadline, ``period_s / speedup`` after the last.
+    the wait lasts until ``setpoint_accepted`` sees that time_boot_ms (while the client is in step: the last
+    period's awaited setpoint came, or a valid setpoint came within ``stream_loss_s`` of wall clock), or
+    ``lockstep_timeout_s`` (counted in ``timeouts``). Otherwise the period ends at a wall-clock deadline,
+    ``period_s / speedup`` after the last.
+
+    The wall-clock rule alone judged the stream lost when the vehicle itself was not run for ``stream_loss_s``
+    between a setpoint and its next wait (a loaded machine): that period then ended without its setpoint and
+    was not counted, the next ones were paced, and the client found several periods at once
+    (docs/defects-19.md, session 6). A client that answered the last period is in step, however long the
+    vehicle took since: the wall clock only decides after a period without its setpoint.
     """
 
     def __init__(self, time_mode: TimeMode, period_s: float, lockstep_timeout_s: float, lockstep_spin_s: float,
@@ -78,6 +85,9 @@ class Pacer:
         self.wall = wall_clock
         self.awaiting_ms: int | None = None
         self.answered = False
+        self.in_step = False  # the last period's wait ended with its awaited setpoint
+        self.waiting_for_setpoint = False  # inside a lockstep wait: vehicle time stands still at the period
+        self.period_start_wall = 0.0  # when this period's telemetry went out (expect)
         self.last_setpoint_wall: float | None = None
         self.timeouts = 0
         self.next_deadline = 0.0
@@ -86,6 +96,19 @@ class Pacer:
         """The setpoint this period waits for (None: none, the period is paced)."""
         self.awaiting_ms = time_boot_ms
         self.answered = False
+        self.period_start_wall = self.wall()
+
+    def in_period_ns(self, period_ns: int) -> int:
+        """How far into the period the vehicle clock is now (ns), for a TIMESYNC reply: 0 inside a lockstep wait
+        (vehicle time stands still until the setpoint comes); in a paced period of a lockstep vehicle (before
+        the stream is in step) the wall time since the period began, at the speed-up, at least 1 ns and less
+        than a period. So a round trip of 0 means the request came while the vehicle waited for that period's
+        setpoint, and the next period it sends is the next one (docs/defects-19.md, session 6). A vehicle that
+        is not in lockstep mode keeps its period's time (0)."""
+        if self.waiting_for_setpoint or not self.time_mode.lockstep:
+            return 0
+        ns = int(round((self.wall() - self.period_start_wall) * self.time_mode.speedup * 1e9))
+        return min(max(ns, 1), period_ns - 1)
 
     def setpoint_accepted(self, time_boot_ms: int) -> None:
         self.last_setpoint_wall = self.wall()
@@ -93,12 +116,21 @@ class Pacer:
             self.answered = True
 
     def stream_live(self, now: float) -> bool:
+        """The client is in step (it answered the last period), or a setpoint came within stream_loss_s."""
+        if self.in_step:
+            return True
         t = self.last_setpoint_wall
         return t is not None and now - t < self.stream_loss_s
 
     def wait(self, drain: Callable[[], None], poll: Callable[[float], None], stopped: Callable[[], bool]) -> None:
         """Wait for the period's end, handing inbound traffic to ``drain()`` (non-blocking) and
         ``poll(timeout_s)`` (blocking) meanwhile; ``stopped()`` ends the wait early."""
+        try:
+            self._wait(drain, poll, stopped)
+        finally:
+            self.in_step = self.answered and self.awaiting_ms is not None
+
+    def _wait(self, drain: Callable[[], None], poll: Callable[[float], None], stopped: Callable[[], bool]) -> None:
         now = self.wall()
         if self.time_mode.lockstep and self.awaiting_ms is not None and self.stream_live(now):
             self._wait_for_setpoint(now, drain, poll, stopped)
@@ -116,6 +148,14 @@ class Pacer:
 
     def _wait_for_setpoint(self, now: float, drain: Callable[[], None], poll: Callable[[float], None],
                            stopped: Callable[[], bool]) -> None:
+        self.waiting_for_setpoint = True
+        try:
+            self._wait_in_step(now, drain, poll, stopped)
+        finally:
+            self.waiting_for_setpoint = False
+
+    def _wait_in_step(self, now: float, drain: Callable[[], None], poll: Callable[[float], None],
+                      stopped: Callable[[], bool]) -> None:
         t_end = now + self.lockstep_timeout_s
         # Spin briefly first: waking a blocked process costs ~80 us on this machine class, far more
         # than a fast client needs to answer. Then block in select() until the timeout.
