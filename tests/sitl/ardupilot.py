@@ -315,12 +315,42 @@ def centre_rc() -> None:
         s.sendto(struct.pack("<8H", *RC_CENTRED), ("127.0.0.1", 5501))
 
 
-def rate_args(rate_hz: float | None) -> list[str]:
-    """``companion fly`` arguments for one control rate in both files (they must agree): the README's
-    ``--set control.rate_hz=R --set-controller control.rate_hz=R``; none for the files' own rate."""
-    if rate_hz is None:
-        return []
-    return ["--set", f"control.rate_hz={rate_hz:g}", "--set-controller", f"control.rate_hz={rate_hz:g}"]
+def _rel(path: str | os.PathLike) -> str:
+    """A path as the README writes it: relative to the repository when it is inside it."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(REPO))
+    except ValueError:
+        return str(p)
+
+
+# The README's MAVProxy route ("Pointing it at PX4 or ArduPilot"); the harness adds only MAVPROXY_HEADLESS
+MAVPROXY_ROUTE = ("mavproxy.py", "--master", "tcp:127.0.0.1:5760", "--out", "udp:127.0.0.1:14551",
+                  "--streamrate", "-1", *MAVPROXY_MODULES)
+# no terminal here (stdin is /dev/null) and the telemetry log in the run folder: console and log place only,
+# nothing of what MAVProxy forwards or requests
+MAVPROXY_HEADLESS = ("--daemon", "--non-interactive")
+
+
+def mavproxy_command(state_dir: str | os.PathLike) -> list[str]:
+    return [*MAVPROXY_ROUTE, *MAVPROXY_HEADLESS, "--state-basedir", str(state_dir)]
+
+
+def fly_command(config: str, airframe: str, scenario: str, out: str, mavproxy: bool = False,
+                rate_hz: float | None = None, controller_config: str | None = None) -> list[str]:
+    """The README's ``companion fly`` command for ArduPilot: ``--config --airframe --scenario --out`` and,
+    through MAVProxy, ``--connect udpin:127.0.0.1:14551 --set control.rate_hz=R`` added (fly runs at the
+    companion file's control.rate_hz; the controller file's is for ``companion simulate`` only). Direct TCP
+    uses the file's ``link.connect`` (tcp:127.0.0.1:5760). ``controller_config``: only when not fly's default."""
+    cmd = ["companion", "fly", "--config", _rel(config), "--airframe", _rel(airframe), "--scenario", _rel(scenario),
+           "--out", out]
+    if controller_config is not None:
+        cmd += ["--controller-config", _rel(controller_config)]
+    if mavproxy:
+        cmd += ["--connect", "udpin:127.0.0.1:14551"]
+    if rate_hz is not None:
+        cmd += ["--set", f"control.rate_hz={rate_hz:g}"]
+    return cmd
 
 
 def _start_height(scenario: Path) -> float:
@@ -520,24 +550,20 @@ def run_inside(a: argparse.Namespace) -> int:
             result["before_fly_truth"] = dict(rec.latest or {})
             log(f"hover before fly: {rec.latest}")
         ctl.close()
-        connect = "tcp:127.0.0.1:5760"
         if a.mavproxy:
             mdir = run / "mavproxy"
             mdir.mkdir(exist_ok=True)
-            mcmd = ["mavproxy.py", "--master", "tcp:127.0.0.1:5760", "--out", "udp:127.0.0.1:14551",
-                    "--daemon", "--non-interactive", "--streamrate", "-1", *MAVPROXY_MODULES,
-                    "--state-basedir", str(mdir)]
+            mcmd = mavproxy_command(mdir)
             log("mavproxy: " + " ".join(mcmd))
             procs["mavproxy"] = subprocess.Popen(mcmd, cwd=mdir, stdout=(mdir / "mavproxy.log").open("w"),
                                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                                  start_new_session=True)
-            connect = "udpin:127.0.0.1:14551"
             time.sleep(5.0)  # MAVProxy's connection to 5760 first
-        ccmd = [sys.executable, "-m", "companion", "fly", "--config", str(a.config),
-                "--controller-config", str(a.controller_config), *rate_args(a.rate_hz),
-                "--airframe", str(a.airframe), "--scenario", str(a.scenario), "--out", str(run / "companion"),
-                "--connect", connect]
-        log("companion: " + " ".join(ccmd))
+        fly = fly_command(a.config, a.airframe, a.scenario, _rel(run / "companion"), mavproxy=a.mavproxy,
+                          rate_hz=a.rate_hz, controller_config=a.controller_config)
+        result["fly_command"] = " ".join(fly)
+        ccmd = [sys.executable, "-m", "companion", *fly[1:]]  # `companion` is this interpreter's -m companion
+        log("companion: " + " ".join(fly))
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t_fly = time.monotonic()
         rec.companion_started.set()
@@ -652,9 +678,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run", required=True, help="output folder")
     p.add_argument("--scenario", default=str(REPO / "config" / "scenarios" / "a_sitl.yaml"))
     p.add_argument("--config", default=str(REPO / "config" / "companion_ardupilot.yaml"))
-    p.add_argument("--controller-config", default=str(REPO / "config" / "controller.yaml"))
+    p.add_argument("--controller-config", default=None, help="default: fly's (config/controller.yaml)")
     p.add_argument("--rate-hz", type=float, default=None,
-                   help="control / telemetry rate for both files (fly --set / --set-controller; default: the files')")
+                   help="control / telemetry rate (fly --set control.rate_hz=R, the README's MAVProxy route; "
+                        "default: the companion file's)")
     p.add_argument("--airframe", default=str(REPO / "config" / "airframes" / "arducopter_quad.yaml"))
     p.add_argument("--mavproxy", action="store_true", help="through MAVProxy (--out udp:127.0.0.1:14551)")
     p.add_argument("--guid-options", type=int, default=8)
