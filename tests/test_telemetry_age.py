@@ -1,5 +1,6 @@
-"""A known defect, stated as a test (docs/sitl-ardupilot.md, session 6, S6.5): telemetry that keeps being read,
-but old, is not judged stale.
+"""A defect found on ArduCopter SITL (docs/sitl-ardupilot.md, session 6, S6.5), stated as a test: telemetry
+that keeps being read, but old, must be judged stale. (It was a strict xfail until the age watchdog was built:
+companion/runtime/watchdogs.py.)
 
 On ArduCopter SITL over TCP (lifted scenario c, flight c-3, 1-minute load 7.6 -> 10.2) the companion fell behind
 its stream: every poll still read an ATTITUDE, but one up to 0.93 s old (read time minus time_boot_ms), for
@@ -7,8 +8,11 @@ about 3 s. The stale-telemetry watchdog (and the loop's backlog drain) judge sta
 sample was last *read* (``StreamStats.last_wall_s``), so neither fired; the controller flew on a state ~0.8 s
 old and the vehicle flipped into the ground. The behaviour wanted: a sample read on time but older than
 ``watchdog.telemetry_stale_s`` (its age measured from the vehicle clock, e.g. read time − time_boot_ms against
-the flight's freshest offset) is stale. Strict xfail until that is built: when it is, this test passes and
-the marker must go."""
+the flight's freshest offset) is stale. In c-3 every poll stopped at its read budget with more waiting, so no
+poll told the watchdogs it had caught up (Watchdogs.caught_up is never called here, as then).
+
+The other tests here state the constraints the age measure must keep: a lockstep vehicle whose clock runs
+slower (or faster) than the wall is not judged stale as long as the polls read the link empty."""
 
 from __future__ import annotations
 
@@ -19,8 +23,6 @@ from companion.runtime.watchdogs import Watchdogs
 from test_fly_loop import ROOT, FakeClock
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (docs/sitl-ardupilot.md S6.5): staleness is judged by the "
-                                       "wall time since a sample was read, not by its age")
 def test_samples_read_every_period_but_older_than_the_limit_are_stale():
     cfg = load_companion_config(ROOT / "config" / "companion.yaml").watchdog
     clock = FakeClock()
@@ -44,3 +46,72 @@ def test_samples_read_every_period_but_older_than_the_limit_are_stale():
         age_s += 0.002
     why = w.check(None, force=True)
     assert why is not None and "stale" in why
+
+
+def _fresh_baseline(cfg, clock, w, t_ms):
+    for _ in range(250):
+        w.attitude.seen(t_ms, clock())
+        w.position.seen(t_ms, clock())
+        clock.t += 0.004
+        t_ms += 4
+    return t_ms
+
+
+@pytest.mark.parametrize("wall_per_period_s", [0.0004, 0.040])
+def test_a_lockstep_vehicle_faster_or_slower_than_the_wall_is_not_stale(wall_per_period_s):
+    """Lockstep: 4 ms of vehicle time per period, 0.4 ms (10x faster, at rest) or 40 ms (10x slower, a loaded
+    machine) of wall time; every poll reads the link empty (the vehicle waits for the answer). 30 s of wall
+    time at 10x slower is 27 s of drift against a fixed anchor: never stale."""
+    cfg = load_companion_config(ROOT / "config" / "companion.yaml").watchdog
+    clock = FakeClock()
+    w = Watchdogs(cfg, clock, check_every_s=0.004)
+    t_ms = _fresh_baseline(cfg, clock, w, 60_000)
+    w.arm()
+    for _ in range(int(30.0 / max(wall_per_period_s, 0.04))):
+        w.attitude.seen(t_ms, clock())
+        w.position.seen(t_ms, clock())
+        w.caught_up()  # the poll read the link empty
+        clock.t += wall_per_period_s
+        t_ms += 4
+        assert w.check(None, force=True) is None
+    # and the same vehicle stopping still is judged stale by the wall time since the last read
+    clock.t += cfg.telemetry_stale_s + 0.01
+    why = w.check(None, force=True)
+    assert why is not None and "no ATTITUDE for" in why
+
+
+def test_a_reader_that_catches_up_is_fresh_again_and_one_that_does_not_is_stale():
+    """Behind for 0.3 s (ages grow, under the limit), then one poll reads through to the newest sample and the
+    link is empty: fresh. Behind again without catching up: stale once the age passes the limit."""
+    cfg = load_companion_config(ROOT / "config" / "companion.yaml").watchdog
+    clock = FakeClock()
+    w = Watchdogs(cfg, clock, check_every_s=0.004)
+    t_ms = _fresh_baseline(cfg, clock, w, 60_000)
+    w.arm()
+    behind_ms = 0
+    for _ in range(150):  # 0.6 s of wall time, 0.3 s of vehicle time read: 0.3 s behind
+        w.attitude.seen(t_ms - behind_ms, clock())
+        w.position.seen(t_ms - behind_ms, clock())
+        clock.t += 0.004
+        t_ms += 4
+        behind_ms += 2
+        assert w.check(None, force=True) is None
+    assert w.attitude.age_s(clock()) == pytest.approx(0.3, abs=0.01)
+    w.attitude.seen(t_ms, clock())  # the catch-up: the newest sample, the link read empty
+    w.position.seen(t_ms, clock())
+    w.caught_up()
+    assert w.attitude.age_s(clock()) == pytest.approx(0.0, abs=1e-9)
+    behind_ms = 0
+    why = None
+    for k in range(400):
+        w.attitude.seen(t_ms - behind_ms, clock())
+        w.position.seen(t_ms - behind_ms, clock())
+        clock.t += 0.004
+        t_ms += 4
+        behind_ms += 2
+        why = w.check(None, force=True)
+        if why is not None:
+            break
+    assert why is not None and "old" in why and "ATTITUDE" in why
+    # aborted as the age (how far behind + the 4 ms since the read) passed the limit, not before, not much after
+    assert 0.494 <= behind_ms / 1000.0 <= 0.52

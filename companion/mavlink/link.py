@@ -20,12 +20,14 @@ signature, so one forged frame with a high timestamp would shut the vehicle's ge
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import math
 import os
 import socket
 import struct
 import sys
+import termios
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
@@ -176,6 +178,49 @@ def screen_datagram(data: bytes, target: tuple[int, int], target_ids: frozenset[
             keep.append(data[i:end])
         i = end
     return b"".join(keep) if cut else data
+
+
+def screen_stream(data: bytes, target: tuple[int, int]) -> tuple[bytes, list[bytes]]:
+    """A TCP read of a backlog, split by its frame headers: (the bytes to decode, the stale frames skipped).
+
+    Skipped: the ``target``'s ATTITUDE and LOCAL_POSITION_NED frames (MAVLink 2, unsigned) that a newer one of
+    the same id follows in ``data`` (the loop uses only the newest period). Everything else is kept, in order:
+    other frames, MAVLink 1 frames (the dispatch refuses and counts them), and, from the first byte that does
+    not start a plausible frame (junk, a lost sync) or the first incomplete frame on, the rest as it is, for
+    pymavlink's parser to resynchronise and judge. A kept frame is decoded and CRC-checked as before; a skipped
+    one is not decoded, so it is only counted (rate, age), never fused."""
+    i, n, frames = 0, len(data), []
+    while i < n:
+        magic = data[i]
+        if magic == 0xFE and n - i >= 8:
+            end = i + data[i + 1] + 8
+        elif magic == 0xFD and n - i >= 12 and not data[i + 2] & ~1:
+            end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+        else:
+            break
+        if end > n:
+            break
+        frames.append((i, end))
+        i = end
+    last: dict[int, int] = {}
+    for k, (a, _b) in enumerate(frames):
+        if data[a] == 0xFD and not data[a + 2] & 1 and (data[a + 5], data[a + 6]) == target:
+            msg_id = data[a + 7] | data[a + 8] << 8 | data[a + 9] << 16
+            if msg_id in _TELEMETRY_IDS:
+                last[msg_id] = k
+    if not last:
+        return data, []
+    keep, skipped = [], []
+    for k, (a, b) in enumerate(frames):
+        frame = data[a:b]
+        if data[a] == 0xFD and not data[a + 2] & 1 and (data[a + 5], data[a + 6]) == target:
+            msg_id = data[a + 7] | data[a + 8] << 8 | data[a + 9] << 16
+            if msg_id in last and last[msg_id] != k:
+                skipped.append(frame)
+                continue
+        keep.append(frame)
+    keep.append(data[i:])
+    return b"".join(keep), skipped
 
 
 # -- the fast path of the telemetry and the setpoint -------------------------------------------------------
@@ -340,6 +385,7 @@ class LinkCounters:
     rejected_v1: int = 0  # MAVLink 1 frames: refused (MAVLink 2 only)
     polls_cut: int = 0  # polls that stopped at their reading budget with data still waiting
     stale_datagrams: int = 0  # telemetry-only datagrams not decoded: a newer one came in the same poll
+    stale_frames: int = 0  # TCP catch-up (Link.catch_up): telemetry frames not decoded, a newer one followed
     sent: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
     signing_refused: dict[str, int] = field(
@@ -359,6 +405,7 @@ class LinkCounters:
             "rejected_v1": self.rejected_v1,
             "polls_cut": self.polls_cut,
             "stale_datagrams": self.stale_datagrams,
+            "stale_frames": self.stale_frames,
             "sent": self.sent,
         }
 
@@ -590,6 +637,7 @@ class Link:
         (``read_budget_datagrams``, ``read_budget_s``): a backlog is read over several polls, never all at once."""
         self.heartbeat_if_due()
         conn = self.conn
+        self.backlog = False
         if self._udp and self.config.spin_s > 0.0:
             end = time.perf_counter() + min(self.config.spin_s, timeout_s)
             while True:
@@ -627,9 +675,88 @@ class Link:
             self._dispatch(msg, arrival_ns)
             if time.perf_counter() >= deadline:
                 break
+        if self._stream_pending() == 0 and self.mav.buf_len() == 0:
+            return n  # the budget ran out just as the socket was read empty: not behind
         self.counters.polls_cut += 1
         self.backlog = True
         return n
+
+    def _stream_pending(self) -> int | None:
+        """Bytes waiting in a TCP socket (FIONREAD); None for a stream that cannot say (serial, a transport)."""
+        sock = getattr(self.conn, "port", None)
+        if self._udp or not isinstance(sock, socket.socket):
+            return None
+        try:
+            return int.from_bytes(fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0"), sys.byteorder)
+        except OSError:
+            return None
+
+    def catch_up(self, cap_s: float) -> None:
+        """Read through a backlog to the newest sample, for at most ``cap_s`` (wall), then stop (``backlog``
+        says whether more is still waiting). UDP and transports: more bounded polls (each skips the stale
+        telemetry datagrams undecoded, _poll_datagrams). A TCP socket: what is waiting in it (FIONREAD) is read
+        at once and screened by its frame headers (:func:`screen_stream`, cheap); the vehicle's ATTITUDE and
+        LOCAL_POSITION_NED frames that a newer one of the same id follows are skipped undecoded (reported to the
+        handler's ``on_telemetry_skipped`` for the stream's rate and age, counted in ``stale_frames``), every
+        other frame goes on to pymavlink's parser and the dispatch as in :meth:`_poll_stream`. With signing
+        nothing is skipped (every frame's signature is checked). Serial and other streams: bounded polls."""
+        deadline = time.perf_counter() + cap_s
+        sock = None if (self._udp or self.conn is None) else getattr(self.conn, "port", None)
+        if not isinstance(sock, socket.socket) or self._signed:
+            while self.backlog and time.perf_counter() < deadline:
+                self.poll(0.0)
+            return
+        self.backlog = False
+        while time.perf_counter() < deadline:
+            pending = self._stream_pending() or 0
+            if pending <= 0:
+                self._parse_buffered(deadline)  # what the parser still holds
+                return
+            try:
+                chunk = sock.recv(min(pending, 1 << 20), socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                continue
+            if not chunk:
+                return  # EOF: the next poll reports it as pymavlink does
+            mav = self.mav
+            data = bytes(mav.buf[mav.buf_index:]) + chunk  # a partial frame the parser held comes first
+            mav.buf, mav.buf_index = bytearray(), 0
+            mav.expected_length = 8  # pymavlink's start state (HEADER_LEN_V1 + 2): parse the next frame afresh
+            arrival_ns = time.time_ns()
+            keep, skipped = screen_stream(data, self._target)
+            if self.tlog is not None:
+                for frame in skipped:
+                    self.tlog.write(frame, arrival_ns)
+            wall_s = self.clock()
+            for frame in skipped:
+                self.counters.stale_frames += 1
+                self.counters.received += 1
+                if self._on_skipped is not None:
+                    t_ms = int.from_bytes(frame[10:10 + min(4, frame[1])].ljust(4, b"\x00"), "little")
+                    self._on_skipped(frame[7] | frame[8] << 8 | frame[9] << 16, t_ms, wall_s)
+            mav.buf.extend(keep)
+            self._parse_buffered(deadline)
+        self.backlog = True
+
+    def _parse_buffered(self, deadline: float) -> None:
+        """Dispatch what pymavlink's parser holds (after :meth:`catch_up`), as _poll_stream does; a partial frame
+        at its end is completed from the socket by recv_msg."""
+        while self.mav.buf_len() > 0:
+            arrival_ns = time.time_ns()
+            try:
+                msg = self.conn.recv_msg()
+            except Exception as exc:  # a decoder error must never take the loop down
+                self.counters.bad_frames += 1
+                log.debug("undecodable frame: %s", exc)
+                continue
+            if msg is None:
+                return
+            if self.tlog is not None and msg.get_type() != "BAD_DATA":
+                self.tlog.write(msg.get_msgbuf(), arrival_ns)
+            self._dispatch(msg, arrival_ns)
+            if time.perf_counter() >= deadline:
+                self.backlog = True
+                return
 
     def _recv_datagram(self, sock):
         """(data, kernel arrival ns, peer address), or None when the socket is empty."""
