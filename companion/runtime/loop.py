@@ -56,10 +56,10 @@ CATCH_UP_AFTER_PERIODS = 2.5  # a gap longer than this is predicted over in one 
 REACQUIRE_MARGIN_M = 0.1
 REACQUIRE_MARGIN_M_S = 0.2
 # Catching up on a backlog (_drain_if_behind): when a poll stopped at its reading budget with more waiting and
-# the newest ATTITUDE read is older than DRAIN_WHEN_BEHIND_S, the loop reads on (Link.catch_up), without
-# answering the stale periods in between, for at most DRAIN_CAP_S, then answers the newest it found. "Older"
-# is the ATTITUDE's age (vehicle time against the wall, companion/runtime/watchdogs.py), and the wall time
-# since one was read: a loop starved of CPU under a junk flood (issue 13) woke to a socket of junk, read one
+# the newest ATTITUDE read is old, the loop reads on (Link.catch_up), without answering the stale periods in
+# between, for at most DRAIN_CAP_S, then answers the newest it found. "Old": DRAIN_WHEN_BEHIND_S (wall) since
+# an ATTITUDE was read, or an age of the newest ATTITUDE (vehicle time against the wall,
+# companion/runtime/watchdogs.py) of DRAIN_WHEN_BEHIND_PERIODS control periods: a loop starved of CPU under a junk flood (issue 13) woke to a socket of junk, read one
 # budget of it, found no ATTITUDE in it and judged the telemetry stale while fresh telemetry waited behind
 # the junk; a loop that fell behind its TCP stream (docs/sitl-ardupilot.md S6.5) read an ATTITUDE every poll,
 # each one period newer than the last but further behind the vehicle, and never caught up. On TCP the catch-up
@@ -67,6 +67,7 @@ REACQUIRE_MARGIN_M_S = 0.2
 # through a second of backlog costs milliseconds. A poll that leaves nothing waiting tells the watchdogs that
 # the newest sample is fresh (Watchdogs.caught_up).
 DRAIN_WHEN_BEHIND_S = 0.1
+DRAIN_WHEN_BEHIND_PERIODS = 2.0
 DRAIN_CAP_S = 0.05
 # A held estimate restarts at the first ATTITUDE after a TIMESYNC reply that shows the vehicle handled our
 # request in the period we sent it beside (a round trip of 0): the vehicle has our stream, and the bundled one
@@ -155,7 +156,7 @@ class PeriodLoop:
             raise StopRequested()
 
     def _drain_if_behind(self) -> None:
-        """Inside a poll: read on (DRAIN_WHEN_BEHIND_S, DRAIN_CAP_S) while the link has a backlog and the newest
+        """Inside a poll: read on (DRAIN_WHEN_BEHIND_*, DRAIN_CAP_S) while the link has a backlog and the newest
         ATTITUDE read is old (by its age, or by the wall time since one was read); the poll then answers the
         newest period read. Bounded in wall time (Link.catch_up, or the link's bounded polls), so a flood the
         loop cannot outread still leaves the watchdogs their turn after DRAIN_CAP_S. A poll that leaves the link
@@ -168,7 +169,8 @@ class PeriodLoop:
         if backlog and seen is not None:
             now = self.clock()
             age = st.age_s(now)
-            if max(now - seen, age if age is not None else 0.0) >= DRAIN_WHEN_BEHIND_S:
+            if now - seen >= DRAIN_WHEN_BEHIND_S or (age is not None
+                                                     and age >= DRAIN_WHEN_BEHIND_PERIODS * self.cfg.period_s):
                 self.backlog_drains += 1
                 catch_up = getattr(self.link, "catch_up", None)
                 if catch_up is not None:
