@@ -115,3 +115,56 @@ def test_a_reader_that_catches_up_is_fresh_again_and_one_that_does_not_is_stale(
     assert why is not None and "old" in why and "ATTITUDE" in why
     # aborted as the age (how far behind + the 4 ms since the read) passed the limit, not before, not much after
     assert 0.494 <= behind_ms / 1000.0 <= 0.52
+
+
+class _SlowReaderLink:
+    """The loop's link for a reader slower than its stream (c-3): the vehicle sends a period every 4 ms of wall
+    time; each poll reads the oldest unread period and costs READ_S of wall time; more is always waiting."""
+
+    READ_S = 0.006
+
+    def __init__(self, inner, r, sc, clock, T0):
+        self.inner, self.r, self.sc, self.clock = inner, r, sc, clock
+        self.wall0, self.T0, self.next_T, self.backlog = clock(), T0, T0, True
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def vehicle_ms(self):
+        return self.T0 + 4 * int((self.clock() - self.wall0) / 0.004)
+
+    def poll(self, timeout_s):
+        from test_fly_loop import _period
+        self.clock.t += self.READ_S - 0.004  # _period adds 4 ms of wall time itself
+        _period(self.r, self.sc, self.next_T, clock=self.clock)
+        self.next_T += 4
+        self.backlog = self.next_T < self.vehicle_ms()
+        return 3
+
+
+def test_a_loop_that_cannot_catch_up_aborts_on_the_age_before_it_flies_older_state(tmp_path):
+    """The loop with a reader that cannot keep up (6 ms to read each 4 ms period): its catch-up reads on for
+    DRAIN_CAP_S each poll but falls further behind; it must abort (the watchdog's abort, exit WATCHDOG) once the
+    newest ATTITUDE is older than telemetry_stale_s, and never answer a state older than that."""
+    from companion.exit_codes import ExitCode
+    from companion.runtime.loop import FlightAbort
+    from test_fly_loop import _runner, _start
+
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start(r, sc, clock)
+    r.watchdogs.arm()
+    slow = _SlowReaderLink(link, r, sc, clock, T)
+    r.link = slow
+    stale_s = r.cfg.watchdog.telemetry_stale_s
+    ages = []
+    n0 = len(link.setpoints)
+    with pytest.raises(FlightAbort) as exc:
+        for _ in range(2000):
+            r.session.vehicle.heartbeat_wall_s = clock()
+            r._pump(0.0)
+            for sp in link.setpoints[n0:]:
+                ages.append((slow.vehicle_ms() - sp[0]) / 1000.0)
+            n0 = len(link.setpoints)
+    assert exc.value.code == ExitCode.WATCHDOG and "old" in exc.value.reason and "ATTITUDE" in exc.value.reason
+    assert ages and max(ages) <= stale_s + 0.01, max(ages)
+    assert r.backlog_drains > 0

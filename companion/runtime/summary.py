@@ -120,6 +120,9 @@ def _timing(r: "FlightRunner") -> dict:
         "skipped_stale_samples": r.skipped_samples,
         "estimator_catch_ups": r.catch_ups,
         "backlog_drains": r.backlog_drains,
+        # the largest age of the newest ATTITUDE / LOCAL_POSITION_NED the watchdog measured (companion/runtime/watchdogs.py)
+        "telemetry_max_age_s": {"attitude": round(r.watchdogs.attitude.max_age_s, 4),
+                                "position": round(r.watchdogs.position.max_age_s, 4)},
         "reacquisitions_refused": r.reacquire_refused,
         "answer_interval_periods": {str(k): v for k, v in r.actuator.intervals.items()},
         "late_step_threshold_us": r.cfg.watchdog.late_step_fraction * r.cfg.period_s * 1e6,
