@@ -168,3 +168,38 @@ def test_a_loop_that_cannot_catch_up_aborts_on_the_age_before_it_flies_older_sta
     assert exc.value.code == ExitCode.WATCHDOG and "old" in exc.value.reason and "ATTITUDE" in exc.value.reason
     assert ages and max(ages) <= stale_s + 0.01, max(ages)
     assert r.backlog_drains > 0
+
+
+def test_a_stamp_far_ahead_or_behind_does_not_move_the_age():
+    """One frame stamped a day ahead (spoofed, corrupted: the fuzzer's time_jump) must not set the anchor a day
+    ahead (every genuine sample would then look a day old), and one stamped in the past must not make the
+    stream look old; the genuine stream stays fresh. A stream whose every sample is ahead (a vehicle clock that
+    really jumped) goes stale."""
+    cfg = load_companion_config(ROOT / "config" / "companion.yaml").watchdog
+    clock = FakeClock()
+    w = Watchdogs(cfg, clock, check_every_s=0.004)
+    t_ms = _fresh_baseline(cfg, clock, w, 60_000)
+    w.arm()
+    for k in range(500):
+        if k == 100:
+            w.attitude.seen(t_ms + 86_400_000, clock())  # a day ahead
+        if k == 200:
+            w.attitude.seen(t_ms - 3_600_000, clock())  # an hour back
+        w.attitude.seen(t_ms, clock())
+        w.position.seen(t_ms, clock())
+        clock.t += 0.004
+        t_ms += 4
+        assert w.check(None, force=True) is None, k
+    assert w.attitude.implausible == 1 and w.attitude.age_s(clock()) == pytest.approx(0.004, abs=1e-6)
+    jumped = t_ms + 86_400_000
+    why = None
+    for _ in range(200):
+        w.attitude.seen(jumped, clock())
+        w.position.seen(t_ms, clock())
+        clock.t += 0.004
+        t_ms += 4
+        jumped += 4
+        why = w.check(None, force=True)
+        if why is not None:
+            break
+    assert why is not None and "ATTITUDE" in why and "old" in why

@@ -31,6 +31,12 @@ stream's *anchor*, the wall-minus-vehicle offset of a sample known to be fresh:
   wall second, until the watchdog aborts at ``telemetry_stale_s``.
 - A stream that stops delivers no new sample: its age is then at least the wall time since the newest one
   was read (``now - last_wall_s``, the former rule, which this one contains).
+- Only plausible samples move the age: one not newer than the newest so far (out of order, a repeat, a clock
+  that jumped back) leaves it as it is, and so does one stamped more than :data:`MAX_AHEAD_S` ahead of the
+  anchor (a spoofed or corrupted stamp; a genuine sample is never fresher than the anchor by more than the
+  vehicle clock can run ahead of the wall between two polls, milliseconds even at the lockstep's 10x): else one
+  such frame would set the anchor a day ahead and every genuine sample after it would look a day old. A
+  vehicle clock that really jumped makes the stream stale, as the estimator's own clock-fault check would.
 
 What this does not see: a path that delays everything but leaves our socket empty (a proxy that fell
 behind, e.g. MAVProxy on a loaded machine). The TIMESYNC round trip measures that one
@@ -46,6 +52,8 @@ from typing import Callable
 
 from companion.config.companion import WatchdogSettings
 
+MAX_AHEAD_S = 1.0  # a sample this much fresher than the anchor is implausible (see the module's docstring)
+
 
 class StreamStats:
     """Distinct vehicle timestamps of one stream, for the rate check and the staleness watchdog."""
@@ -56,24 +64,32 @@ class StreamStats:
         self.last_wall_s: float | None = None
         self.window_start_ms: int | None = None
         self.window_count = 0
-        self.last_offset_s: float | None = None  # wall_read - vehicle time of the newest sample
+        self.age_ms: int | None = None  # the newest plausible vehicle time (what the age is of)
+        self.last_offset_s: float | None = None  # wall_read - vehicle time of that sample
         self.ref_offset_s: float | None = None  # the anchor: the offset of a sample known to be fresh (see above)
         self.max_age_s = 0.0  # the largest age the watchdog measured (armed)
+        self.implausible = 0  # samples stamped more than MAX_AHEAD_S ahead of the anchor: not counted for the age
 
     def seen(self, t_ms: int, wall_s: float) -> None:
         self.last_wall_s = wall_s
         if t_ms != self.last_ms:
             self.count += 1
             self.last_ms = t_ms
-            off = wall_s - t_ms / 1000.0
-            self.last_offset_s = off
-            if self.ref_offset_s is None or off < self.ref_offset_s:
-                self.ref_offset_s = off
             if self.window_start_ms is None:
                 self.window_start_ms = t_ms  # the window starts at its first sample
                 self.window_count = 0
             else:
                 self.window_count += 1
+        if self.age_ms is not None and t_ms <= self.age_ms:
+            return  # not newer than the newest: no fresher for the age
+        off = wall_s - t_ms / 1000.0
+        if self.ref_offset_s is not None and off < self.ref_offset_s - MAX_AHEAD_S:
+            self.implausible += 1
+            return
+        self.age_ms = t_ms
+        self.last_offset_s = off
+        if self.ref_offset_s is None or off < self.ref_offset_s:
+            self.ref_offset_s = off
 
     def anchor(self) -> None:
         """The newest sample is known to be fresh (the poll that read it left nothing waiting): re-anchor."""
@@ -82,9 +98,9 @@ class StreamStats:
 
     def age_s(self, now_s: float) -> float | None:
         """How old the newest sample is at wall time ``now_s`` (see the module's docstring); None before one."""
-        if self.last_ms is None or self.ref_offset_s is None:
+        if self.age_ms is None or self.ref_offset_s is None:
             return None
-        return now_s - (self.last_ms / 1000.0 + self.ref_offset_s)
+        return now_s - (self.age_ms / 1000.0 + self.ref_offset_s)
 
     def open_window(self) -> None:
         """Measure from the next sample on (samples before the rate request took effect do not count)."""
@@ -138,7 +154,7 @@ class Watchdogs:
             if age is not None:
                 st.max_age_s = max(st.max_age_s, age)
                 if age > stale:
-                    return (f"telemetry stale: the newest {name} (time_boot_ms {st.last_ms}) is {age:.2f} s old, "
+                    return (f"telemetry stale: the newest {name} (time_boot_ms {st.age_ms}) is {age:.2f} s old, "
                             f"the reader is behind its stream (limit watchdog.telemetry_stale_s {stale} s)")
         lost = self.cfg.heartbeat_lost_s
         if heartbeat_wall_s is not None and now - heartbeat_wall_s > lost:
