@@ -91,6 +91,8 @@ def test_fly_cli_runs_at_the_companion_files_rate_whatever_the_controller_file_s
 
 
 def test_fly_cli_usage_error_is_exit_2():
-    with pytest.raises(SystemExit) as ei:
-        fly_cli.main(["--out", "x"])
-    assert ei.value.code == 2
+    # (``--out x`` alone was the usage error until --scenario got its default, the shipped a.yaml: it now flies)
+    for argv in (["--out"], ["--no-such-option"], ["--rt-priority", "not-a-number"]):
+        with pytest.raises(SystemExit) as ei:
+            fly_cli.main(argv)
+        assert ei.value.code == 2, argv
