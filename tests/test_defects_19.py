@@ -492,8 +492,7 @@ def test_a_vehicle_stall_before_the_mission_does_not_change_the_two_process_lock
     import yaml
 
     from companion.config import load_scenario
-    from companion.lab.demo import DemoOptions, run_demo
-    from companion.lab.spawn import fork_popen, preload
+    from companion.lab.spawn import preload
     from companion.runtime.flight import FlightRunner
 
     scen = yaml.safe_load((REPO / "config/scenarios/a.yaml").read_text())
@@ -522,16 +521,7 @@ def test_a_vehicle_stall_before_the_mission_does_not_change_the_two_process_lock
     monkeypatch.setattr(VehicleServer, "step_period", stalled_step)
     monkeypatch.setattr(FlightRunner, "_answer", slow_answer)
     preload()
-    rows = []
-    for name, stalled in (("plain", False), ("stalled", True)):
-        stall[0] = stalled
-        opts = DemoOptions(scenario_path=path, out_dir=tmp_path / name, seed=3, vehicle_config=vcfg, plots=False)
-        opts.spawn = fork_popen
-        res = run_demo(opts, sc)
-        assert res.companion_exit == 0 and res.vehicle_exit == 0, res.summary.get("companion_exit_reason")
-        assert res.summary["vehicle"]["lockstep_timeouts"] == 0
-        rows.append(_mission_rows(tmp_path / name, sc.duration_s))
-    (h1, r1), (h2, r2) = rows
+    (h1, r1), (h2, r2) = _fly_plain_and_stalled(stall, path, sc, vcfg, tmp_path)
     assert h1 == h2 and len(r1) == len(r2) == 1001
     diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
     assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
@@ -555,8 +545,7 @@ def test_an_in_period_timesync_in_a_paced_period_does_not_anchor_the_noise(tmp_p
     import yaml
 
     from companion.config import load_scenario
-    from companion.lab.demo import DemoOptions, run_demo
-    from companion.lab.spawn import fork_popen, preload
+    from companion.lab.spawn import preload
     from companion.runtime.flight import FlightRunner
     from sim_vehicle.clock import Pacer
 
@@ -584,6 +573,19 @@ def test_an_in_period_timesync_in_a_paced_period_does_not_anchor_the_noise(tmp_p
     monkeypatch.setattr(Pacer, "wait", slow_wait)
     monkeypatch.setattr(FlightRunner, "_maybe_timesync", late_setpoint)
     preload()
+    (h1, r1), (h2, r2) = _fly_plain_and_stalled(stall, path, sc, vcfg, tmp_path, held_restart=True)
+    assert h1 == h2 and len(r1) == len(r2) == 1001
+    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
+    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
+
+
+def _fly_plain_and_stalled(stall: list, path, sc, vcfg, tmp_path, held_restart: bool = False) -> list:
+    """The two forked lockstep flights of the stall tests, seed 3: without the injected stall, then with it
+    (``stall[0]``); each must end cleanly with no lockstep timeout (and, with ``held_restart``, restart its held
+    estimate). Returns their mission rows (header, rows) in that order."""
+    from companion.lab.demo import DemoOptions, run_demo
+    from companion.lab.spawn import fork_popen
+
     rows = []
     for name, stalled in (("plain", False), ("stalled", True)):
         stall[0] = stalled
@@ -592,10 +594,8 @@ def test_an_in_period_timesync_in_a_paced_period_does_not_anchor_the_noise(tmp_p
         res = run_demo(opts, sc)
         assert res.companion_exit == 0 and res.vehicle_exit == 0, res.summary.get("companion_exit_reason")
         assert res.summary["vehicle"]["lockstep_timeouts"] == 0
-        log = (tmp_path / name / "companion.log").read_text()
-        assert "held estimate restarted" in log, "flew without the held restart"
+        if held_restart:
+            log = (tmp_path / name / "companion.log").read_text()
+            assert "held estimate restarted" in log, "flew without the held restart"
         rows.append(_mission_rows(tmp_path / name, sc.duration_s))
-    (h1, r1), (h2, r2) = rows
-    assert h1 == h2 and len(r1) == len(r2) == 1001
-    diff = [i for i, (a, b) in enumerate(zip(r1, r2)) if a != b]
-    assert not diff, f"first differing row {diff[0]}: {r1[diff[0]]} vs {r2[diff[0]]} ({len(diff)} rows differ)"
+    return rows
