@@ -358,6 +358,38 @@ def test_vehicle_leaving_offboard_in_flight_aborts(tmp_path):
     assert r.abort is not None and "left OFFBOARD" in r.abort[1] and "AUTO.LOITER" in r.abort[1]
 
 
+def _start_on_ack(r, sc, clock, T0=1000, pre=100):
+    """As _start, but the OFFBOARD switch is seen only in its COMMAND_ACK (no HEARTBEAT has shown it yet)."""
+    for k in range(pre):
+        _period(r, sc, T0 + 4 * k, clock=clock)
+    r._offboard_commanded = True
+    r.on_command_ack(176, 0)  # MAV_CMD_DO_SET_MODE, MAV_RESULT_ACCEPTED
+    return T0 + 4 * pre
+
+
+def test_one_heartbeat_from_before_the_acknowledged_switch_does_not_abort_the_next_one_does(tmp_path):
+    # PX4 SIH (session 6, final-a-ev run02): ACK ACCEPTED, the mission started on it, and 13 ms later a HEARTBEAT
+    # composed before the switch still said AUTO.LOITER; the companion aborted a flight PX4 was flying in OFFBOARD
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start_on_ack(r, sc, clock)
+    _period(r, sc, T, clock=clock)
+    assert r.mission_t0_ms == T
+    r.on_heartbeat(dataclasses.replace(HOLD, armed=True), clock())
+    assert r.abort is None  # taken as sent before the switch
+    _period(r, sc, T + 4, clock=clock)
+    r.on_heartbeat(dataclasses.replace(HOLD, armed=True), clock())  # the vehicle really is in LOITER
+    assert r.abort is not None and "left OFFBOARD" in r.abort[1] and "AUTO.LOITER" in r.abort[1]
+
+
+def test_once_a_heartbeat_showed_offboard_the_first_other_mode_aborts(tmp_path):
+    r, link, sc, clock = _runner(tmp_path, "a")
+    T = _start_on_ack(r, sc, clock)
+    _period(r, sc, T, clock=clock)
+    r.on_heartbeat(OFFBOARD, clock())
+    r.on_heartbeat(dataclasses.replace(HOLD, armed=True), clock())
+    assert r.abort is not None and "left OFFBOARD" in r.abort[1]
+
+
 def test_summary_keys_of_the_controller_issue_are_present(tmp_path):
     r, link, sc, clock = _runner(tmp_path, "a")
     T = _start(r, sc, clock)

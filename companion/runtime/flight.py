@@ -301,6 +301,8 @@ class FlightRunner(Lifecycle, PeriodLoop):
         self.latest_ms: int | None = None
         self._offboard_commanded = False
         self._offboard_seen = False
+        self._offboard_heartbeat_seen = False  # a HEARTBEAT (not only the ACK) has shown OFFBOARD
+        self._unconfirmed_other_mode_heartbeats = 0  # in the mission, before that HEARTBEAT: see on_heartbeat
         self.mission_t0_ms: int | None = None
         self.mission_done = False
         self._hover_ref: SetpointRef | None = None
@@ -387,11 +389,21 @@ class FlightRunner(Lifecycle, PeriodLoop):
             # the latest HEARTBEAT decides: a flag once set is cleared by one that shows another mode
             if hb.offboard:
                 self._offboard_seen = True
+                self._offboard_heartbeat_seen = True
             elif self._offboard_seen and self.mission_t0_ms is None and self.abort is None:
                 self._offboard_seen = False
                 self._set_abort(ExitCode.WATCHDOG, f"vehicle left OFFBOARD before mission start (now {hb.mode_name()})")
         if self.mission_t0_ms is not None and not self._ending and not hb.offboard and self.abort is None:
-            self._set_abort(ExitCode.WATCHDOG, f"vehicle left OFFBOARD during the mission (now {hb.mode_name()})")
+            if not self._offboard_heartbeat_seen and self._unconfirmed_other_mode_heartbeats == 0:
+                # A mission started on the switch's COMMAND_ACK, before any HEARTBEAT showed OFFBOARD. PX4 can send
+                # one HEARTBEAT composed before its mode changed after that ACK (SIH, session 6: ACK ACCEPTED, then
+                # 13 ms later a HEARTBEAT still in AUTO.LOITER): that one is not the vehicle leaving OFFBOARD. The
+                # next HEARTBEAT decides; meanwhile the vehicle holds in its own mode if it did refuse.
+                self._unconfirmed_other_mode_heartbeats = 1
+                log.warning("a HEARTBEAT in %s right after the OFFBOARD switch was acknowledged: taken as sent "
+                            "before the switch; the next HEARTBEAT decides", hb.mode_name())
+            else:
+                self._set_abort(ExitCode.WATCHDOG, f"vehicle left OFFBOARD during the mission (now {hb.mode_name()})")
 
     def on_command_ack(self, command: int, result: int) -> None:
         self.session.on_command_ack(command, result)
