@@ -660,19 +660,10 @@ class Link:
         n = 0
         deadline = time.perf_counter() + self.config.read_budget_s
         while n < self.config.read_budget_datagrams:
-            arrival_ns = time.time_ns()
-            try:
-                msg = self.conn.recv_msg()
-            except Exception as exc:  # a decoder error must never take the loop down
-                self.counters.bad_frames += 1
-                log.debug("undecodable frame: %s", exc)
-                continue
-            if msg is None:
+            got = self._recv_stream_message()
+            if got is None:
                 return n
-            if self.tlog is not None and msg.get_type() != "BAD_DATA":
-                self.tlog.write(msg.get_msgbuf(), arrival_ns)
-            n += 1
-            self._dispatch(msg, arrival_ns)
+            n += got
             if time.perf_counter() >= deadline:
                 break
         if self._stream_pending() == 0 and self.mav.buf_len() == 0:
@@ -742,21 +733,29 @@ class Link:
         """Dispatch what pymavlink's parser holds (after :meth:`catch_up`), as _poll_stream does; a partial frame
         at its end is completed from the socket by recv_msg."""
         while self.mav.buf_len() > 0:
-            arrival_ns = time.time_ns()
-            try:
-                msg = self.conn.recv_msg()
-            except Exception as exc:  # a decoder error must never take the loop down
-                self.counters.bad_frames += 1
-                log.debug("undecodable frame: %s", exc)
-                continue
-            if msg is None:
+            if self._recv_stream_message() is None:
                 return
-            if self.tlog is not None and msg.get_type() != "BAD_DATA":
-                self.tlog.write(msg.get_msgbuf(), arrival_ns)
-            self._dispatch(msg, arrival_ns)
             if time.perf_counter() >= deadline:
                 self.backlog = True
                 return
+
+    def _recv_stream_message(self) -> int | None:
+        """One message from pymavlink's stream parser, written to the .tlog and dispatched: 1, or 0 for an
+        undecodable frame (counted in bad_frames; a decoder error must never take the loop down), or None when
+        the parser has nothing (a partial frame waits for more bytes)."""
+        arrival_ns = time.time_ns()
+        try:
+            msg = self.conn.recv_msg()
+        except Exception as exc:  # noqa: BLE001
+            self.counters.bad_frames += 1
+            log.debug("undecodable frame: %s", exc)
+            return 0
+        if msg is None:
+            return None
+        if self.tlog is not None and msg.get_type() != "BAD_DATA":
+            self.tlog.write(msg.get_msgbuf(), arrival_ns)
+        self._dispatch(msg, arrival_ns)
+        return 1
 
     def _recv_datagram(self, sock):
         """(data, kernel arrival ns, peer address), or None when the socket is empty."""
